@@ -1,0 +1,1 @@
+//! Client for the reward-critic service. The gRPC client lands with the service (issue "The gRPC service").

@@ -1,0 +1,92 @@
+//! A batch of samples and its checks against a session's config.
+
+use super::config::{CriticConfig, Feature};
+use super::error::{invalid, InvalidArgument};
+
+/// Samples `(s, a, r~[, s'])` as row-major float32 arrays.
+#[derive(Clone, Copy, Debug)]
+pub struct Batch<'a> {
+    /// `[B, obs_dim]`.
+    pub obs: &'a [f32],
+    /// `[B, act_dim]` (discrete actions one-hot).
+    pub actions: &'a [f32],
+    /// `[B]` observed (perturbed) rewards.
+    pub rewards: &'a [f32],
+    /// `[B, obs_dim]`, required when the features include `next_obs`.
+    pub next_obs: Option<&'a [f32]>,
+}
+
+impl<'a> Batch<'a> {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Checks shapes and values against `config`.
+    ///
+    /// # Errors
+    /// Empty batch, a shape mismatch, a missing `next_obs`, or a NaN/Inf (naming
+    /// the field, sample and element).
+    pub fn validate(&self, config: &CriticConfig) -> Result<(), InvalidArgument> {
+        let rows = self.len();
+        if rows == 0 {
+            return Err(invalid("rewards", "empty batch"));
+        }
+        check_shape("obs", self.obs, rows, config.obs_dim)?;
+        check_shape("actions", self.actions, rows, config.act_dim)?;
+        match self.next_obs {
+            Some(next) => check_shape("next_obs", next, rows, config.obs_dim)?,
+            None if config.features.contains(&Feature::NextObs) => {
+                return Err(invalid("next_obs", "required: the session's features include next_obs"));
+            }
+            None => {}
+        }
+        check_finite("rewards", self.rewards, 1)?;
+        check_finite("obs", self.obs, config.obs_dim)?;
+        check_finite("actions", self.actions, config.act_dim)?;
+        if let Some(next) = self.next_obs {
+            check_finite("next_obs", next, config.obs_dim)?;
+        }
+        Ok(())
+    }
+
+    /// The critic input `[B, feature_dim]`: the config's features concatenated.
+    pub fn features(&self, config: &CriticConfig) -> Vec<f32> {
+        let rows = self.len();
+        let mut x = Vec::with_capacity(rows * config.feature_dim());
+        for i in 0..rows {
+            for f in &config.features {
+                let (src, w) = match f {
+                    Feature::Obs => (self.obs, config.obs_dim),
+                    Feature::Action => (self.actions, config.act_dim),
+                    Feature::NextObs => (self.next_obs.unwrap_or(&[]), config.obs_dim),
+                };
+                x.extend_from_slice(&src[i * w..(i + 1) * w]);
+            }
+        }
+        x
+    }
+}
+
+fn check_shape(field: &str, data: &[f32], rows: usize, width: usize) -> Result<(), InvalidArgument> {
+    if data.len() != rows * width {
+        return Err(invalid(
+            field,
+            format!("expected {rows} x {width} = {} values (one row per reward), got {}", rows * width, data.len()),
+        ));
+    }
+    Ok(())
+}
+
+fn check_finite(field: &str, data: &[f32], width: usize) -> Result<(), InvalidArgument> {
+    match data.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => {
+            let what = if data[i].is_nan() { "NaN" } else { "Inf" };
+            Err(invalid(field, format!("{what} at sample {}, element {} (flat index {i})", i / width.max(1), i % width.max(1))))
+        }
+    }
+}

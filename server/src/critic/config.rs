@@ -1,0 +1,314 @@
+//! The one config type of a critic session, with every setting of
+//! `ALGORITHMS.md` and its default. `validate` checks it whole; errors name the field.
+
+use serde::{Deserialize, Serialize};
+
+use super::error::{invalid, InvalidArgument};
+
+/// Correction method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Pass-through, for A/B runs through the same code path.
+    None,
+    /// Regression critic (Romoff et al. 2018).
+    Re,
+    /// Known confusion matrix (Wang et al. 2020).
+    SrW,
+    /// Confusion matrix estimated by majority vote over discretized keys.
+    Sr,
+    /// Distributional reward critic, known discretization.
+    Drc,
+    /// General DRC: unknown discretization and range.
+    Gdrc,
+}
+
+impl std::str::FromStr for Method {
+    type Err = InvalidArgument;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(match s {
+            "none" => Method::None,
+            "re" => Method::Re,
+            "sr_w" => Method::SrW,
+            "sr" => Method::Sr,
+            "drc" => Method::Drc,
+            "gdrc" => Method::Gdrc,
+            other => return Err(invalid("method", format!("unknown method {other:?}; expected none, re, sr_w, sr, drc or gdrc"))),
+        })
+    }
+}
+
+/// Which parts of a sample form the critic's input, concatenated in this order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Feature {
+    Obs,
+    Action,
+    NextObs,
+}
+
+/// Classification loss of DRC/GDRC critics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Loss {
+    /// Plain cross-entropy (the paper's text and Theorem 1). Default: see ALGORITHMS.md.
+    #[default]
+    Plain,
+    /// The reference code's `(1 + |argmax p - y| / (n - 1)) * CE`.
+    Ordinal,
+}
+
+/// How GDRC picks a round's candidate from the per-candidate cross-entropies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Selector {
+    /// The paper's rule: the first rise of the CE differences (ALGORITHMS.md).
+    #[default]
+    Paper,
+}
+
+/// The value each bin stands for in SR / SR_W's `phi = C^-1 R`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BinValue {
+    /// The bin's centre. Default: with the discrete-reward ranges of ALGORITHMS.md
+    /// ("every reward value sits inside its own bin", centred), the centre is the
+    /// reward value itself, so `phi` is unbiased for the true reward.
+    #[default]
+    Center,
+    /// The bin's upper edge, as ALGORITHMS.md writes `R` (biased by half a bin
+    /// for centred discrete rewards).
+    UpperEdge,
+}
+
+/// Every setting of a critic session. Optional fields left `None` take the
+/// method's default (see the accessors).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CriticConfig {
+    pub method: Method,
+    pub obs_dim: usize,
+    /// Width of the action vector (discrete actions arrive one-hot encoded).
+    pub act_dim: usize,
+    #[serde(default = "default_features")]
+    pub features: Vec<Feature>,
+    /// DRC, SR_W, SR: number of bins (required).
+    #[serde(default)]
+    pub n_bins: Option<u32>,
+    /// DRC, SR_W, SR: `(lo, hi)` of the discretization (required). GDRC: when
+    /// given, a known range replaces the percentile estimate.
+    #[serde(default)]
+    pub reward_range: Option<(f32, f32)>,
+    /// GDRC candidate bin counts, increasing. Default `2, 4, ..., 18`.
+    #[serde(default = "default_candidates")]
+    pub candidates: Vec<u32>,
+    /// SR_W: the known `n_bins x n_bins` confusion matrix, rows sum to 1.
+    #[serde(default)]
+    pub confusion_matrix: Option<Vec<Vec<f64>>>,
+    /// Hidden widths. Default 256x256 (DRC/GDRC), 64x64 (RE).
+    #[serde(default)]
+    pub hidden: Option<Vec<usize>>,
+    #[serde(default = "default_lr")]
+    pub lr: f32,
+    /// Full-batch Adam steps per round. Default 40 (DRC/GDRC), 80 (RE).
+    #[serde(default)]
+    pub train_steps: Option<u32>,
+    #[serde(default)]
+    pub loss: Loss,
+    #[serde(default)]
+    pub selector: Selector,
+    /// GDRC: every vote is multiplied by this before each round's vote.
+    #[serde(default = "default_vote_decay")]
+    pub vote_decay: f64,
+    /// GDRC: low and high percentiles (0..100) of the range window.
+    #[serde(default = "default_percentiles")]
+    pub range_percentiles: (f64, f64),
+    /// GDRC: how many recent rewards the range window holds (20 rounds of 4000).
+    #[serde(default = "default_range_window")]
+    pub range_window: usize,
+    /// SR: grid step of the state-action keys used for majority voting.
+    #[serde(default = "default_sr_key_step")]
+    pub sr_key_step: f32,
+    #[serde(default)]
+    pub sr_bin_value: BinValue,
+    /// Streaming: run a round once this many new training samples arrived.
+    #[serde(default)]
+    pub round_size: Option<usize>,
+    /// Streaming: train on this many most recent samples (default: the round's own).
+    #[serde(default)]
+    pub replay: Option<usize>,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+fn default_features() -> Vec<Feature> {
+    vec![Feature::Obs, Feature::Action]
+}
+fn default_candidates() -> Vec<u32> {
+    (2..=18).step_by(2).collect()
+}
+fn default_lr() -> f32 {
+    1e-3
+}
+fn default_vote_decay() -> f64 {
+    0.9
+}
+fn default_percentiles() -> (f64, f64) {
+    (1.0, 99.0)
+}
+fn default_range_window() -> usize {
+    80_000
+}
+fn default_sr_key_step() -> f32 {
+    0.1
+}
+
+/// Upper bound on any width or bin count, to keep a config from asking for
+/// absurd allocations.
+const MAX_WIDTH: usize = 1 << 16;
+
+impl CriticConfig {
+    /// A config with every default for `method` on `obs_dim` / `act_dim` inputs.
+    pub fn new(method: Method, obs_dim: usize, act_dim: usize) -> Self {
+        CriticConfig {
+            method,
+            obs_dim,
+            act_dim,
+            features: default_features(),
+            n_bins: None,
+            reward_range: None,
+            candidates: default_candidates(),
+            confusion_matrix: None,
+            hidden: None,
+            lr: default_lr(),
+            train_steps: None,
+            loss: Loss::default(),
+            selector: Selector::default(),
+            vote_decay: default_vote_decay(),
+            range_percentiles: default_percentiles(),
+            range_window: default_range_window(),
+            sr_key_step: default_sr_key_step(),
+            sr_bin_value: BinValue::default(),
+            round_size: None,
+            replay: None,
+            seed: 0,
+        }
+    }
+
+    /// Hidden widths in effect.
+    pub fn hidden_widths(&self) -> Vec<usize> {
+        self.hidden.clone().unwrap_or_else(|| if self.method == Method::Re { vec![64, 64] } else { vec![256, 256] })
+    }
+
+    /// Adam steps per round in effect.
+    pub fn steps_per_round(&self) -> u32 {
+        self.train_steps.unwrap_or(if self.method == Method::Re { 80 } else { 40 })
+    }
+
+    /// Width of the critic's input vector.
+    pub fn feature_dim(&self) -> usize {
+        self.features
+            .iter()
+            .map(|f| match f {
+                Feature::Obs | Feature::NextObs => self.obs_dim,
+                Feature::Action => self.act_dim,
+            })
+            .sum()
+    }
+
+    /// Checks the whole config.
+    ///
+    /// # Errors
+    /// The first problem found, naming its field.
+    pub fn validate(&self) -> Result<(), InvalidArgument> {
+        if self.obs_dim == 0 && self.act_dim == 0 {
+            return Err(invalid("obs_dim", "obs_dim and act_dim are both 0"));
+        }
+        if self.obs_dim > MAX_WIDTH || self.act_dim > MAX_WIDTH {
+            return Err(invalid("obs_dim", format!("dims above {MAX_WIDTH}")));
+        }
+        if self.features.is_empty() {
+            return Err(invalid("features", "at least one of obs, action, next_obs"));
+        }
+        for (i, f) in self.features.iter().enumerate() {
+            if self.features[..i].contains(f) {
+                return Err(invalid("features", format!("{f:?} listed twice")));
+            }
+        }
+        if self.feature_dim() == 0 {
+            return Err(invalid("features", "the chosen features have zero width"));
+        }
+        let hidden = self.hidden_widths();
+        if hidden.is_empty() || hidden.iter().any(|&h| h == 0 || h > MAX_WIDTH) {
+            return Err(invalid("hidden", format!("need at least one layer, widths 1..={MAX_WIDTH}")));
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(invalid("lr", "must be a positive finite number"));
+        }
+        if self.steps_per_round() == 0 {
+            return Err(invalid("train_steps", "must be at least 1"));
+        }
+        if let Some(0) = self.round_size {
+            return Err(invalid("round_size", "must be at least 1"));
+        }
+        if let Some(0) = self.replay {
+            return Err(invalid("replay", "must be at least 1"));
+        }
+        if self.replay.is_some() && self.round_size.is_none() {
+            return Err(invalid("replay", "needs round_size (streaming rounds)"));
+        }
+        let needs_discretization = matches!(self.method, Method::Drc | Method::SrW | Method::Sr);
+        if needs_discretization {
+            match self.n_bins {
+                None => return Err(invalid("n_bins", format!("required for {:?}", self.method))),
+                Some(n) if n < 2 => return Err(invalid("n_bins", format!("must be at least 2, got {n}"))),
+                Some(n) if n as usize > MAX_WIDTH => return Err(invalid("n_bins", format!("at most {MAX_WIDTH}"))),
+                _ => {}
+            }
+            if self.reward_range.is_none() {
+                return Err(invalid("reward_range", format!("required for {:?}", self.method)));
+            }
+        }
+        if let Some((lo, hi)) = self.reward_range {
+            if !(lo.is_finite() && hi.is_finite()) {
+                return Err(invalid("reward_range", "bounds must be finite"));
+            }
+            if lo >= hi {
+                return Err(invalid("reward_range", format!("lo ({lo}) must be below hi ({hi})")));
+            }
+        }
+        if self.method == Method::Gdrc {
+            if self.candidates.is_empty() {
+                return Err(invalid("candidates", "at least one candidate bin count"));
+            }
+            for (i, &c) in self.candidates.iter().enumerate() {
+                if c < 2 || c as usize > MAX_WIDTH {
+                    return Err(invalid(format!("candidates[{i}]"), format!("must be in 2..={MAX_WIDTH}, got {c}")));
+                }
+                if i > 0 && c <= self.candidates[i - 1] {
+                    return Err(invalid("candidates", "must be strictly increasing"));
+                }
+            }
+            if !(self.vote_decay.is_finite() && self.vote_decay > 0.0 && self.vote_decay <= 1.0) {
+                return Err(invalid("vote_decay", "must be in (0, 1]"));
+            }
+            let (p_lo, p_hi) = self.range_percentiles;
+            if !(0.0..=100.0).contains(&p_lo) || !(0.0..=100.0).contains(&p_hi) || p_lo >= p_hi {
+                return Err(invalid("range_percentiles", "need 0 <= low < high <= 100"));
+            }
+            if self.range_window == 0 {
+                return Err(invalid("range_window", "must be at least 1"));
+            }
+        }
+        if self.method == Method::Sr && !(self.sr_key_step.is_finite() && self.sr_key_step > 0.0) {
+            return Err(invalid("sr_key_step", "must be a positive finite number"));
+        }
+        match (self.method, &self.confusion_matrix) {
+            (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),
+            (Method::SrW, Some(c)) => super::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
+            (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w")),
+            _ => {}
+        }
+        Ok(())
+    }
+}

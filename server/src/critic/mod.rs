@@ -1,0 +1,210 @@
+//! The critic core: every correction method behind one type, [`Critic`], with
+//! one round of training per call (`train_round`), inference (`correct`), live
+//! statistics, and a full state that saves to bytes and back.
+//!
+//! Nothing here knows about gRPC; the service wraps a `Critic` per session.
+
+mod batch;
+mod classifier;
+mod config;
+mod confusion;
+mod error;
+mod labels;
+mod range;
+mod regression;
+pub mod select;
+mod state;
+
+pub use batch::Batch;
+pub use config::{BinValue, CriticConfig, Feature, Loss, Method, Selector};
+pub use error::{InvalidArgument, StateError};
+pub use labels::Discretization;
+pub use range::RangeWindow;
+
+use classifier::{Classifier, ClassifierSettings, RangeSource};
+use confusion::ConfusionCorrector;
+use regression::Regressor;
+use serde::Serialize;
+
+/// The result of a correction.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Correction {
+    pub rewards: Vec<f32>,
+    /// False while the critic has not trained yet: `rewards` are the observed ones.
+    pub corrected: bool,
+}
+
+/// Live statistics of a critic.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Stats {
+    pub method: Method,
+    pub samples_seen: u64,
+    pub rounds: u64,
+    /// The range in use (known, or GDRC's latest estimate).
+    pub reward_range: Option<(f32, f32)>,
+    /// Candidate bin counts (DRC: its one `n_bins`).
+    pub candidates: Vec<u32>,
+    /// The bin count that corrects now (DRC/GDRC).
+    pub chosen_bins: Option<u32>,
+    /// The latest round's own choice, before votes (GDRC).
+    pub round_choice: Option<u32>,
+    pub votes: Vec<f64>,
+    /// Per-candidate loss on the latest round's samples, after training.
+    pub cross_entropy: Vec<f64>,
+    /// RE: MSE on the latest round's samples.
+    pub train_loss: Option<f64>,
+    /// Bytes held by parameters, optimiser state and windows.
+    pub memory_bytes: usize,
+}
+
+#[derive(Clone, Debug)]
+pub(crate) enum Model {
+    None,
+    Re(Regressor),
+    Confusion(ConfusionCorrector),
+    Classifier(Classifier),
+}
+
+/// One session's critic.
+#[derive(Clone, Debug)]
+pub struct Critic {
+    pub(crate) config: CriticConfig,
+    pub(crate) model: Model,
+    pub(crate) samples_seen: u64,
+    pub(crate) rounds: u64,
+}
+
+impl Critic {
+    /// A fresh critic.
+    ///
+    /// # Errors
+    /// When the config is invalid (the error names the field).
+    pub fn new(config: CriticConfig) -> Result<Self, InvalidArgument> {
+        config.validate()?;
+        let input = config.feature_dim();
+        let disc = || {
+            let (lo, hi) = config.reward_range.expect("validated");
+            Discretization::new(lo, hi, config.n_bins.expect("validated"))
+        };
+        let settings = ClassifierSettings {
+            lr: config.lr,
+            steps: config.steps_per_round(),
+            loss: config.loss,
+            selector: config.selector,
+            vote_decay: config.vote_decay,
+            seed: config.seed,
+        };
+        let model = match config.method {
+            Method::None => Model::None,
+            Method::Re => Model::Re(Regressor::new(input, config.hidden_widths(), config.lr, config.steps_per_round(), config.seed)),
+            Method::SrW => Model::Confusion(ConfusionCorrector::known(
+                disc(),
+                config.confusion_matrix.clone().expect("validated"),
+                config.sr_bin_value,
+            )),
+            Method::Sr => Model::Confusion(ConfusionCorrector::estimated(disc(), config.sr_key_step, config.sr_bin_value)),
+            Method::Drc => {
+                let d = disc();
+                Model::Classifier(Classifier::new(input, config.hidden_widths(), vec![d.n], settings, RangeSource::Known(d.lo, d.hi)))
+            }
+            Method::Gdrc => {
+                let range = match config.reward_range {
+                    Some((lo, hi)) => RangeSource::Known(lo, hi),
+                    None => RangeSource::Estimated {
+                        window: RangeWindow::new(config.range_window),
+                        percentiles: config.range_percentiles,
+                    },
+                };
+                Model::Classifier(Classifier::new(input, config.hidden_widths(), config.candidates.clone(), settings, range))
+            }
+        };
+        Ok(Critic { config, model, samples_seen: 0, rounds: 0 })
+    }
+
+    pub fn config(&self) -> &CriticConfig {
+        &self.config
+    }
+
+    /// One training round on exactly this batch; returns the batch's rewards
+    /// corrected by the freshly trained critic. A rejected batch changes nothing.
+    ///
+    /// # Errors
+    /// When the batch does not fit the config (shapes, NaN/Inf, empty).
+    pub fn train_round(&mut self, batch: &Batch) -> Result<Correction, InvalidArgument> {
+        batch.validate(&self.config)?;
+        let x = batch.features(&self.config);
+        let rewards = match &mut self.model {
+            Model::None => batch.rewards.to_vec(),
+            Model::Re(re) => re.fit_round(&x, batch.rewards),
+            Model::Confusion(c) => {
+                c.fit(&x, batch.rewards);
+                c.correct(batch.rewards)
+            }
+            Model::Classifier(c) => c.fit_round(&x, batch.rewards),
+        };
+        self.samples_seen += batch.len() as u64;
+        self.rounds += 1;
+        Ok(Correction { rewards, corrected: true })
+    }
+
+    /// Inference only with the current critic; nothing is stored. Before the
+    /// first round the observed rewards come back with `corrected == false`.
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    pub fn correct(&self, batch: &Batch) -> Result<Correction, InvalidArgument> {
+        batch.validate(&self.config)?;
+        if self.rounds == 0 {
+            return Ok(Correction { rewards: batch.rewards.to_vec(), corrected: false });
+        }
+        let x = batch.features(&self.config);
+        let rewards = match &self.model {
+            Model::None => batch.rewards.to_vec(),
+            Model::Re(re) => re.predict(&x, batch.len()),
+            Model::Confusion(c) => c.correct(batch.rewards),
+            Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
+        };
+        Ok(Correction { rewards, corrected: true })
+    }
+
+    pub fn stats(&self) -> Stats {
+        let mut s = Stats {
+            method: self.config.method,
+            samples_seen: self.samples_seen,
+            rounds: self.rounds,
+            reward_range: self.config.reward_range,
+            candidates: Vec::new(),
+            chosen_bins: None,
+            round_choice: None,
+            votes: Vec::new(),
+            cross_entropy: Vec::new(),
+            train_loss: None,
+            memory_bytes: 0,
+        };
+        match &self.model {
+            Model::None => {}
+            Model::Re(re) => {
+                s.train_loss = re.loss;
+                s.memory_bytes = 3 * 4 * re.net.params().len();
+            }
+            Model::Confusion(c) => {
+                s.candidates = vec![c.disc.n];
+                s.memory_bytes = c.estimate.as_ref().map_or(0, |e| e.counts.len() * (c.disc.n as usize * 8 + self.config.feature_dim() * 8 + 64));
+            }
+            Model::Classifier(c) => {
+                s.reward_range = c.range.or(s.reward_range);
+                s.candidates = c.candidates.clone();
+                s.chosen_bins = (self.rounds > 0).then(|| c.candidates[c.leader()]);
+                s.round_choice = c.round_choice.map(|k| c.candidates[k]);
+                s.votes = c.votes.votes.clone();
+                s.cross_entropy = c.cross_entropy.clone();
+                let window = match &c.range_source {
+                    RangeSource::Estimated { window, .. } => window.len() * 4,
+                    RangeSource::Known(..) => 0,
+                };
+                s.memory_bytes = 3 * 4 * c.ensemble.params().len() + window;
+            }
+        }
+        s
+    }
+}

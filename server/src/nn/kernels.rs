@@ -1,0 +1,203 @@
+//! Elementwise and matmul kernels used by the ensemble: strided gemm, a
+//! vectorisable tanh, and column sums. Row-parallel with rayon; every output
+//! element is computed by one thread in a fixed order, so results do not depend
+//! on scheduling.
+
+use rayon::prelude::*;
+
+/// Rows per rayon task for elementwise passes: large enough to amortise the task.
+const ROWS_PER_TASK: usize = 64;
+
+/// A strided matrix operand: element `(i, j)` is at `ptr + i * rs + j * cs`.
+#[derive(Clone, Copy)]
+pub(crate) struct Mat {
+    pub ptr: *const f32,
+    pub rs: isize,
+    pub cs: isize,
+}
+
+impl Mat {
+    /// A row-major view of `data` with row stride `rs`, starting at column `col`.
+    pub fn rows(data: &[f32], col: usize, rs: usize) -> Mat {
+        Mat { ptr: data[col..].as_ptr(), rs: rs as isize, cs: 1 }
+    }
+    /// The transpose of a row-major view (reads columns as rows, no copy).
+    pub fn t(self) -> Mat {
+        Mat { ptr: self.ptr, rs: self.cs, cs: self.rs }
+    }
+}
+
+/// `dst[m x n] = lhs[m x k] * rhs[k x n]`, `dst` row-major with row stride `dst_rs`
+/// starting at `dst_col` of `dst`.
+///
+/// # Safety contract (checked by the callers' shapes)
+/// Every element the strides reach must lie inside the slices the views were made from.
+pub(crate) fn matmul(dst: &mut [f32], dst_col: usize, dst_rs: usize, m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat) {
+    debug_assert!(m == 0 || dst.len() >= dst_col + (m - 1) * dst_rs + n);
+    // gemm's thread pool only pays off above a few hundred kFLOP.
+    let parallelism = if m * n * k >= 1 << 18 {
+        gemm::Parallelism::Rayon(rayon::current_num_threads())
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the views index inside live slices of the right shapes (see callers);
+    // dst does not alias lhs or rhs.
+    unsafe {
+        gemm::gemm(
+            m, n, k,
+            dst[dst_col..].as_mut_ptr(), 1, dst_rs as isize,
+            false,
+            lhs.ptr, lhs.cs, lhs.rs,
+            rhs.ptr, rhs.cs, rhs.rs,
+            0.0, 1.0,
+            false, false, false,
+            parallelism,
+        );
+    }
+}
+
+/// tanh with a rational approximation that LLVM vectorises (no branches, no libm).
+/// Max abs error vs f64 `tanh` is under 1e-6 (tested). The coefficients are the
+/// usual minimax fit on [-7.9, 7.9], beyond which f32 tanh is +-1.
+#[inline(always)]
+fn tanh_approx(x: f32) -> f32 {
+    const CLAMP: f32 = 7.905_311;
+    let x = x.clamp(-CLAMP, CLAMP);
+    let x2 = x * x;
+    let mut p = -2.760_768_5e-16_f32;
+    p = p.mul_add(x2, 2.000_187_9e-13);
+    p = p.mul_add(x2, -8.604_672e-11);
+    p = p.mul_add(x2, 5.122_297e-8);
+    p = p.mul_add(x2, 1.485_722_4e-5);
+    p = p.mul_add(x2, 6.372_619e-4);
+    p = p.mul_add(x2, 4.893_524_6e-3);
+    let mut q = 1.198_258_4e-6_f32;
+    q = q.mul_add(x2, 1.185_347_1e-4);
+    q = q.mul_add(x2, 2.268_434_6e-3);
+    q = q.mul_add(x2, 4.893_525e-3);
+    x * p / q
+}
+
+/// Generates a plain and an AVX2+FMA copy of a slice kernel and picks one at run
+/// time, so a portable binary still uses the wide units where they exist.
+macro_rules! dispatch {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
+        $(#[$m])* $vis fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn generic($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn wide($($arg: $ty),*) { generic($($arg),*) }
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports the features `wide` was compiled for.
+                return unsafe { wide($($arg),*) };
+            }
+            generic($($arg),*)
+        }
+    };
+}
+
+dispatch! {
+    /// `z = tanh(z + bias)` on one row.
+    fn bias_tanh_row(z: &mut [f32], bias: &[f32]) {
+        for (z, b) in z.iter_mut().zip(bias) {
+            *z = tanh_approx(*z + b);
+        }
+    }
+}
+
+dispatch! {
+    /// In-place tanh of a slice.
+    pub fn tanh_inplace(z: &mut [f32]) {
+        for z in z.iter_mut() {
+            *z = tanh_approx(*z);
+        }
+    }
+}
+
+dispatch! {
+    /// `g = g * (1 - h^2)`: the tanh derivative from the saved output `h`.
+    fn tanh_grad_row(g: &mut [f32], h: &[f32]) {
+        for (g, h) in g.iter_mut().zip(h) {
+            *g *= 1.0 - h * h;
+        }
+    }
+}
+
+/// `z[i, j] = tanh(z[i, j] + bias[j])` for a row-major `[rows x bias.len()]` matrix.
+pub(crate) fn bias_tanh(z: &mut [f32], bias: &[f32]) {
+    let width = bias.len();
+    z.par_chunks_mut(width * ROWS_PER_TASK).for_each(|block| {
+        for row in block.chunks_exact_mut(width) {
+            bias_tanh_row(row, bias);
+        }
+    });
+}
+
+/// `z[i, col + j] += bias[j]` for rows of stride `rs`.
+pub(crate) fn add_bias(z: &mut [f32], col: usize, rs: usize, bias: &[f32]) {
+    for row in z.chunks_mut(rs) {
+        for (z, b) in row[col..col + bias.len()].iter_mut().zip(bias) {
+            *z += b;
+        }
+    }
+}
+
+/// `g *= 1 - h^2` elementwise over equal-shaped buffers.
+pub(crate) fn tanh_grad(g: &mut [f32], h: &[f32]) {
+    const CHUNK: usize = 1 << 14;
+    g.par_chunks_mut(CHUNK).zip(h.par_chunks(CHUNK)).for_each(|(g, h)| tanh_grad_row(g, h));
+}
+
+/// `out[j] = sum_i m[i, col + j]` over `rows` rows of stride `rs`, `j < out.len()`.
+/// Columns are split across threads; each column is summed in row order.
+pub(crate) fn col_sums(m: &[f32], rows: usize, col: usize, rs: usize, out: &mut [f32]) {
+    const COLS_PER_TASK: usize = 64;
+    out.par_chunks_mut(COLS_PER_TASK).enumerate().for_each(|(t, acc)| {
+        acc.fill(0.0);
+        let c0 = col + t * COLS_PER_TASK;
+        for i in 0..rows {
+            let row = &m[i * rs + c0..i * rs + c0 + acc.len()];
+            for (a, v) in acc.iter_mut().zip(row) {
+                *a += v;
+            }
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tanh_matches_libm() {
+        let mut worst = 0.0f64;
+        let xs: Vec<f32> = (-200_000..=200_000).map(|i| i as f32 * 1e-4).chain([f32::MAX, f32::MIN, 50.0, -50.0]).collect();
+        let mut ys = xs.clone();
+        tanh_inplace(&mut ys);
+        for (x, y) in xs.iter().zip(&ys) {
+            worst = worst.max((*y as f64 - (*x as f64).tanh()).abs());
+        }
+        assert!(worst < 1e-6, "max abs error {worst}");
+    }
+
+    #[test]
+    fn col_sums_sum_strided_columns() {
+        // 3 rows of stride 5; sum columns 1..4.
+        let m: Vec<f32> = (0..15).map(|v| v as f32).collect();
+        let mut out = vec![9.0; 3];
+        col_sums(&m, 3, 1, 5, &mut out);
+        assert_eq!(out, vec![1.0 + 6.0 + 11.0, 2.0 + 7.0 + 12.0, 3.0 + 8.0 + 13.0]);
+    }
+
+    #[test]
+    fn matmul_reads_transposed_views() {
+        // a = [[1,2],[3,4]] row-major; a^T * a = [[10,14],[14,20]].
+        let a = [1.0f32, 2.0, 3.0, 4.0];
+        let mut dst = vec![0.0f32; 4];
+        let v = Mat::rows(&a, 0, 2);
+        matmul(&mut dst, 0, 2, 2, 2, 2, v.t(), v);
+        assert_eq!(dst, vec![10.0, 14.0, 14.0, 20.0]);
+    }
+}
