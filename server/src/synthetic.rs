@@ -16,7 +16,7 @@ pub struct Gcm {
 }
 
 impl Gcm {
-    pub fn new(n: u32, omega: f64, lo: f32, hi: f32, rng: &mut impl Rng) -> Self {
+    pub fn new(n: u32, omega: f64, lo: f32, hi: f32, rng: &mut (impl Rng + ?Sized)) -> Self {
         let n_us = n as usize;
         let matrix = (0..n_us)
             .map(|i| {
@@ -29,7 +29,7 @@ impl Gcm {
     }
 
     /// `r~ = r + l * (y~ - y)` with `y~` drawn from row `y` (the clipped label of `r`).
-    pub fn perturb(&self, r: f32, rng: &mut impl Rng) -> f32 {
+    pub fn perturb(&self, r: f32, rng: &mut (impl Rng + ?Sized)) -> f32 {
         let y = self.disc.target(r) as usize;
         let u: f64 = rng.random();
         let mut acc = 0.0;
@@ -55,7 +55,7 @@ pub struct SmoothReward {
 }
 
 impl SmoothReward {
-    pub fn new(dim: usize, lo: f32, hi: f32, rng: &mut impl Rng) -> Self {
+    pub fn new(dim: usize, lo: f32, hi: f32, rng: &mut (impl Rng + ?Sized)) -> Self {
         let scale = 2.5 / (dim as f32).sqrt();
         SmoothReward { lo, hi, weights: (0..dim).map(|_| rng.random_range(-scale..scale)).collect() }
     }
@@ -105,7 +105,7 @@ pub fn draw(
 }
 
 /// `count` random feature vectors in `[-1, 1]^dim`.
-pub fn keys(count: usize, dim: usize, rng: &mut impl Rng) -> Vec<Vec<f32>> {
+pub fn keys(count: usize, dim: usize, rng: &mut (impl Rng + ?Sized)) -> Vec<Vec<f32>> {
     (0..count).map(|_| (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect()
 }
 

@@ -25,44 +25,48 @@ fn forward_and_gradients_match_candle_autograd() {
     let probe: Vec<f32> = (0..rows * width).map(|_| rng.random_range(-1.0f32..1.0)).collect();
 
     let mut ws = Workspace::default();
-    net.forward(&x, rows, 0..3, &mut ws);
-    let ours_out = ws.outputs().to_vec();
     let mut grads = vec![0.0; net.params().len()];
-    net.backward(&x, &probe, &mut ws, &mut grads);
+    let offsets = [0, 3, 7];
+    net.forward_backward(&x, rows, &mut ws, &mut grads, |k, _out, d_out| {
+        let n = spec.outputs[k];
+        for i in 0..rows {
+            d_out[i * n..(i + 1) * n].copy_from_slice(&probe[i * width + offsets[k]..i * width + offsets[k] + n]);
+        }
+    });
+    // Our outputs, per member [rows, n_k], concatenated by row like candle's cat.
+    let ours_out: Vec<f32> = (0..rows)
+        .flat_map(|i| (0..3).flat_map(|k| ws.output(k)[i * spec.outputs[k]..(i + 1) * spec.outputs[k]].to_vec()).collect::<Vec<_>>())
+        .collect();
 
-    // Rebuild each member in candle from the documented flat layout: layer by
-    // layer, every member's [out, in] weight, then every member's bias.
+    // Rebuild each member in candle from the documented flat layout: member by
+    // member, each layer's [out, in] weight followed by its bias.
     let dev = Device::Cpu;
     let p = net.params();
     let k = spec.outputs.len();
-    let mut layers: Vec<Vec<(Var, Var, usize, usize)>> = Vec::new(); // [layer][member] (w, b, w_off, b_off)
+    let mut members: Vec<Vec<(Var, Var, usize, usize)>> = Vec::new(); // [member][layer] (w, b, w_off, b_off)
     let mut off = 0;
-    for l in 0..=spec.hidden.len() {
-        let fan_in = if l == 0 { spec.input } else { spec.hidden[l - 1] };
-        let outs: Vec<usize> = if l < spec.hidden.len() { vec![spec.hidden[l]; k] } else { spec.outputs.clone() };
-        let mut w_offs = Vec::new();
-        for &o in &outs {
-            w_offs.push(off);
-            off += o * fan_in;
+    for m in 0..k {
+        assert_eq!(net.member_params(m).start, off);
+        let widths: Vec<usize> = std::iter::once(spec.input).chain(spec.hidden.iter().copied()).chain([spec.outputs[m]]).collect();
+        let mut layers = Vec::new();
+        for pair in widths.windows(2) {
+            let (fan_in, o) = (pair[0], pair[1]);
+            let w = Var::from_tensor(&Tensor::from_slice(&p[off..off + o * fan_in], (o, fan_in), &dev).unwrap()).unwrap();
+            let b_off = off + o * fan_in;
+            let b = Var::from_tensor(&Tensor::from_slice(&p[b_off..b_off + o], o, &dev).unwrap()).unwrap();
+            layers.push((w, b, off, b_off));
+            off = b_off + o;
         }
-        let mut layer = Vec::new();
-        for (m, &o) in outs.iter().enumerate() {
-            let w = Var::from_tensor(&Tensor::from_slice(&p[w_offs[m]..w_offs[m] + o * fan_in], (o, fan_in), &dev).unwrap()).unwrap();
-            let b = Var::from_tensor(&Tensor::from_slice(&p[off..off + o], o, &dev).unwrap()).unwrap();
-            layer.push((w, b, w_offs[m], off));
-            off += o;
-        }
-        layers.push(layer);
+        members.push(layers);
     }
     assert_eq!(off, p.len(), "layout covers every parameter");
 
     let xt = Tensor::from_slice(&x, (rows, spec.input), &dev).unwrap();
     let probe_t = Tensor::from_slice(&probe, (rows, width), &dev).unwrap();
     let mut member_outs = Vec::new();
-    for m in 0..k {
+    for layers in &members {
         let mut h = xt.clone();
-        for (l, layer) in layers.iter().enumerate() {
-            let (w, b, _, _) = &layer[m];
+        for (l, (w, b, _, _)) in layers.iter().enumerate() {
             h = h.matmul(&w.as_tensor().t().unwrap()).unwrap().broadcast_add(b.as_tensor()).unwrap();
             if l < spec.hidden.len() {
                 h = h.tanh().unwrap();
@@ -75,18 +79,18 @@ fn forward_and_gradients_match_candle_autograd() {
 
     let loss = (out * probe_t).unwrap().sum_all().unwrap();
     let store = loss.backward().unwrap();
-    for (l, layer) in layers.iter().enumerate() {
-        for (m, (w, b, w_off, b_off)) in layer.iter().enumerate() {
+    for (m, layers) in members.iter().enumerate() {
+        for (l, (w, b, w_off, b_off)) in layers.iter().enumerate() {
             let gw = store.get(w.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let gb = store.get(b.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
-            close(&grads[*w_off..*w_off + gw.len()], &gw, &format!("layer {l} member {m} weight grad"));
-            close(&grads[*b_off..*b_off + gb.len()], &gb, &format!("layer {l} member {m} bias grad"));
+            close(&grads[*w_off..*w_off + gw.len()], &gw, &format!("member {m} layer {l} weight grad"));
+            close(&grads[*b_off..*b_off + gb.len()], &gb, &format!("member {m} layer {l} bias grad"));
         }
     }
 }
 
 #[test]
-fn one_member_forward_matches_its_columns_of_the_full_pass() {
+fn one_member_forward_matches_the_ensemble_pass() {
     let spec = EnsembleSpec { input: 9, hidden: vec![33, 17], outputs: vec![2, 5, 3, 8] };
     let net = Ensemble::new(spec.clone(), 3);
     let rows = 300;
@@ -94,13 +98,11 @@ fn one_member_forward_matches_its_columns_of_the_full_pass() {
     let x: Vec<f32> = (0..rows * spec.input).map(|_| rng.random_range(-1.0f32..1.0)).collect();
     let mut full = Workspace::default();
     net.forward(&x, rows, 0..4, &mut full);
-    let width: usize = spec.outputs.iter().sum();
     for k in 0..4 {
+        // Alone, a member's matmuls use every thread: same values as in the ensemble pass.
         let mut one = Workspace::default();
         net.forward(&x, rows, k..k + 1, &mut one);
-        let cols = net.output_columns(&(0..4), k);
-        let from_full: Vec<f32> = full.outputs().chunks(width).flat_map(|r| r[cols.clone()].to_vec()).collect();
-        close(one.outputs(), &from_full, &format!("member {k}"));
+        close(one.output(k), full.output(k), &format!("member {k}"));
     }
 }
 

@@ -3,8 +3,6 @@
 //! Adam on the round's labels, selected by discounted votes, correcting a reward
 //! by moving it to the predicted bin (`Discretization::shift`).
 
-use rayon::prelude::*;
-
 use super::config::{Loss, Selector};
 use super::labels::Discretization;
 use super::range::RangeWindow;
@@ -36,9 +34,6 @@ pub struct Classifier {
     /// The latest round's own choice (before votes).
     pub(crate) round_choice: Option<usize>,
 }
-
-/// Rows per rayon task in the loss head.
-const ROWS_PER_TASK: usize = 256;
 
 impl Classifier {
     pub fn new(
@@ -90,26 +85,23 @@ impl Classifier {
         let discs: Vec<Discretization> = (0..self.candidates.len()).map(|k| self.discretization(k).unwrap()).collect();
         let targets: Vec<Vec<u32>> = discs.iter().map(|d| rewards.iter().map(|&r| d.target(r)).collect()).collect();
 
-        let members = 0..self.candidates.len();
+        let ordinal = self.loss == Loss::Ordinal;
         let mut ws = Workspace::default();
         let mut grads = vec![0.0f32; self.ensemble.params().len()];
-        let mut d_out = Vec::new();
         for _ in 0..self.steps {
-            self.ensemble.forward(x, rows, members.clone(), &mut ws);
-            self.loss_grad(ws.outputs(), &targets, &mut d_out);
-            self.ensemble.backward(x, &d_out, &mut ws, &mut grads);
+            self.ensemble.forward_backward(x, rows, &mut ws, &mut grads, |k, out, d_out| {
+                cross_entropy_grad(out, &targets[k], ordinal, d_out)
+            });
             self.adam.step(self.ensemble.params_mut(), &grads);
         }
 
-        self.ensemble.forward(x, rows, members.clone(), &mut ws);
-        let out = ws.outputs();
-        self.cross_entropy = members.clone().map(|k| self.member_loss(out, &members, k, &targets[k])).collect();
+        self.ensemble.forward(x, rows, 0..self.candidates.len(), &mut ws);
+        self.cross_entropy = targets.iter().enumerate().map(|(k, t)| cross_entropy(ws.output(k), t, ordinal)).collect();
         let choice = select(self.selector, &self.cross_entropy);
         self.round_choice = Some(choice);
         self.votes.vote(choice);
         let leader = self.leader();
-        let cols = self.ensemble.output_columns(&members, leader);
-        correct_rows(out, cols, &discs[leader], rewards)
+        correct_rows(ws.output(leader), &discs[leader], rewards)
     }
 
     /// Corrects `rewards` with the most-voted critic; `None` before the first round.
@@ -117,55 +109,10 @@ impl Classifier {
         let leader = self.leader();
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
-        let members = leader..leader + 1;
-        self.ensemble.forward(x, rewards.len(), members.clone(), &mut ws);
-        Some(correct_rows(ws.outputs(), self.ensemble.output_columns(&members, leader), &disc, rewards))
+        self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
+        Some(correct_rows(ws.output(leader), &disc, rewards))
     }
 
-    /// `d_out = dL/dlogits` of the mean (weighted) cross-entropy of every member.
-    fn loss_grad(&self, out: &[f32], targets: &[Vec<u32>], d_out: &mut Vec<f32>) {
-        let members = 0..self.candidates.len();
-        let width: usize = self.candidates.iter().map(|&n| n as usize).sum();
-        let rows = targets[0].len();
-        let cols: Vec<_> = members.clone().map(|k| self.ensemble.output_columns(&members, k)).collect();
-        let scale = 1.0 / rows as f32;
-        let ordinal = self.loss == Loss::Ordinal;
-        d_out.resize(out.len(), 0.0);
-        d_out
-            .par_chunks_mut(width * ROWS_PER_TASK)
-            .zip(out.par_chunks(width * ROWS_PER_TASK))
-            .enumerate()
-            .for_each(|(t, (grad_block, out_block))| {
-                for (r, (g, o)) in grad_block.chunks_exact_mut(width).zip(out_block.chunks_exact(width)).enumerate() {
-                    let i = t * ROWS_PER_TASK + r;
-                    for (k, c) in cols.iter().enumerate() {
-                        let (logits, g) = (&o[c.clone()], &mut g[c.clone()]);
-                        let y = targets[k][i] as usize;
-                        let weight = if ordinal { ordinal_weight(logits, y) } else { 1.0 };
-                        softmax(logits, g);
-                        g[y] -= 1.0;
-                        g.iter_mut().for_each(|v| *v *= weight * scale);
-                    }
-                }
-            });
-    }
-
-    /// Mean loss (the session's: plain or ordinal) of member `k` over the rows, in f64.
-    fn member_loss(&self, out: &[f32], members: &std::ops::Range<usize>, k: usize, targets: &[u32]) -> f64 {
-        let cols = self.ensemble.output_columns(members, k);
-        let width = self.ensemble.output_columns(members, members.end - 1).end;
-        let ordinal = self.loss == Loss::Ordinal;
-        let total: f64 = out
-            .chunks_exact(width)
-            .zip(targets)
-            .map(|(row, &y)| {
-                let logits = &row[cols.clone()];
-                let weight = if ordinal { ordinal_weight(logits, y as usize) as f64 } else { 1.0 };
-                weight * -log_softmax_at(logits, y as usize)
-            })
-            .sum();
-        total / targets.len() as f64
-    }
 }
 
 /// Hyper-parameters of a classifier, from the session config.
@@ -211,11 +158,36 @@ fn log_softmax_at(logits: &[f32], y: usize) -> f64 {
     logits[y] as f64 - max - sum.ln()
 }
 
-/// Moves each reward to the argmax bin of its row's logits in `cols`.
-fn correct_rows(out: &[f32], cols: std::ops::Range<usize>, disc: &Discretization, rewards: &[f32]) -> Vec<f32> {
-    let width = out.len() / rewards.len();
-    out.chunks_exact(width)
-        .zip(rewards)
-        .map(|(row, &r)| disc.shift(r, argmax(&row[cols.clone()]) as u32))
-        .collect()
+/// `d_out = dL/dlogits` of the mean (plain or ordinal) cross-entropy of one
+/// critic's logits `out` (`[rows, n]`).
+fn cross_entropy_grad(out: &[f32], targets: &[u32], ordinal: bool, d_out: &mut [f32]) {
+    let n = out.len() / targets.len();
+    let scale = 1.0 / targets.len() as f32;
+    for ((logits, g), &y) in out.chunks_exact(n).zip(d_out.chunks_exact_mut(n)).zip(targets) {
+        let y = y as usize;
+        let weight = if ordinal { ordinal_weight(logits, y) } else { 1.0 };
+        softmax(logits, g);
+        g[y] -= 1.0;
+        g.iter_mut().for_each(|v| *v *= weight * scale);
+    }
+}
+
+/// Mean (plain or ordinal) cross-entropy of one critic's logits, in f64.
+fn cross_entropy(out: &[f32], targets: &[u32], ordinal: bool) -> f64 {
+    let n = out.len() / targets.len();
+    let total: f64 = out
+        .chunks_exact(n)
+        .zip(targets)
+        .map(|(logits, &y)| {
+            let weight = if ordinal { ordinal_weight(logits, y as usize) as f64 } else { 1.0 };
+            weight * -log_softmax_at(logits, y as usize)
+        })
+        .sum();
+    total / targets.len() as f64
+}
+
+/// Moves each reward to the argmax bin of its row of one critic's logits.
+fn correct_rows(out: &[f32], disc: &Discretization, rewards: &[f32]) -> Vec<f32> {
+    let n = out.len() / rewards.len();
+    out.chunks_exact(n).zip(rewards).map(|(logits, &r)| disc.shift(r, argmax(logits) as u32)).collect()
 }

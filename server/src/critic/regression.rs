@@ -1,8 +1,6 @@
 //! RE (Romoff et al. 2018): a regression critic fitted to the observed reward by
 //! MSE; the corrected reward is its prediction.
 
-use rayon::prelude::*;
-
 use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
 
 #[derive(Clone, Debug)]
@@ -26,12 +24,13 @@ impl Regressor {
         let rows = rewards.len();
         let mut ws = Workspace::default();
         let mut grads = vec![0.0f32; self.net.params().len()];
-        let mut d_out = vec![0.0f32; rows];
         let scale = 2.0 / rows as f32;
         for _ in 0..self.steps {
-            self.net.forward(x, rows, 0..1, &mut ws);
-            d_out.par_iter_mut().zip(ws.outputs()).zip(rewards).for_each(|((g, p), r)| *g = scale * (p - r));
-            self.net.backward(x, &d_out, &mut ws, &mut grads);
+            self.net.forward_backward(x, rows, &mut ws, &mut grads, |_, pred, d_out| {
+                for ((g, p), r) in d_out.iter_mut().zip(pred).zip(rewards) {
+                    *g = scale * (p - r);
+                }
+            });
             self.adam.step(self.net.params_mut(), &grads);
         }
         let pred = self.predict(x, rows);
@@ -42,6 +41,6 @@ impl Regressor {
     pub fn predict(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let mut ws = Workspace::default();
         self.net.forward(x, rows, 0..1, &mut ws);
-        ws.outputs().to_vec()
+        ws.output(0).to_vec()
     }
 }

@@ -1,19 +1,24 @@
 //! An ensemble of MLPs that share their input and hidden widths and differ in
 //! their output width: `x -> h_0 -> ... -> h_{L-1} -> n_k`, tanh hidden layers,
-//! linear heads. GDRC's critics see the same features, so layer 0 of all members
-//! is one matmul against a `[K * h_0, d]` weight block; deeper layers are one
-//! matmul per member over strided column blocks of a shared activation buffer.
+//! linear heads.
 //!
-//! Parameters live in one flat vector (so Adam and persistence are single loops)
-//! ordered layer by layer; within a layer, every member's weight matrix
-//! (PyTorch's `[out, in]` layout) in member order, then every member's bias.
+//! Parameters live in one flat vector, member-major: member 0's layers (each a
+//! PyTorch-layout `[out, in]` weight, then its bias), then member 1's, and so on.
+//! So each member owns one contiguous slice of parameters and of gradients, and
+//! a training step runs one task per member, in parallel, with single-threaded
+//! matmuls. Measured on the 2-core reference machine: two single-threaded
+//! 4000x256x256 matmuls side by side reach ~340 GFLOP/s together, while one
+//! two-threaded matmul at a time reached 230-340 and paid a thread hand-off per
+//! call; a layer-0 matmul batched over all members gains nothing once members
+//! run in parallel (`benchmarks/README.md`).
 
 use std::ops::Range;
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
-use super::kernels::{add_bias, bias_tanh, col_sums, matmul, tanh_grad, Mat};
+use super::kernels::{add_bias, bias_tanh, col_sums, matmul, tanh_grad_sums, Mat, Threads};
 
 /// Shapes of an ensemble.
 #[derive(Clone, Debug, PartialEq)]
@@ -26,56 +31,53 @@ pub struct EnsembleSpec {
     pub outputs: Vec<usize>,
 }
 
-/// Offsets of one layer's tensors in the flat parameter vector.
-#[derive(Clone, Debug)]
-struct LayerOffsets {
-    /// Start of member k's weight matrix.
-    weight: Vec<usize>,
-    /// Start of member k's bias.
-    bias: Vec<usize>,
+impl EnsembleSpec {
+    /// `(fan_in, fan_out)` of every layer of member `k`, the head last.
+    fn layers(&self, k: usize) -> Vec<(usize, usize)> {
+        let widths: Vec<usize> = std::iter::once(self.input).chain(self.hidden.iter().copied()).chain([self.outputs[k]]).collect();
+        widths.windows(2).map(|w| (w[0], w[1])).collect()
+    }
+
+    /// Parameters of member `k`.
+    fn member_len(&self, k: usize) -> usize {
+        self.layers(k).iter().map(|(i, o)| i * o + o).sum()
+    }
 }
 
-/// The parameters of an ensemble and the maps into them.
+/// The parameters of an ensemble.
 #[derive(Clone, Debug)]
 pub struct Ensemble {
     spec: EnsembleSpec,
-    layers: Vec<LayerOffsets>,
-    /// Column offset of member k in the concatenated output `[B, sum n_k]`.
-    out_offsets: Vec<usize>,
+    /// Start of each member's slice in `params`, plus the total length at the end.
+    member_offsets: Vec<usize>,
     params: Vec<f32>,
 }
 
-/// Buffers of one forward/backward pass, reused across training steps.
+/// Buffers of one member's forward/backward pass, reused across steps.
+#[derive(Default, Clone)]
+struct MemberBuffers {
+    /// Hidden activations, `[rows, h_l]` per layer.
+    acts: Vec<Vec<f32>>,
+    /// Gradients of the hidden activations, same shapes.
+    grads: Vec<Vec<f32>>,
+    /// Outputs `[rows, n_k]`.
+    out: Vec<f32>,
+    /// Loss gradient with respect to `out`.
+    d_out: Vec<f32>,
+}
+
+/// Buffers of a pass over a range of members.
 #[derive(Default)]
 pub struct Workspace {
-    rows: usize,
     members: Range<usize>,
-    /// Hidden activations per layer, `[rows, members * h_l]`.
-    acts: Vec<Vec<f32>>,
-    /// Gradients of the hidden activations, same shapes as `acts`.
-    grads: Vec<Vec<f32>>,
-    /// Concatenated outputs of the members, `[rows, sum n_k]`.
-    out: Vec<f32>,
+    buffers: Vec<MemberBuffers>,
 }
 
 impl Workspace {
-    /// The outputs of the last forward pass, `[rows, width]` with `width` the
-    /// summed output width of the members it ran.
-    pub fn outputs(&self) -> &[f32] {
-        &self.out
-    }
-}
-
-impl EnsembleSpec {
-    /// Input width and per-member output widths of layer `l` (the last is the head).
-    fn layer_shape(&self, l: usize) -> (usize, Vec<usize>) {
-        let fan_in = if l == 0 { self.input } else { self.hidden[l - 1] };
-        let outs = if l < self.hidden.len() { vec![self.hidden[l]; self.outputs.len()] } else { self.outputs.clone() };
-        (fan_in, outs)
-    }
-
-    fn n_layers(&self) -> usize {
-        self.hidden.len() + 1
+    /// Outputs `[rows, n_k]` of member `k` from the last pass (which must have included it).
+    pub fn output(&self, k: usize) -> &[f32] {
+        assert!(self.members.contains(&k), "member {k} was not in the last pass");
+        &self.buffers[k - self.members.start].out
     }
 }
 
@@ -89,38 +91,23 @@ impl Ensemble {
     pub fn new(spec: EnsembleSpec, seed: u64) -> Self {
         assert!(!spec.hidden.is_empty() && !spec.outputs.is_empty(), "ensemble needs a hidden layer and a member");
         assert!(spec.input > 0 && spec.hidden.iter().chain(&spec.outputs).all(|&w| w > 0), "zero width");
-        let mut layers = Vec::with_capacity(spec.n_layers());
-        let mut len = 0;
-        for l in 0..spec.n_layers() {
-            let (fan_in, outs) = spec.layer_shape(l);
-            let mut weight = Vec::with_capacity(outs.len());
-            for &o in &outs {
-                weight.push(len);
-                len += o * fan_in;
-            }
-            let mut bias = Vec::with_capacity(outs.len());
-            for &o in &outs {
-                bias.push(len);
-                len += o;
-            }
-            layers.push(LayerOffsets { weight, bias });
+        let mut member_offsets = vec![0];
+        for k in 0..spec.outputs.len() {
+            member_offsets.push(member_offsets[k] + spec.member_len(k));
         }
-        let mut params = vec![0.0f32; len];
+        let mut params = vec![0.0f32; member_offsets[spec.outputs.len()]];
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        for (l, offsets) in layers.iter().enumerate() {
-            let (fan_in, outs) = spec.layer_shape(l);
-            let bound = 1.0 / (fan_in as f32).sqrt();
-            for (k, &o) in outs.iter().enumerate() {
-                for p in &mut params[offsets.weight[k]..offsets.weight[k] + o * fan_in] {
+        let mut at = 0;
+        for k in 0..spec.outputs.len() {
+            for (fan_in, fan_out) in spec.layers(k) {
+                let bound = 1.0 / (fan_in as f32).sqrt();
+                for p in &mut params[at..at + fan_in * fan_out + fan_out] {
                     *p = rng.random_range(-bound..bound);
                 }
-                for p in &mut params[offsets.bias[k]..offsets.bias[k] + o] {
-                    *p = rng.random_range(-bound..bound);
-                }
+                at += fan_in * fan_out + fan_out;
             }
         }
-        let out_offsets = spec.outputs.iter().scan(0, |acc, &n| { let o = *acc; *acc += n; Some(o) }).collect();
-        Ensemble { spec, layers, out_offsets, params }
+        Ensemble { spec, member_offsets, params }
     }
 
     pub fn spec(&self) -> &EnsembleSpec {
@@ -135,6 +122,11 @@ impl Ensemble {
         &mut self.params
     }
 
+    /// Range of member `k`'s parameters in the flat vector.
+    pub fn member_params(&self, k: usize) -> Range<usize> {
+        self.member_offsets[k]..self.member_offsets[k + 1]
+    }
+
     /// Replaces the parameters (from a saved state).
     ///
     /// # Errors
@@ -147,116 +139,128 @@ impl Ensemble {
         Ok(())
     }
 
-    /// Column offset and width of member `k` within outputs of a pass over `members`.
-    pub fn output_columns(&self, members: &Range<usize>, k: usize) -> Range<usize> {
-        let start = self.out_offsets[k] - self.out_offsets[members.start];
-        start..start + self.spec.outputs[k]
+    fn prepare(&self, rows: usize, members: Range<usize>, ws: &mut Workspace) {
+        assert!(members.start < members.end && members.end <= self.spec.outputs.len(), "bad member range");
+        ws.buffers.resize_with(members.len(), MemberBuffers::default);
+        for (b, k) in ws.buffers.iter_mut().zip(members.clone()) {
+            b.acts.resize_with(self.spec.hidden.len(), Vec::new);
+            b.grads.resize_with(self.spec.hidden.len(), Vec::new);
+            for ((a, g), &h) in b.acts.iter_mut().zip(&mut b.grads).zip(&self.spec.hidden) {
+                a.resize(rows * h, 0.0);
+                g.resize(rows * h, 0.0);
+            }
+            b.out.resize(rows * self.spec.outputs[k], 0.0);
+            b.d_out.resize(rows * self.spec.outputs[k], 0.0);
+        }
+        ws.members = members;
     }
 
-    fn output_width(&self, members: &Range<usize>) -> usize {
-        self.spec.outputs[members.clone()].iter().sum()
-    }
-
-    /// Forward pass of `members` on `x` (`[rows, input]`, row-major); the outputs
-    /// are in `ws.outputs()`.
+    /// Forward pass of `members` on `x` (`[rows, input]`, row-major); read the
+    /// results with `ws.output(k)`. One member alone uses every core in its
+    /// matmuls (latency of inference); several run one task each.
     pub fn forward(&self, x: &[f32], rows: usize, members: Range<usize>, ws: &mut Workspace) {
-        let d = self.spec.input;
-        assert_eq!(x.len(), rows * d, "x must be [rows, input]");
-        assert!(members.start < members.end && members.end <= self.spec.outputs.len());
-        let count = members.len();
-        ws.rows = rows;
-        ws.members = members.clone();
-        ws.acts.resize_with(self.spec.hidden.len(), Vec::new);
-        for (buf, &h) in ws.acts.iter_mut().zip(&self.spec.hidden) {
-            buf.resize(rows * count * h, 0.0);
-        }
-
-        // Layer 0: one matmul for all members: [rows, d] x [d, count * h0].
-        let h0 = self.spec.hidden[0];
-        let first = &self.layers[0];
-        let w0 = &self.params[first.weight[members.start]..];
-        let b0 = &self.params[first.bias[members.start]..first.bias[members.start] + count * h0];
-        matmul(&mut ws.acts[0], 0, count * h0, rows, count * h0, d, Mat::rows(x, 0, d), Mat::rows(w0, 0, d).t());
-        bias_tanh(&mut ws.acts[0], b0);
-
-        // Deeper hidden layers, one matmul per member on its column block.
-        for l in 1..self.spec.hidden.len() {
-            let (h_in, h_out) = (self.spec.hidden[l - 1], self.spec.hidden[l]);
-            let (prev, rest) = ws.acts.split_at_mut(l);
-            let (input, dst) = (&prev[l - 1], &mut rest[0]);
-            for (j, k) in members.clone().enumerate() {
-                let w = &self.params[self.layers[l].weight[k]..];
-                matmul(dst, j * h_out, count * h_out, rows, h_out, h_in, Mat::rows(input, j * h_in, count * h_in), Mat::rows(w, 0, h_in).t());
-            }
-            let b = &self.params[self.layers[l].bias[members.start]..self.layers[l].bias[members.start] + count * h_out];
-            bias_tanh(dst, b);
-        }
-
-        // Heads.
-        let last = self.spec.hidden.len();
-        let h = self.spec.hidden[last - 1];
-        let width = self.output_width(&members);
-        ws.out.resize(rows * width, 0.0);
-        let input = &ws.acts[last - 1];
-        for (j, k) in members.clone().enumerate() {
-            let n = self.spec.outputs[k];
-            let col = self.output_columns(&members, k).start;
-            let w = &self.params[self.layers[last].weight[k]..];
-            matmul(&mut ws.out, col, width, rows, n, h, Mat::rows(input, j * h, count * h), Mat::rows(w, 0, h).t());
-            add_bias(&mut ws.out, col, width, &self.params[self.layers[last].bias[k]..self.layers[last].bias[k] + n]);
-        }
+        assert_eq!(x.len(), rows * self.spec.input, "x must be [rows, input]");
+        self.prepare(rows, members.clone(), ws);
+        let threads = if members.len() == 1 { Threads::All } else { Threads::One };
+        let params = &self.params;
+        ws.buffers.par_iter_mut().zip(members).for_each(|(b, k)| {
+            let p = &params[self.member_params(k)];
+            member_forward(&self.spec, k, p, x, rows, b, threads);
+        });
     }
 
-    /// Backward pass after `forward(x, rows, 0..K, ws)`: given `d_out`, the loss
-    /// gradient with respect to `ws.outputs()`, writes the gradient of every
-    /// parameter into `grads` (same layout as the parameters).
-    pub fn backward(&self, x: &[f32], d_out: &[f32], ws: &mut Workspace, grads: &mut [f32]) {
-        let members = 0..self.spec.outputs.len();
-        assert_eq!(ws.members, members, "backward needs a forward pass over every member");
+    /// One training pass over every member: forward, `loss_grad(k, out, d_out)`
+    /// (which writes dL/d`out` of member `k` into `d_out`), backward. Writes
+    /// every parameter's gradient into `grads` (same layout as the parameters).
+    pub fn forward_backward<F>(&self, x: &[f32], rows: usize, ws: &mut Workspace, grads: &mut [f32], loss_grad: F)
+    where
+        F: Fn(usize, &[f32], &mut [f32]) + Sync,
+    {
+        assert_eq!(x.len(), rows * self.spec.input, "x must be [rows, input]");
         assert_eq!(grads.len(), self.params.len());
-        let (rows, count, d) = (ws.rows, members.len(), self.spec.input);
-        let width = self.output_width(&members);
-        assert_eq!(d_out.len(), rows * width);
-        ws.grads.resize_with(self.spec.hidden.len(), Vec::new);
-        for (g, a) in ws.grads.iter_mut().zip(&ws.acts) {
-            g.resize(a.len(), 0.0);
-        }
-
-        // Heads: dW = dOut^T H, db = colsum dOut, dH = dOut W.
-        let last = self.spec.hidden.len();
-        let h = self.spec.hidden[last - 1];
+        let members = 0..self.spec.outputs.len();
+        self.prepare(rows, members.clone(), ws);
+        let mut grad_slices = Vec::with_capacity(members.len());
+        let mut rest = grads;
         for k in members.clone() {
-            let n = self.spec.outputs[k];
-            let col = self.out_offsets[k];
-            let d_head = Mat::rows(d_out, col, width);
-            let (w_off, b_off) = (self.layers[last].weight[k], self.layers[last].bias[k]);
-            matmul(grads, w_off, h, n, h, rows, d_head.t(), Mat::rows(&ws.acts[last - 1], k * h, count * h));
-            col_sums(d_out, rows, col, width, &mut grads[b_off..b_off + n]);
-            matmul(&mut ws.grads[last - 1], k * h, count * h, rows, h, n, d_head, Mat::rows(&self.params[w_off..], 0, h));
+            let (mine, tail) = rest.split_at_mut(self.member_params(k).len());
+            grad_slices.push(mine);
+            rest = tail;
         }
+        let step = |k: usize, b: &mut MemberBuffers, g: &mut [f32], threads: Threads| {
+            let p = &self.params[self.member_params(k)];
+            member_forward(&self.spec, k, p, x, rows, b, threads);
+            loss_grad(k, &b.out, &mut b.d_out);
+            member_backward(&self.spec, k, p, x, rows, b, g, threads);
+        };
+        // Whole rounds of one member per thread, then the leftover members one at
+        // a time on every thread (9 critics on 2 cores: 4 + 4 in parallel, then 1),
+        // so no core idles while another works through an extra member.
+        let threads = rayon::current_num_threads().max(1);
+        let paired = members.len() - members.len() % threads;
+        let mut work: Vec<_> = ws.buffers.iter_mut().zip(grad_slices).enumerate().collect();
+        let leftover = work.split_off(paired);
+        work.into_par_iter().for_each(|(k, (b, g))| step(k, b, g, Threads::One));
+        for (k, (b, g)) in leftover {
+            step(k, b, g, Threads::All);
+        }
+    }
+}
 
-        // Hidden layers, top down: turn dH_l into dZ_l, then weights, biases, dH_{l-1}.
-        for l in (0..last).rev() {
-            tanh_grad(&mut ws.grads[l], &ws.acts[l]);
-            let h_out = self.spec.hidden[l];
-            let d_z = &ws.grads[l];
-            let b_off = self.layers[l].bias[0];
-            col_sums(d_z, rows, 0, count * h_out, &mut grads[b_off..b_off + count * h_out]);
-            if l == 0 {
-                // All members at once: dW0 [count * h0, d] = dZ0^T X.
-                let w_off = self.layers[0].weight[0];
-                matmul(grads, w_off, d, count * h_out, d, rows, Mat::rows(d_z, 0, count * h_out).t(), Mat::rows(x, 0, d));
-                continue;
-            }
-            let h_in = self.spec.hidden[l - 1];
-            let (below, here) = ws.grads.split_at_mut(l);
-            let (d_z, d_prev) = (&here[0], &mut below[l - 1]);
-            for k in members.clone() {
-                let w_off = self.layers[l].weight[k];
-                let d_zk = Mat::rows(d_z, k * h_out, count * h_out);
-                matmul(grads, w_off, h_in, h_out, h_in, rows, d_zk.t(), Mat::rows(&ws.acts[l - 1], k * h_in, count * h_in));
-                matmul(d_prev, k * h_in, count * h_in, rows, h_in, h_out, d_zk, Mat::rows(&self.params[w_off..], 0, h_in));
-            }
+/// Offsets of `(weight, bias)` of each layer within a member's slice.
+fn layer_offsets(layers: &[(usize, usize)]) -> Vec<(usize, usize)> {
+    let mut at = 0;
+    layers
+        .iter()
+        .map(|&(i, o)| {
+            let w = at;
+            at += i * o + o;
+            (w, w + i * o)
+        })
+        .collect()
+}
+
+fn member_forward(spec: &EnsembleSpec, k: usize, p: &[f32], x: &[f32], rows: usize, b: &mut MemberBuffers, threads: Threads) {
+    let layers = spec.layers(k);
+    let offsets = layer_offsets(&layers);
+    let last = layers.len() - 1;
+    for (l, (&(fan_in, fan_out), &(w, bias))) in layers.iter().zip(&offsets).enumerate() {
+        let (below, here) = b.acts.split_at_mut(l.min(last));
+        let input = if l == 0 { x } else { &below[l - 1][..] };
+        let dst = if l == last { &mut b.out } else { &mut here[0] };
+        let weight_t = Mat::rows(&p[w..], 0, fan_in).t();
+        matmul(dst, 0, fan_out, rows, fan_out, fan_in, Mat::rows(input, 0, fan_in), weight_t, threads);
+        let bias = &p[bias..bias + fan_out];
+        if l == last {
+            add_bias(dst, 0, fan_out, bias);
+        } else {
+            bias_tanh(dst, bias);
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn member_backward(spec: &EnsembleSpec, k: usize, p: &[f32], x: &[f32], rows: usize, b: &mut MemberBuffers, g: &mut [f32], threads: Threads) {
+    let layers = spec.layers(k);
+    let offsets = layer_offsets(&layers);
+    let last = layers.len() - 1;
+    for l in (0..=last).rev() {
+        let ((fan_in, fan_out), (w, bias)) = (layers[l], offsets[l]);
+        // dZ of this layer: the head's is d_out; a hidden layer's is dH * (1 - H^2).
+        // db = column sums of dZ.
+        if l < last {
+            tanh_grad_sums(&mut b.grads[l], &b.acts[l], &mut g[bias..bias + fan_out]);
+        } else {
+            col_sums(&b.d_out, rows, 0, fan_out, &mut g[bias..bias + fan_out]);
+        }
+        let (below, here) = b.grads.split_at_mut(l.min(last));
+        let d_z: &[f32] = if l == last { &b.d_out } else { &here[0] };
+        let input = if l == 0 { x } else { &b.acts[l - 1][..] };
+        // dW [out, in] = dZ^T X_in.
+        matmul(g, w, fan_in, fan_out, fan_in, rows, Mat::rows(d_z, 0, fan_out).t(), Mat::rows(input, 0, fan_in), threads);
+        if l > 0 {
+            // dH_{l-1} [rows, in] = dZ W.
+            matmul(&mut below[l - 1], 0, fan_in, rows, fan_in, fan_out, Mat::rows(d_z, 0, fan_out), Mat::rows(&p[w..], 0, fan_in), threads);
         }
     }
 }

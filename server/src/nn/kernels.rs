@@ -1,12 +1,15 @@
-//! Elementwise and matmul kernels used by the ensemble: strided gemm, a
-//! vectorisable tanh, and column sums. Row-parallel with rayon; every output
-//! element is computed by one thread in a fixed order, so results do not depend
-//! on scheduling.
+//! Kernels used by the ensemble: strided gemm, a vectorisable tanh, and column
+//! sums. They run on the calling thread (parallelism is one task per ensemble
+//! member), except a matmul asked to use every core. Each output element is
+//! computed in a fixed order, so results do not depend on scheduling.
 
-use rayon::prelude::*;
-
-/// Rows per rayon task for elementwise passes: large enough to amortise the task.
-const ROWS_PER_TASK: usize = 64;
+/// How many threads a matmul may use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Threads {
+    One,
+    /// rayon's pool, for a large enough product.
+    All,
+}
 
 /// A strided matrix operand: element `(i, j)` is at `ptr + i * rs + j * cs`.
 #[derive(Clone, Copy)]
@@ -32,10 +35,11 @@ impl Mat {
 ///
 /// # Safety contract (checked by the callers' shapes)
 /// Every element the strides reach must lie inside the slices the views were made from.
-pub(crate) fn matmul(dst: &mut [f32], dst_col: usize, dst_rs: usize, m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat) {
-    debug_assert!(m == 0 || dst.len() >= dst_col + (m - 1) * dst_rs + n);
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn matmul(dst: &mut [f32], dst_col: usize, dst_rs: usize, m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat, threads: Threads) {
+    assert!(m == 0 || dst.len() >= dst_col + (m - 1) * dst_rs + n, "matmul destination too small");
     // gemm's thread pool only pays off above a few hundred kFLOP.
-    let parallelism = if m * n * k >= 1 << 18 {
+    let parallelism = if threads == Threads::All && m * n * k >= 1 << 18 {
         gemm::Parallelism::Rayon(rayon::current_num_threads())
     } else {
         gemm::Parallelism::None
@@ -78,20 +82,27 @@ fn tanh_approx(x: f32) -> f32 {
     x * p / q
 }
 
-/// Generates a plain and an AVX2+FMA copy of a slice kernel and picks one at run
-/// time, so a portable binary still uses the wide units where they exist.
+/// Generates plain, AVX2+FMA and AVX-512 copies of a slice kernel and picks
+/// one at run time, so a portable binary still uses the wide units where they exist.
 macro_rules! dispatch {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
         $(#[$m])* $vis fn $name($($arg: $ty),*) {
             #[inline(always)]
             fn generic($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2,fma")]
-            unsafe fn wide($($arg: $ty),*) { generic($($arg),*) }
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU supports the features `wide` was compiled for.
-                return unsafe { wide($($arg),*) };
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) { generic($($arg),*) }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) { generic($($arg),*) }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports the features this copy was compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: as above.
+                    return unsafe { avx2($($arg),*) };
+                }
             }
             generic($($arg),*)
         }
@@ -116,23 +127,11 @@ dispatch! {
     }
 }
 
-dispatch! {
-    /// `g = g * (1 - h^2)`: the tanh derivative from the saved output `h`.
-    fn tanh_grad_row(g: &mut [f32], h: &[f32]) {
-        for (g, h) in g.iter_mut().zip(h) {
-            *g *= 1.0 - h * h;
-        }
-    }
-}
-
 /// `z[i, j] = tanh(z[i, j] + bias[j])` for a row-major `[rows x bias.len()]` matrix.
 pub(crate) fn bias_tanh(z: &mut [f32], bias: &[f32]) {
-    let width = bias.len();
-    z.par_chunks_mut(width * ROWS_PER_TASK).for_each(|block| {
-        for row in block.chunks_exact_mut(width) {
-            bias_tanh_row(row, bias);
-        }
-    });
+    for row in z.chunks_exact_mut(bias.len()) {
+        bias_tanh_row(row, bias);
+    }
 }
 
 /// `z[i, col + j] += bias[j]` for rows of stride `rs`.
@@ -144,26 +143,43 @@ pub(crate) fn add_bias(z: &mut [f32], col: usize, rs: usize, bias: &[f32]) {
     }
 }
 
-/// `g *= 1 - h^2` elementwise over equal-shaped buffers.
-pub(crate) fn tanh_grad(g: &mut [f32], h: &[f32]) {
-    const CHUNK: usize = 1 << 14;
-    g.par_chunks_mut(CHUNK).zip(h.par_chunks(CHUNK)).for_each(|(g, h)| tanh_grad_row(g, h));
+dispatch! {
+    /// One row of `tanh_grad_sums`.
+    fn tanh_grad_sum_row(g: &mut [f32], h: &[f32], acc: &mut [f32]) {
+        for ((g, h), a) in g.iter_mut().zip(h).zip(acc.iter_mut()) {
+            *g *= 1.0 - h * h;
+            *a += *g;
+        }
+    }
+}
+
+/// For `[rows, width]` buffers with `width = sums.len()`: `g *= 1 - h^2` (the
+/// tanh derivative from the saved output `h`), and `sums[j] = sum_i g[i, j]`
+/// (the bias gradient), in one pass over memory.
+pub(crate) fn tanh_grad_sums(g: &mut [f32], h: &[f32], sums: &mut [f32]) {
+    sums.fill(0.0);
+    let width = sums.len();
+    for (g, h) in g.chunks_exact_mut(width).zip(h.chunks_exact(width)) {
+        tanh_grad_sum_row(g, h, sums);
+    }
 }
 
 /// `out[j] = sum_i m[i, col + j]` over `rows` rows of stride `rs`, `j < out.len()`.
-/// Columns are split across threads; each column is summed in row order.
+/// Each column is summed in row order.
 pub(crate) fn col_sums(m: &[f32], rows: usize, col: usize, rs: usize, out: &mut [f32]) {
-    const COLS_PER_TASK: usize = 64;
-    out.par_chunks_mut(COLS_PER_TASK).enumerate().for_each(|(t, acc)| {
-        acc.fill(0.0);
-        let c0 = col + t * COLS_PER_TASK;
-        for i in 0..rows {
-            let row = &m[i * rs + c0..i * rs + c0 + acc.len()];
-            for (a, v) in acc.iter_mut().zip(row) {
-                *a += v;
-            }
+    out.fill(0.0);
+    for i in 0..rows {
+        add_row(out, &m[i * rs + col..i * rs + col + out.len()]);
+    }
+}
+
+dispatch! {
+    /// `acc += row`.
+    fn add_row(acc: &mut [f32], row: &[f32]) {
+        for (a, v) in acc.iter_mut().zip(row) {
+            *a += v;
         }
-    });
+    }
 }
 
 #[cfg(test)]
@@ -183,6 +199,16 @@ mod tests {
     }
 
     #[test]
+    fn tanh_grad_sums_scales_and_sums() {
+        let mut g = vec![1.0f32, 2.0, 3.0, 4.0];
+        let h = vec![0.0f32, 0.5, -0.5, 1.0];
+        let mut sums = vec![7.0f32; 2];
+        tanh_grad_sums(&mut g, &h, &mut sums);
+        assert_eq!(g, vec![1.0, 1.5, 2.25, 0.0]);
+        assert_eq!(sums, vec![3.25, 1.5]);
+    }
+
+    #[test]
     fn col_sums_sum_strided_columns() {
         // 3 rows of stride 5; sum columns 1..4.
         let m: Vec<f32> = (0..15).map(|v| v as f32).collect();
@@ -197,7 +223,7 @@ mod tests {
         let a = [1.0f32, 2.0, 3.0, 4.0];
         let mut dst = vec![0.0f32; 4];
         let v = Mat::rows(&a, 0, 2);
-        matmul(&mut dst, 0, 2, 2, 2, 2, v.t(), v);
+        matmul(&mut dst, 0, 2, 2, 2, 2, v.t(), v, Threads::One);
         assert_eq!(dst, vec![10.0, 14.0, 14.0, 20.0]);
     }
 }

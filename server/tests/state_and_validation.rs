@@ -1,0 +1,182 @@
+//! Save/load round trips, determinism, and every validation error of the core.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use reward_critic::critic::{Batch, Critic, CriticConfig, Feature, Method, StateError};
+use reward_critic::synthetic::{draw, Gcm, Samples, SmoothReward};
+
+fn samples(rows: usize, seed: u64) -> Samples {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let reward = SmoothReward::new(4, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0));
+    let gcm = Gcm::new(4, 0.3, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0));
+    draw(rows, 3, 1, None, &reward, &move |r, rng| gcm.perturb(r, rng), &mut rng)
+}
+
+fn batch(s: &Samples) -> Batch<'_> {
+    Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
+}
+
+fn config(method: Method) -> CriticConfig {
+    let mut c = CriticConfig::new(method, 3, 1);
+    c.hidden = Some(vec![32, 16]);
+    c.train_steps = Some(5);
+    c.candidates = vec![2, 4, 6];
+    if matches!(method, Method::Drc | Method::SrW | Method::Sr) {
+        c.n_bins = Some(4);
+        c.reward_range = Some((0.0, 2.0));
+    }
+    if method == Method::SrW {
+        c.confusion_matrix = Some(Gcm::new(4, 0.3, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
+    }
+    c
+}
+
+const ALL: [Method; 6] = [Method::None, Method::Re, Method::SrW, Method::Sr, Method::Drc, Method::Gdrc];
+
+#[test]
+fn save_load_gives_bit_identical_corrections_and_next_round() {
+    for method in ALL {
+        let mut critic = Critic::new(config(method)).unwrap();
+        for seed in 0..2 {
+            critic.train_round(&batch(&samples(200, seed))).unwrap();
+        }
+        let bytes = critic.to_bytes();
+        let mut restored = Critic::from_bytes(&bytes).unwrap();
+        assert_eq!(restored.stats(), critic.stats(), "{method:?}: stats");
+        let probe = samples(300, 10);
+        let (a, b) = (critic.correct(&batch(&probe)).unwrap(), restored.correct(&batch(&probe)).unwrap());
+        assert!(a.corrected);
+        assert_eq!(bits(&a.rewards), bits(&b.rewards), "{method:?}: corrections");
+        // The next training step continues identically (optimiser state restored).
+        let next = samples(200, 7);
+        let (a, b) = (critic.train_round(&batch(&next)).unwrap(), restored.train_round(&batch(&next)).unwrap());
+        assert_eq!(bits(&a.rewards), bits(&b.rewards), "{method:?}: next round");
+        assert_eq!(critic.to_bytes(), restored.to_bytes(), "{method:?}: state after next round");
+    }
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn corrupt_or_truncated_state_is_an_error_not_a_panic() {
+    let mut critic = Critic::new(config(Method::Gdrc)).unwrap();
+    critic.train_round(&batch(&samples(100, 1))).unwrap();
+    let bytes = critic.to_bytes();
+    for cut in [0, 7, 8, 100, bytes.len() / 2, bytes.len() - 1] {
+        assert!(Critic::from_bytes(&bytes[..cut]).is_err(), "truncated at {cut}");
+    }
+    let mut flipped = bytes.clone();
+    flipped[10] ^= 0xff; // inside the JSON header
+    assert!(Critic::from_bytes(&flipped).is_err());
+    assert!(matches!(Critic::from_bytes(b"not a state at all"), Err(StateError::Format(_))));
+}
+
+#[test]
+fn same_seed_same_results_other_seed_differs() {
+    let run = |seed: u64| {
+        let mut c = config(Method::Gdrc);
+        c.seed = seed;
+        let mut critic = Critic::new(c).unwrap();
+        let out = critic.train_round(&batch(&samples(400, 3))).unwrap();
+        (bits(&out.rewards), critic.to_bytes())
+    };
+    assert_eq!(run(1), run(1));
+    assert_ne!(run(1).1, run(2).1);
+}
+
+fn field_of(c: CriticConfig) -> String {
+    Critic::new(c).expect_err("config should be rejected").field
+}
+
+#[test]
+fn bad_configs_name_their_field() {
+    let drc = config(Method::Drc);
+    let with = |f: &dyn Fn(&mut CriticConfig)| {
+        let mut c = drc.clone();
+        f(&mut c);
+        c
+    };
+    assert_eq!(field_of(with(&|c| c.n_bins = Some(1))), "n_bins");
+    assert_eq!(field_of(with(&|c| c.n_bins = None)), "n_bins");
+    assert_eq!(field_of(with(&|c| c.reward_range = Some((1.0, 1.0)))), "reward_range");
+    assert_eq!(field_of(with(&|c| c.reward_range = Some((2.0, 1.0)))), "reward_range");
+    assert_eq!(field_of(with(&|c| c.reward_range = Some((f32::NAN, 1.0)))), "reward_range");
+    assert_eq!(field_of(with(&|c| c.reward_range = None)), "reward_range");
+    assert_eq!(field_of(with(&|c| { c.obs_dim = 0; c.act_dim = 0 })), "obs_dim");
+    assert_eq!(field_of(with(&|c| c.features = vec![])), "features");
+    assert_eq!(field_of(with(&|c| c.features = vec![Feature::Obs, Feature::Obs])), "features");
+    assert_eq!(field_of(with(&|c| c.hidden = Some(vec![]))), "hidden");
+    assert_eq!(field_of(with(&|c| c.hidden = Some(vec![16, 0]))), "hidden");
+    assert_eq!(field_of(with(&|c| c.lr = -1.0)), "lr");
+    assert_eq!(field_of(with(&|c| c.train_steps = Some(0))), "train_steps");
+    assert_eq!(field_of(with(&|c| c.replay = Some(10))), "replay");
+    assert_eq!(field_of(with(&|c| c.round_size = Some(0))), "round_size");
+    assert_eq!(field_of(with(&|c| c.confusion_matrix = Some(vec![vec![1.0]]))), "confusion_matrix");
+
+    let gdrc = config(Method::Gdrc);
+    let with = |f: &dyn Fn(&mut CriticConfig)| {
+        let mut c = gdrc.clone();
+        f(&mut c);
+        c
+    };
+    assert_eq!(field_of(with(&|c| c.candidates = vec![])), "candidates");
+    assert_eq!(field_of(with(&|c| c.candidates = vec![2, 1])), "candidates[1]");
+    assert_eq!(field_of(with(&|c| c.candidates = vec![4, 4])), "candidates");
+    assert_eq!(field_of(with(&|c| c.vote_decay = 0.0)), "vote_decay");
+    assert_eq!(field_of(with(&|c| c.range_percentiles = (99.0, 1.0))), "range_percentiles");
+    assert_eq!(field_of(with(&|c| c.range_window = 0)), "range_window");
+
+    let mut srw = config(Method::SrW);
+    srw.confusion_matrix = None;
+    assert_eq!(field_of(srw.clone()), "confusion_matrix");
+    srw.confusion_matrix = Some(vec![vec![0.25; 4]; 4]);
+    assert_eq!(field_of(srw.clone()), "confusion_matrix"); // singular
+    srw.confusion_matrix = Some(vec![vec![0.5, 0.5, 0.5, 0.5]; 4]);
+    assert_eq!(field_of(srw), "confusion_matrix[0]"); // rows do not sum to 1
+
+    assert_eq!("bogus".parse::<Method>().unwrap_err().field, "method");
+    assert_eq!("sr_w".parse::<Method>().unwrap(), Method::SrW);
+    // Serde: unknown fields are refused, defaults fill the rest.
+    assert!(serde_json::from_str::<CriticConfig>(r#"{"method":"gdrc","obs_dim":3,"act_dim":1,"typo":1}"#).is_err());
+    let parsed: CriticConfig = serde_json::from_str(r#"{"method":"gdrc","obs_dim":3,"act_dim":1}"#).unwrap();
+    assert_eq!(parsed, CriticConfig::new(Method::Gdrc, 3, 1));
+    assert_eq!(parsed.candidates, vec![2, 4, 6, 8, 10, 12, 14, 16, 18]);
+}
+
+#[test]
+fn bad_batches_are_rejected_and_change_nothing() {
+    for method in ALL {
+        let mut c = config(method);
+        c.features = vec![Feature::Obs, Feature::Action, Feature::NextObs];
+        let mut critic = Critic::new(c).unwrap();
+        let good = samples(20, 1);
+        let next = good.obs.clone();
+        let ok = Batch { obs: &good.obs, actions: &good.actions, rewards: &good.observed, next_obs: Some(&next) };
+        critic.train_round(&ok).unwrap();
+        let before = critic.to_bytes();
+
+        let mut nan_obs = good.obs.clone();
+        nan_obs[7] = f32::NAN; // sample 2, element 1
+        let mut inf_r = good.observed.clone();
+        inf_r[3] = f32::INFINITY;
+        let short = &good.actions[..19];
+        let cases: Vec<(Batch, &str, &str)> = vec![
+            (Batch { obs: &[], actions: &[], rewards: &[], next_obs: Some(&[]) }, "rewards", "empty"),
+            (Batch { obs: &nan_obs, ..ok }, "obs", "NaN at sample 2, element 1"),
+            (Batch { rewards: &inf_r, ..ok }, "rewards", "Inf at sample 3"),
+            (Batch { actions: short, ..ok }, "actions", "expected 20 x 1"),
+            (Batch { next_obs: None, ..ok }, "next_obs", "required"),
+            (Batch { next_obs: Some(&next[..3]), ..ok }, "next_obs", "expected 20 x 3"),
+        ];
+        for (bad, field, text) in cases {
+            for result in [critic.train_round(&bad), critic.correct(&bad)] {
+                let e = result.expect_err("bad batch accepted");
+                assert_eq!(e.field, field, "{method:?}: {e}");
+                assert!(e.reason.contains(text), "{method:?}: {e}");
+            }
+        }
+        assert_eq!(critic.to_bytes(), before, "{method:?}: a rejected batch changed the critic");
+    }
+}
