@@ -7,9 +7,13 @@ fn run(name: &str, m: usize, n: usize, k: usize, lhs_t: bool, rhs_t: bool, par: 
     run_dst(name, m, n, k, lhs_t, rhs_t, false, par)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_dst(name: &str, m: usize, n: usize, k: usize, lhs_t: bool, rhs_t: bool, dst_t: bool, par: gemm::Parallelism) {
     let mut seed = 12345u32;
-    let mut next = || { seed = seed.wrapping_mul(1664525).wrapping_add(1013904223); (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5 };
+    let mut next = || {
+        seed = seed.wrapping_mul(1664525).wrapping_add(1013904223);
+        (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+    };
     let a: Vec<f32> = (0..m * k).map(|_| next()).collect();
     let b: Vec<f32> = (0..k * n).map(|_| next()).collect();
     let mut c = vec![0.0f32; m * n];
@@ -20,7 +24,27 @@ fn run_dst(name: &str, m: usize, n: usize, k: usize, lhs_t: bool, rhs_t: bool, d
     for _ in 0..reps {
         let t = Instant::now();
         unsafe {
-            gemm::gemm(m, n, k, c.as_mut_ptr(), if dst_t { m as isize } else { 1 }, if dst_t { 1 } else { n as isize }, false, a.as_ptr(), lcs, lrs, b.as_ptr(), rcs, rrs, 0.0, 1.0, false, false, false, par);
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                if dst_t { m as isize } else { 1 },
+                if dst_t { 1 } else { n as isize },
+                false,
+                a.as_ptr(),
+                lcs,
+                lrs,
+                b.as_ptr(),
+                rcs,
+                rrs,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                par,
+            );
         }
         times.push(t.elapsed().as_secs_f64());
     }

@@ -22,7 +22,17 @@ impl Gcm {
             .map(|i| {
                 let raw: Vec<f64> = (0..n_us).map(|j| if i == j { 0.0 } else { rng.random::<f64>() }).collect();
                 let sum: f64 = raw.iter().sum();
-                (0..n_us).map(|j| if i == j { 1.0 - omega } else if sum > 0.0 { omega * raw[j] / sum } else { 0.0 }).collect()
+                (0..n_us)
+                    .map(|j| {
+                        if i == j {
+                            1.0 - omega
+                        } else if sum > 0.0 {
+                            omega * raw[j] / sum
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect()
             })
             .collect();
         Gcm { disc: Discretization::new(lo, hi, n), matrix }

@@ -35,7 +35,9 @@ fn forward_and_gradients_match_candle_autograd() {
     });
     // Our outputs, per member [rows, n_k], concatenated by row like candle's cat.
     let ours_out: Vec<f32> = (0..rows)
-        .flat_map(|i| (0..3).flat_map(|k| ws.output(k)[i * spec.outputs[k]..(i + 1) * spec.outputs[k]].to_vec()).collect::<Vec<_>>())
+        .flat_map(|i| {
+            (0..3).flat_map(|k| ws.output(k)[i * spec.outputs[k]..(i + 1) * spec.outputs[k]].to_vec()).collect::<Vec<_>>()
+        })
         .collect();
 
     // Rebuild each member in candle from the documented flat layout: member by
@@ -47,7 +49,8 @@ fn forward_and_gradients_match_candle_autograd() {
     let mut off = 0;
     for m in 0..k {
         assert_eq!(net.member_params(m).start, off);
-        let widths: Vec<usize> = std::iter::once(spec.input).chain(spec.hidden.iter().copied()).chain([spec.outputs[m]]).collect();
+        let widths: Vec<usize> =
+            std::iter::once(spec.input).chain(spec.hidden.iter().copied()).chain([spec.outputs[m]]).collect();
         let mut layers = Vec::new();
         for pair in widths.windows(2) {
             let (fan_in, o) = (pair[0], pair[1]);

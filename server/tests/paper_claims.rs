@@ -191,7 +191,11 @@ fn sr_estimates_the_confusion_from_repeated_keys() {
     let zeros = vec![0.0f32; rows];
     let out = critic.train_round(&Batch { obs: &obs, actions: &zeros, rewards: &observed, next_obs: None }).unwrap();
     for value in 0..3 {
-        let (sum, n) = truth.iter().zip(&out.rewards).filter(|(t, _)| **t as usize == value).fold((0.0, 0), |(s, n), (_, r)| (s + *r as f64, n + 1));
+        let (sum, n) = truth
+            .iter()
+            .zip(&out.rewards)
+            .filter(|(t, _)| **t as usize == value)
+            .fold((0.0, 0), |(s, n), (_, r)| (s + *r as f64, n + 1));
         let mean = sum / n as f64;
         assert!((mean - value as f64).abs() < 0.1, "value {value}: SR corrected mean {mean:.3}");
     }

@@ -104,7 +104,13 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.reward_range = Some((2.0, 1.0)))), "reward_range");
     assert_eq!(field_of(with(&|c| c.reward_range = Some((f32::NAN, 1.0)))), "reward_range");
     assert_eq!(field_of(with(&|c| c.reward_range = None)), "reward_range");
-    assert_eq!(field_of(with(&|c| { c.obs_dim = 0; c.act_dim = 0 })), "obs_dim");
+    assert_eq!(
+        field_of(with(&|c| {
+            c.obs_dim = 0;
+            c.act_dim = 0
+        })),
+        "obs_dim"
+    );
     assert_eq!(field_of(with(&|c| c.features = vec![])), "features");
     assert_eq!(field_of(with(&|c| c.features = vec![Feature::Obs, Feature::Obs])), "features");
     assert_eq!(field_of(with(&|c| c.hidden = Some(vec![]))), "hidden");

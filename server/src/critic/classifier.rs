@@ -14,7 +14,10 @@ use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
 pub enum RangeSource {
     Known(f32, f32),
     /// Percentiles `(low, high)` of a sliding window of observed rewards.
-    Estimated { window: RangeWindow, percentiles: (f64, f64) },
+    Estimated {
+        window: RangeWindow,
+        percentiles: (f64, f64),
+    },
 }
 
 #[derive(Clone, Debug)]
@@ -112,7 +115,6 @@ impl Classifier {
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
         Some(correct_rows(ws.output(leader), &disc, rewards))
     }
-
 }
 
 /// Hyper-parameters of a classifier, from the session config.

@@ -33,7 +33,9 @@ impl std::str::FromStr for Method {
             "sr" => Method::Sr,
             "drc" => Method::Drc,
             "gdrc" => Method::Gdrc,
-            other => return Err(invalid("method", format!("unknown method {other:?}; expected none, re, sr_w, sr, drc or gdrc"))),
+            other => {
+                return Err(invalid("method", format!("unknown method {other:?}; expected none, re, sr_w, sr, drc or gdrc")))
+            }
         })
     }
 }

@@ -20,7 +20,10 @@ pub(crate) fn validate_matrix(c: &[Vec<f64>], n: usize) -> Result<(), InvalidArg
             return Err(invalid(format!("confusion_matrix[{i}]"), format!("expected {n} entries, got {}", row.len())));
         }
         if let Some(j) = row.iter().position(|v| !v.is_finite() || *v < -TOL) {
-            return Err(invalid(format!("confusion_matrix[{i}][{j}]"), format!("entries must be finite and >= 0, got {}", row[j])));
+            return Err(invalid(
+                format!("confusion_matrix[{i}][{j}]"),
+                format!("entries must be finite and >= 0, got {}", row[j]),
+            ));
         }
         let sum: f64 = row.iter().sum();
         if (sum - 1.0).abs() > TOL {
@@ -169,6 +172,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn inverse_is_inverse() {
         let c = vec![vec![0.7, 0.2, 0.1], vec![0.1, 0.8, 0.1], vec![0.3, 0.0, 0.7]];
         let inv = invert(&c).unwrap();

@@ -96,7 +96,9 @@ impl Critic {
         };
         let model = match config.method {
             Method::None => Model::None,
-            Method::Re => Model::Re(Regressor::new(input, config.hidden_widths(), config.lr, config.steps_per_round(), config.seed)),
+            Method::Re => {
+                Model::Re(Regressor::new(input, config.hidden_widths(), config.lr, config.steps_per_round(), config.seed))
+            }
             Method::SrW => Model::Confusion(ConfusionCorrector::known(
                 disc(),
                 config.confusion_matrix.clone().expect("validated"),
@@ -105,7 +107,13 @@ impl Critic {
             Method::Sr => Model::Confusion(ConfusionCorrector::estimated(disc(), config.sr_key_step, config.sr_bin_value)),
             Method::Drc => {
                 let d = disc();
-                Model::Classifier(Classifier::new(input, config.hidden_widths(), vec![d.n], settings, RangeSource::Known(d.lo, d.hi)))
+                Model::Classifier(Classifier::new(
+                    input,
+                    config.hidden_widths(),
+                    vec![d.n],
+                    settings,
+                    RangeSource::Known(d.lo, d.hi),
+                ))
             }
             Method::Gdrc => {
                 let range = match config.reward_range {
@@ -189,7 +197,10 @@ impl Critic {
             }
             Model::Confusion(c) => {
                 s.candidates = vec![c.disc.n];
-                s.memory_bytes = c.estimate.as_ref().map_or(0, |e| e.counts.len() * (c.disc.n as usize * 8 + self.config.feature_dim() * 8 + 64));
+                s.memory_bytes = c
+                    .estimate
+                    .as_ref()
+                    .map_or(0, |e| e.counts.len() * (c.disc.n as usize * 8 + self.config.feature_dim() * 8 + 64));
             }
             Model::Classifier(c) => {
                 s.reward_range = c.range.or(s.reward_range);

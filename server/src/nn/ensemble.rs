@@ -34,7 +34,8 @@ pub struct EnsembleSpec {
 impl EnsembleSpec {
     /// `(fan_in, fan_out)` of every layer of member `k`, the head last.
     fn layers(&self, k: usize) -> Vec<(usize, usize)> {
-        let widths: Vec<usize> = std::iter::once(self.input).chain(self.hidden.iter().copied()).chain([self.outputs[k]]).collect();
+        let widths: Vec<usize> =
+            std::iter::once(self.input).chain(self.hidden.iter().copied()).chain([self.outputs[k]]).collect();
         widths.windows(2).map(|w| (w[0], w[1])).collect()
     }
 
@@ -240,7 +241,16 @@ fn member_forward(spec: &EnsembleSpec, k: usize, p: &[f32], x: &[f32], rows: usi
 }
 
 #[allow(clippy::too_many_arguments)]
-fn member_backward(spec: &EnsembleSpec, k: usize, p: &[f32], x: &[f32], rows: usize, b: &mut MemberBuffers, g: &mut [f32], threads: Threads) {
+fn member_backward(
+    spec: &EnsembleSpec,
+    k: usize,
+    p: &[f32],
+    x: &[f32],
+    rows: usize,
+    b: &mut MemberBuffers,
+    g: &mut [f32],
+    threads: Threads,
+) {
     let layers = spec.layers(k);
     let offsets = layer_offsets(&layers);
     let last = layers.len() - 1;
@@ -260,7 +270,17 @@ fn member_backward(spec: &EnsembleSpec, k: usize, p: &[f32], x: &[f32], rows: us
         matmul(g, w, fan_in, fan_out, fan_in, rows, Mat::rows(d_z, 0, fan_out).t(), Mat::rows(input, 0, fan_in), threads);
         if l > 0 {
             // dH_{l-1} [rows, in] = dZ W.
-            matmul(&mut below[l - 1], 0, fan_in, rows, fan_in, fan_out, Mat::rows(d_z, 0, fan_out), Mat::rows(&p[w..], 0, fan_in), threads);
+            matmul(
+                &mut below[l - 1],
+                0,
+                fan_in,
+                rows,
+                fan_in,
+                fan_out,
+                Mat::rows(d_z, 0, fan_out),
+                Mat::rows(&p[w..], 0, fan_in),
+                threads,
+            );
         }
     }
 }

@@ -36,7 +36,17 @@ impl Mat {
 /// # Safety contract (checked by the callers' shapes)
 /// Every element the strides reach must lie inside the slices the views were made from.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn matmul(dst: &mut [f32], dst_col: usize, dst_rs: usize, m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat, threads: Threads) {
+pub(crate) fn matmul(
+    dst: &mut [f32],
+    dst_col: usize,
+    dst_rs: usize,
+    m: usize,
+    n: usize,
+    k: usize,
+    lhs: Mat,
+    rhs: Mat,
+    threads: Threads,
+) {
     assert!(m == 0 || dst.len() >= dst_col + (m - 1) * dst_rs + n, "matmul destination too small");
     // gemm's thread pool only pays off above a few hundred kFLOP.
     let parallelism = if threads == Threads::All && m * n * k >= 1 << 18 {
@@ -48,13 +58,24 @@ pub(crate) fn matmul(dst: &mut [f32], dst_col: usize, dst_rs: usize, m: usize, n
     // dst does not alias lhs or rhs.
     unsafe {
         gemm::gemm(
-            m, n, k,
-            dst[dst_col..].as_mut_ptr(), 1, dst_rs as isize,
+            m,
+            n,
+            k,
+            dst[dst_col..].as_mut_ptr(),
+            1,
+            dst_rs as isize,
             false,
-            lhs.ptr, lhs.cs, lhs.rs,
-            rhs.ptr, rhs.cs, rhs.rs,
-            0.0, 1.0,
-            false, false, false,
+            lhs.ptr,
+            lhs.cs,
+            lhs.rs,
+            rhs.ptr,
+            rhs.cs,
+            rhs.rs,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
             parallelism,
         );
     }
@@ -69,7 +90,7 @@ fn tanh_approx(x: f32) -> f32 {
     let x = x.clamp(-CLAMP, CLAMP);
     let x2 = x * x;
     let mut p = -2.760_768_5e-16_f32;
-    p = p.mul_add(x2, 2.000_187_9e-13);
+    p = p.mul_add(x2, 2.000_188e-13);
     p = p.mul_add(x2, -8.604_672e-11);
     p = p.mul_add(x2, 5.122_297e-8);
     p = p.mul_add(x2, 1.485_722_4e-5);
