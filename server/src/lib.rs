@@ -29,4 +29,5 @@
 
 pub mod critic;
 pub mod nn;
+pub mod service;
 pub mod synthetic;

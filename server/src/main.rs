@@ -1,27 +1,228 @@
-//! `reward-critic-server`: placeholder until the gRPC service lands (issue 3).
-//! It already accepts the contract's main flags so scripts can be written against it.
+//! `reward-critic-server`: parses flags (and `REWARD_CRITIC_*` variables), sets
+//! up logging and metrics, binds, and serves until SIGINT/SIGTERM.
 
-use clap::Parser;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
 
-#[derive(Parser, Debug)]
-#[command(version, about = "reward-correction service (gRPC): distributional reward critics")]
-struct Args {
-    /// Address of the gRPC listener.
-    #[arg(long, env = "REWARD_CRITIC_LISTEN", default_value = "127.0.0.1:50051")]
-    listen: String,
-    /// Embedded session store.
-    #[arg(long, env = "REWARD_CRITIC_DATA_DIR", default_value = "./reward-critic-data")]
-    data_dir: std::path::PathBuf,
+use clap::{Parser, ValueEnum};
+use reward_critic::service::auth::Auth;
+use reward_critic::service::metric;
+use reward_critic::service::registry::Limits;
+use reward_critic::service::server::{run, ServerConfig, Tls, SERVICE_NAME};
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
 }
 
-fn main() -> std::process::ExitCode {
+#[derive(Parser, Debug)]
+#[command(version, about = "Reward-correction service (gRPC): distributional reward critics for RL under corrupted rewards")]
+struct Args {
+    /// gRPC listen address (port 0: any free port; the bound address is printed on stdout).
+    #[arg(long, env = "REWARD_CRITIC_LISTEN", default_value = "127.0.0.1:50051")]
+    listen: String,
+    /// Directory of the embedded session store.
+    #[arg(long, env = "REWARD_CRITIC_DATA_DIR", default_value = "./reward-critic-data")]
+    data_dir: PathBuf,
+    /// Prometheus metrics over HTTP on this address (off when unset).
+    #[arg(long, env = "REWARD_CRITIC_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
+    /// Accepted bearer tokens, one per line; when set, every RewardCritic call needs one.
+    #[arg(long, env = "REWARD_CRITIC_AUTH_TOKEN_FILE")]
+    auth_token_file: Option<PathBuf>,
+    /// TLS certificate chain (PEM); needs --tls-key.
+    #[arg(long, env = "REWARD_CRITIC_TLS_CERT", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM); needs --tls-cert.
+    #[arg(long, env = "REWARD_CRITIC_TLS_KEY", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    #[arg(long, env = "REWARD_CRITIC_MAX_SESSIONS", default_value_t = Limits::default().max_sessions)]
+    max_sessions: usize,
+    /// Samples in one batch; also the largest round_size and replay.
+    #[arg(long, env = "REWARD_CRITIC_MAX_BATCH_SAMPLES", default_value_t = Limits::default().max_batch_samples)]
+    max_batch_samples: usize,
+    /// Width of a session's critic input (features).
+    #[arg(long, env = "REWARD_CRITIC_MAX_FEATURE_DIM", default_value_t = Limits::default().max_feature_dim)]
+    max_feature_dim: usize,
+    /// Largest gRPC message, in bytes.
+    #[arg(long, env = "REWARD_CRITIC_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
+    max_message_bytes: usize,
+    /// Seconds shutdown waits for in-flight calls before closing connections.
+    #[arg(long, env = "REWARD_CRITIC_SHUTDOWN_TIMEOUT", default_value_t = 10.0)]
+    shutdown_timeout: f64,
+    #[arg(long, env = "REWARD_CRITIC_LOG_FORMAT", value_enum, default_value = "text")]
+    log_format: LogFormat,
+    /// Instead of serving: ask the server at --listen for its gRPC health and
+    /// exit 0 when SERVING, 1 otherwise (for container health checks).
+    #[arg(long)]
+    health_check: bool,
+}
+
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => tracing::info!("SIGINT"),
+        () = term => tracing::info!("SIGTERM"),
+    }
+}
+
+async fn health_check(args: &Args) -> ExitCode {
+    use tonic_health::pb::{health_client::HealthClient, HealthCheckRequest};
+    let scheme = if args.tls_cert.is_some() { "https" } else { "http" };
+    let mut endpoint = match tonic::transport::Endpoint::from_shared(format!("{scheme}://{}", args.listen)) {
+        Ok(e) => e.timeout(Duration::from_secs(3)).connect_timeout(Duration::from_secs(3)),
+        Err(e) => {
+            eprintln!("health check: bad --listen {}: {e}", args.listen);
+            return ExitCode::FAILURE;
+        }
+    };
+    if let Some(cert) = &args.tls_cert {
+        // The server's own certificate as the trust root (self-signed deployments).
+        let pem = match std::fs::read(cert) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("health check: {}: {e}", cert.display());
+                return ExitCode::FAILURE;
+            }
+        };
+        let tls = tonic::transport::ClientTlsConfig::new()
+            .ca_certificate(tonic::transport::Certificate::from_pem(pem))
+            .domain_name("localhost");
+        endpoint = match endpoint.tls_config(tls) {
+            Ok(e) => e,
+            Err(e) => {
+                eprintln!("health check: TLS: {e}");
+                return ExitCode::FAILURE;
+            }
+        };
+    }
+    let status = async {
+        let channel = endpoint.connect().await.map_err(|e| e.to_string())?;
+        let reply = HealthClient::new(channel)
+            .check(HealthCheckRequest { service: SERVICE_NAME.into() })
+            .await
+            .map_err(|e| e.message().to_string())?;
+        Ok::<i32, String>(reply.into_inner().status)
+    }
+    .await;
+    match status {
+        Ok(s) if s == tonic_health::pb::health_check_response::ServingStatus::Serving as i32 => {
+            println!("SERVING");
+            ExitCode::SUCCESS
+        }
+        Ok(s) => {
+            println!("NOT SERVING (status {s})");
+            ExitCode::FAILURE
+        }
+        Err(e) => {
+            println!("UNREACHABLE: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[tokio::main]
+async fn main() -> ExitCode {
     let args = Args::parse();
-    eprintln!(
-        "reward-critic-server {}: the gRPC service is not built yet (would listen on {}, data in {}); \
-         the critic core is available as the `reward_critic` library.",
-        env!("CARGO_PKG_VERSION"),
-        args.listen,
-        args.data_dir.display()
-    );
-    std::process::ExitCode::from(2)
+    if args.health_check {
+        return health_check(&args).await;
+    }
+    init_logging(args.log_format);
+
+    let auth = match &args.auth_token_file {
+        Some(path) => match Auth::from_file(path) {
+            Ok(a) => a,
+            Err(e) => {
+                tracing::error!("{e}");
+                return ExitCode::FAILURE;
+            }
+        },
+        None => Auth::disabled(),
+    };
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => match (std::fs::read(cert), std::fs::read(key)) {
+            (Ok(cert_pem), Ok(key_pem)) => Some(Tls { cert_pem, key_pem }),
+            (Err(e), _) | (_, Err(e)) => {
+                tracing::error!(error = %e, "cannot read the TLS certificate or key");
+                return ExitCode::FAILURE;
+            }
+        },
+        _ => None,
+    };
+    if !(args.shutdown_timeout.is_finite() && args.shutdown_timeout >= 0.0) {
+        tracing::error!("--shutdown-timeout must be a non-negative number of seconds");
+        return ExitCode::FAILURE;
+    }
+    if let Some(addr) = args.metrics_listen {
+        let installed = metrics_exporter_prometheus::PrometheusBuilder::new()
+            .with_http_listener(addr)
+            .set_buckets_for_metric(
+                metrics_exporter_prometheus::Matcher::Full(metric::ROUND_SECONDS.into()),
+                &[0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0],
+            )
+            .and_then(|b| b.install());
+        if let Err(e) = installed {
+            tracing::error!(error = %e, %addr, "cannot start the metrics listener");
+            return ExitCode::FAILURE;
+        }
+        tracing::info!(%addr, "metrics on http://{addr}/metrics");
+    }
+
+    let listener = match tokio::net::TcpListener::bind(&args.listen).await {
+        Ok(l) => l,
+        Err(e) => {
+            tracing::error!(error = %e, listen = %args.listen, "cannot bind");
+            return ExitCode::FAILURE;
+        }
+    };
+    let addr = listener.local_addr().map(|a| a.to_string()).unwrap_or_default();
+    // One line on stdout, for scripts and tests that started us on port 0.
+    println!("listening on {addr}");
+    tracing::info!(%addr, data_dir = %args.data_dir.display(), tls = tls.is_some(), auth = args.auth_token_file.is_some(), "reward-critic-server starting");
+
+    let config = ServerConfig {
+        data_dir: args.data_dir,
+        auth,
+        tls,
+        limits: Limits {
+            max_sessions: args.max_sessions,
+            max_batch_samples: args.max_batch_samples,
+            max_feature_dim: args.max_feature_dim,
+        },
+        max_message_bytes: args.max_message_bytes,
+        shutdown_timeout: Duration::from_secs_f64(args.shutdown_timeout),
+    };
+    match run(listener, config, shutdown_signal()).await {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = %e, "server failed");
+            ExitCode::FAILURE
+        }
+    }
 }

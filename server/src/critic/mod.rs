@@ -12,6 +12,7 @@ mod error;
 mod labels;
 mod range;
 mod regression;
+mod rounds;
 pub mod select;
 mod state;
 
@@ -20,6 +21,7 @@ pub use config::{BinValue, CriticConfig, Feature, Loss, Method, Selector};
 pub use error::{InvalidArgument, StateError};
 pub use labels::Discretization;
 pub use range::RangeWindow;
+pub use rounds::{Outcome, Rounds, Samples};
 
 use classifier::{Classifier, ClassifierSettings, RangeSource};
 use confusion::ConfusionCorrector;

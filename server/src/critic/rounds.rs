@@ -1,0 +1,238 @@
+//! When a session trains: the correction semantics of ARCHITECTURE.md, on top
+//! of a [`Critic`].
+//!
+//! - Round per call (no `round_size`): a `train = true` call is one training
+//!   round on exactly its samples, which the fresh critic then corrects.
+//! - Streaming (`round_size`): `train = true` samples accumulate; once
+//!   `round_size` new ones have arrived a round runs on the most recent
+//!   `replay` samples (default: the round's own). Each call's samples are then
+//!   corrected by the current critic.
+//! - `train = false`: inference only; nothing is stored.
+
+use super::{Batch, Correction, Critic, CriticConfig, Feature, InvalidArgument};
+
+/// Owned samples, row-major, oldest first.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Samples {
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    /// Kept only when the session's features use it.
+    pub next_obs: Option<Vec<f32>>,
+    pub rewards: Vec<f32>,
+}
+
+impl Samples {
+    fn empty(config: &CriticConfig) -> Self {
+        Samples { next_obs: config.features.contains(&Feature::NextObs).then(Vec::new), ..Default::default() }
+    }
+
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    fn push(&mut self, b: &Batch) {
+        self.obs.extend_from_slice(b.obs);
+        self.actions.extend_from_slice(b.actions);
+        if let (Some(mine), Some(theirs)) = (&mut self.next_obs, b.next_obs) {
+            mine.extend_from_slice(theirs);
+        }
+        self.rewards.extend_from_slice(b.rewards);
+    }
+
+    /// Drops all but the `n` most recent samples.
+    fn keep_last(&mut self, n: usize) {
+        let drop = self.len().saturating_sub(n);
+        if drop == 0 {
+            return;
+        }
+        let rows = self.len();
+        let cut = |v: &mut Vec<f32>| {
+            let width = v.len() / rows;
+            v.drain(..drop * width);
+        };
+        cut(&mut self.obs);
+        cut(&mut self.actions);
+        if let Some(next) = &mut self.next_obs {
+            cut(next);
+        }
+        self.rewards.drain(..drop);
+    }
+
+    /// The `n` most recent samples as a batch.
+    fn tail(&self, n: usize) -> Batch<'_> {
+        let (rows, from) = (self.len(), self.len() - n.min(self.len()));
+        let rows_of = |v: &'_ [f32]| -> usize {
+            if rows == 0 {
+                0
+            } else {
+                v.len() / rows
+            }
+        };
+        let (ow, aw) = (rows_of(&self.obs), rows_of(&self.actions));
+        Batch {
+            obs: &self.obs[from * ow..],
+            actions: &self.actions[from * aw..],
+            next_obs: self.next_obs.as_deref().map(|v| &v[from * rows_of(v)..]),
+            rewards: &self.rewards[from..],
+        }
+    }
+}
+
+/// The result of a call.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub correction: Correction,
+    /// A training round ran during this call.
+    pub trained: bool,
+}
+
+/// A critic and its session's round semantics.
+#[derive(Clone, Debug)]
+pub struct Rounds {
+    critic: Critic,
+    /// Streaming: the recent train samples (the pending ones and the replay window).
+    buffer: Samples,
+    /// Streaming: train samples since the last round.
+    pending: usize,
+}
+
+impl Rounds {
+    /// # Errors
+    /// When the config is invalid.
+    pub fn new(config: CriticConfig) -> Result<Self, InvalidArgument> {
+        let critic = Critic::new(config)?;
+        let buffer = Samples::empty(critic.config());
+        Ok(Rounds { critic, buffer, pending: 0 })
+    }
+
+    /// Rebuilds from saved parts (see [`Rounds::parts`]).
+    pub fn from_parts(critic: Critic, buffer: Samples, pending: usize) -> Self {
+        Rounds { critic, buffer, pending }
+    }
+
+    /// The critic, its streaming buffer and the pending count, for persistence.
+    pub fn parts(&self) -> (&Critic, &Samples, usize) {
+        (&self.critic, &self.buffer, self.pending)
+    }
+
+    pub fn critic(&self) -> &Critic {
+        &self.critic
+    }
+
+    pub fn pending(&self) -> usize {
+        self.pending
+    }
+
+    /// Bytes held by the streaming buffer.
+    pub fn buffer_bytes(&self) -> usize {
+        4 * (self.buffer.obs.len()
+            + self.buffer.actions.len()
+            + self.buffer.rewards.len()
+            + self.buffer.next_obs.as_ref().map_or(0, Vec::len))
+    }
+
+    /// Inference only (`train = false`), through a shared reference.
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    pub fn submit_readonly(&self, batch: &Batch) -> Result<Outcome, InvalidArgument> {
+        Ok(Outcome { correction: self.critic.correct(batch)?, trained: false })
+    }
+
+    /// Corrects a batch, training first as the session's semantics say. A
+    /// rejected batch changes nothing.
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    pub fn submit(&mut self, batch: &Batch, train: bool) -> Result<Outcome, InvalidArgument> {
+        let config = self.critic.config();
+        batch.validate(config)?;
+        if !train {
+            return self.submit_readonly(batch);
+        }
+        let Some(round_size) = config.round_size else {
+            return Ok(Outcome { correction: self.critic.train_round(batch)?, trained: true });
+        };
+        let replay = config.replay;
+        self.buffer.push(batch);
+        self.pending += batch.len();
+        let mut trained = false;
+        if self.pending >= round_size {
+            let window = replay.unwrap_or(self.pending);
+            self.critic.train_round(&self.buffer.tail(window))?;
+            self.pending = 0;
+            trained = true;
+        }
+        self.buffer.keep_last(replay.unwrap_or(0).max(self.pending));
+        Ok(Outcome { correction: self.critic.correct(batch)?, trained })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::critic::Method;
+
+    fn config(round_size: Option<usize>, replay: Option<usize>) -> CriticConfig {
+        let mut c = CriticConfig::new(Method::Re, 1, 1);
+        c.hidden = Some(vec![4]);
+        c.train_steps = Some(1);
+        c.round_size = round_size;
+        c.replay = replay;
+        c
+    }
+
+    fn submit(r: &mut Rounds, rows: usize, train: bool) -> Outcome {
+        let v: Vec<f32> = (0..rows).map(|i| i as f32 / 10.0).collect();
+        r.submit(&Batch { obs: &v, actions: &v, rewards: &v, next_obs: None }, train).unwrap()
+    }
+
+    #[test]
+    fn round_per_call() {
+        let mut r = Rounds::new(config(None, None)).unwrap();
+        assert!(!submit(&mut r, 5, false).correction.corrected);
+        let out = submit(&mut r, 5, true);
+        assert!(out.trained && out.correction.corrected);
+        assert_eq!(r.critic().stats().samples_seen, 5);
+        assert!(!submit(&mut r, 5, false).trained);
+        assert_eq!(r.critic().stats().rounds, 1);
+    }
+
+    #[test]
+    fn streaming_rounds_and_replay() {
+        let mut r = Rounds::new(config(Some(10), None)).unwrap();
+        for _ in 0..3 {
+            let out = submit(&mut r, 3, true);
+            assert!(!out.trained && !out.correction.corrected);
+        }
+        assert_eq!(r.pending(), 9);
+        let out = submit(&mut r, 3, true); // 12 >= 10: a round on the 12 pending samples
+        assert!(out.trained && out.correction.corrected);
+        assert_eq!(r.critic().stats().samples_seen, 12);
+        assert_eq!((r.pending(), r.parts().1.len()), (0, 0));
+        submit(&mut r, 4, false); // inference stores nothing
+        assert_eq!(r.pending(), 0);
+
+        let mut r = Rounds::new(config(Some(4), Some(6))).unwrap();
+        submit(&mut r, 4, true);
+        assert_eq!(r.critic().stats().samples_seen, 4, "replay window not yet full: trains on what it has");
+        assert_eq!(r.parts().1.len(), 4);
+        submit(&mut r, 4, true);
+        assert_eq!(r.critic().stats().samples_seen, 4 + 6, "trains on the 6 most recent");
+        assert_eq!(r.parts().1.len(), 6);
+        assert_eq!(r.parts().1.rewards, vec![0.2, 0.3, 0.0, 0.1, 0.2, 0.3]);
+    }
+
+    #[test]
+    fn rejected_batch_leaves_buffer_alone() {
+        let mut r = Rounds::new(config(Some(10), None)).unwrap();
+        submit(&mut r, 3, true);
+        let bad = [f32::NAN];
+        assert!(r.submit(&Batch { obs: &bad, actions: &[0.0], rewards: &[0.0], next_obs: None }, true).is_err());
+        assert_eq!((r.pending(), r.parts().1.len()), (3, 3));
+    }
+}

@@ -1,0 +1,74 @@
+//! Bearer-token authentication. With `--auth-token-file`, every RewardCritic
+//! call needs `authorization: Bearer <token>` with a token from the file; the
+//! caller's identity is the SHA-256 of its token (tokens are never stored).
+//! Without it, every caller is the same anonymous tenant.
+
+use std::collections::HashSet;
+use std::sync::Arc;
+
+use sha2::{Digest, Sha256};
+use tonic::{Request, Status};
+
+/// The caller's identity, put into each request's extensions by [`Auth`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Tenant(pub String);
+
+/// The interceptor; cheap to clone.
+#[derive(Clone, Debug, Default)]
+pub struct Auth {
+    /// SHA-256 (hex) of each accepted token; `None`: authentication is off.
+    tokens: Option<Arc<HashSet<String>>>,
+}
+
+pub fn token_id(token: &str) -> String {
+    hex::encode(Sha256::digest(token.as_bytes()))
+}
+
+impl Auth {
+    pub fn disabled() -> Self {
+        Auth { tokens: None }
+    }
+
+    /// Tokens from a file: one per line; blank lines and `#` comments are skipped.
+    ///
+    /// # Errors
+    /// When the file cannot be read or holds no token.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("auth token file {}: {e}", path.display()))?;
+        let tokens: HashSet<String> =
+            text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(token_id).collect();
+        if tokens.is_empty() {
+            return Err(format!("auth token file {} holds no token", path.display()));
+        }
+        Ok(Auth { tokens: Some(Arc::new(tokens)) })
+    }
+
+    /// Checks the request's bearer token and records its tenant.
+    ///
+    /// # Errors
+    /// UNAUTHENTICATED for a missing, malformed or unknown token.
+    #[allow(clippy::result_large_err)] // tonic's interceptor signature
+    pub fn check(&self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        let tenant = match &self.tokens {
+            None => String::new(),
+            Some(tokens) => {
+                let header = req
+                    .metadata()
+                    .get("authorization")
+                    .ok_or_else(|| Status::unauthenticated("missing authorization: Bearer <token>"))?;
+                let token = header
+                    .to_str()
+                    .ok()
+                    .and_then(|h| h.strip_prefix("Bearer "))
+                    .ok_or_else(|| Status::unauthenticated("authorization must be 'Bearer <token>'"))?;
+                let id = token_id(token.trim());
+                if !tokens.contains(&id) {
+                    return Err(Status::unauthenticated("unknown token"));
+                }
+                id
+            }
+        };
+        req.extensions_mut().insert(Tenant(tenant));
+        Ok(req)
+    }
+}

@@ -1,0 +1,233 @@
+//! Conversions between wire messages and the critic core. Every rejection is
+//! an `InvalidArgument` naming the field.
+
+use super::pb;
+use crate::critic::{BinValue, CriticConfig, Feature, InvalidArgument, Loss, Method, Selector, Stats};
+
+fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
+    InvalidArgument::new(field, reason)
+}
+
+/// Decodes a tensor that must have shape `[rows]` (`width == None`) or `[rows, width]`.
+/// A missing tensor is an empty one (valid only for zero-width inputs).
+pub fn tensor(field: &str, t: Option<&pb::Tensor>, rows: usize, width: Option<usize>) -> Result<Vec<f32>, InvalidArgument> {
+    let expected: Vec<u64> = match width {
+        None => vec![rows as u64],
+        Some(w) => vec![rows as u64, w as u64],
+    };
+    let Some(t) = t else {
+        if expected.iter().product::<u64>() == 0 {
+            return Ok(Vec::new());
+        }
+        return Err(invalid(field, format!("missing; expected shape {expected:?}")));
+    };
+    if t.shape != expected {
+        return Err(invalid(field, format!("shape {:?}, expected {expected:?} (one row per reward)", t.shape)));
+    }
+    let count = expected.iter().product::<u64>() as usize;
+    if t.data.len() != 4 * count {
+        return Err(invalid(field, format!("{} data bytes, expected {} (float32 x {count})", t.data.len(), 4 * count)));
+    }
+    Ok(t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+}
+
+/// Rows of a batch: the length of its rewards.
+pub fn batch_rows(rewards: Option<&pb::Tensor>) -> Result<usize, InvalidArgument> {
+    let t = rewards.ok_or_else(|| invalid("rewards", "missing"))?;
+    match t.shape.as_slice() {
+        [0] => Err(invalid("rewards", "empty batch")),
+        [n] => Ok(*n as usize),
+        other => Err(invalid("rewards", format!("shape {other:?}, expected [B]"))),
+    }
+}
+
+pub fn to_tensor(values: &[f32]) -> pb::Tensor {
+    pb::Tensor { shape: vec![values.len() as u64], data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+}
+
+fn parse_feature(s: &str) -> Result<Feature, InvalidArgument> {
+    Ok(match s {
+        "obs" => Feature::Obs,
+        "action" => Feature::Action,
+        "next_obs" => Feature::NextObs,
+        other => return Err(invalid("features", format!("unknown feature {other:?}; expected obs, action or next_obs"))),
+    })
+}
+
+fn feature_name(f: Feature) -> &'static str {
+    match f {
+        Feature::Obs => "obs",
+        Feature::Action => "action",
+        Feature::NextObs => "next_obs",
+    }
+}
+
+fn method_name(m: Method) -> &'static str {
+    match m {
+        Method::None => "none",
+        Method::Re => "re",
+        Method::SrW => "sr_w",
+        Method::Sr => "sr",
+        Method::Drc => "drc",
+        Method::Gdrc => "gdrc",
+    }
+}
+
+/// A wire config to a core config (not yet validated as a whole: `Critic::new` does that).
+pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgument> {
+    let method: Method = c.method.parse()?;
+    let mut out = CriticConfig::new(method, c.obs_dim as usize, c.act_dim as usize);
+    if !c.features.is_empty() {
+        out.features = c.features.iter().map(|f| parse_feature(f)).collect::<Result<_, _>>()?;
+    }
+    out.n_bins = c.n_bins;
+    out.reward_range = c.reward_range.as_ref().map(|r| (r.lo, r.hi));
+    if !c.candidates.is_empty() {
+        out.candidates = c.candidates.clone();
+    }
+    if !c.confusion_matrix.is_empty() {
+        let n = c.n_bins.unwrap_or(0) as usize;
+        if n == 0 || c.confusion_matrix.len() != n * n {
+            return Err(invalid(
+                "confusion_matrix",
+                format!("{} values, expected n_bins x n_bins = {} (row-major)", c.confusion_matrix.len(), n * n),
+            ));
+        }
+        out.confusion_matrix = Some(c.confusion_matrix.chunks(n).map(<[f64]>::to_vec).collect());
+    }
+    if !c.hidden.is_empty() {
+        out.hidden = Some(c.hidden.iter().map(|&h| h as usize).collect());
+    }
+    if let Some(lr) = c.lr {
+        out.lr = lr;
+    }
+    out.train_steps = c.train_steps;
+    out.loss = match c.loss.as_str() {
+        "" | "plain" => Loss::Plain,
+        "ordinal" => Loss::Ordinal,
+        other => return Err(invalid("loss", format!("unknown loss {other:?}; expected plain or ordinal"))),
+    };
+    out.selector = match c.selector.as_str() {
+        "" | "paper" => Selector::Paper,
+        other => return Err(invalid("selector", format!("unknown selector {other:?}; expected paper"))),
+    };
+    if let Some(d) = c.vote_decay {
+        out.vote_decay = d;
+    }
+    out.range_percentiles =
+        (c.range_percentile_low.unwrap_or(out.range_percentiles.0), c.range_percentile_high.unwrap_or(out.range_percentiles.1));
+    if let Some(w) = c.range_window {
+        out.range_window = w as usize;
+    }
+    if let Some(s) = c.sr_key_step {
+        out.sr_key_step = s;
+    }
+    out.sr_bin_value = match c.sr_bin_value.as_str() {
+        "" | "center" => BinValue::Center,
+        "upper_edge" => BinValue::UpperEdge,
+        other => return Err(invalid("sr_bin_value", format!("unknown value {other:?}; expected center or upper_edge"))),
+    };
+    out.round_size = c.round_size.map(|v| v as usize);
+    out.replay = c.replay.map(|v| v as usize);
+    out.seed = c.seed;
+    Ok(out)
+}
+
+/// The settings in effect, defaults filled in.
+pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
+    pb::SessionConfig {
+        method: method_name(c.method).into(),
+        obs_dim: c.obs_dim as u32,
+        act_dim: c.act_dim as u32,
+        features: c.features.iter().map(|&f| feature_name(f).into()).collect(),
+        n_bins: c.n_bins,
+        reward_range: c.reward_range.map(|(lo, hi)| pb::Range { lo, hi }),
+        candidates: if c.method == Method::Gdrc { c.candidates.clone() } else { Vec::new() },
+        confusion_matrix: c.confusion_matrix.iter().flatten().flatten().copied().collect(),
+        hidden: c.hidden_widths().iter().map(|&h| h as u32).collect(),
+        lr: Some(c.lr),
+        train_steps: Some(c.steps_per_round()),
+        loss: match c.loss {
+            Loss::Plain => "plain",
+            Loss::Ordinal => "ordinal",
+        }
+        .into(),
+        selector: match c.selector {
+            Selector::Paper => "paper",
+        }
+        .into(),
+        vote_decay: Some(c.vote_decay),
+        range_percentile_low: Some(c.range_percentiles.0),
+        range_percentile_high: Some(c.range_percentiles.1),
+        range_window: Some(c.range_window as u64),
+        sr_key_step: Some(c.sr_key_step),
+        sr_bin_value: match c.sr_bin_value {
+            BinValue::Center => "center",
+            BinValue::UpperEdge => "upper_edge",
+        }
+        .into(),
+        round_size: c.round_size.map(|v| v as u64),
+        replay: c.replay.map(|v| v as u64),
+        seed: c.seed,
+    }
+}
+
+pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize) -> pb::SessionStats {
+    pb::SessionStats {
+        samples_seen: s.samples_seen,
+        rounds: s.rounds,
+        reward_range: s.reward_range.map(|(lo, hi)| pb::Range { lo, hi }),
+        candidates: s.candidates.clone(),
+        chosen_bins: s.chosen_bins,
+        round_choice: s.round_choice,
+        votes: s.votes.clone(),
+        cross_entropy: s.cross_entropy.clone(),
+        train_loss: s.train_loss,
+        memory_bytes: (s.memory_bytes + buffer_bytes) as u64,
+        pending_samples: pending as u64,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn config_round_trips_with_defaults_filled() {
+        let wire = pb::SessionConfig { method: "gdrc".into(), obs_dim: 3, act_dim: 2, ..Default::default() };
+        let core = config_from_pb(&wire).unwrap();
+        assert_eq!(core, CriticConfig::new(Method::Gdrc, 3, 2));
+        let echoed = config_to_pb(&core);
+        assert_eq!(echoed.hidden, vec![256, 256]);
+        assert_eq!(echoed.candidates, (2..=18).step_by(2).collect::<Vec<u32>>());
+        assert_eq!(
+            config_from_pb(&echoed).unwrap(),
+            CriticConfig { hidden: Some(vec![256, 256]), train_steps: Some(40), ..core }
+        );
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let base = pb::SessionConfig { method: "sr_w".into(), obs_dim: 1, act_dim: 1, n_bins: Some(2), ..Default::default() };
+        let e = config_from_pb(&pb::SessionConfig { confusion_matrix: vec![1.0; 3], ..base.clone() }).unwrap_err();
+        assert_eq!(e.field, "confusion_matrix");
+        assert_eq!(config_from_pb(&pb::SessionConfig { method: "magic".into(), ..base.clone() }).unwrap_err().field, "method");
+        assert_eq!(
+            config_from_pb(&pb::SessionConfig { features: vec!["reward".into()], ..base.clone() }).unwrap_err().field,
+            "features"
+        );
+        assert_eq!(config_from_pb(&pb::SessionConfig { loss: "l2".into(), ..base }).unwrap_err().field, "loss");
+    }
+
+    #[test]
+    fn tensors_check_shape_and_bytes() {
+        let t = pb::Tensor { shape: vec![2, 1], data: [1.0f32, -2.5].iter().flat_map(|v| v.to_le_bytes()).collect() };
+        assert_eq!(tensor("obs", Some(&t), 2, Some(1)).unwrap(), vec![1.0, -2.5]);
+        assert_eq!(tensor("obs", Some(&t), 3, Some(1)).unwrap_err().field, "obs");
+        let short = pb::Tensor { shape: vec![2, 1], data: vec![0; 7] };
+        assert!(tensor("obs", Some(&short), 2, Some(1)).unwrap_err().reason.contains("7 data bytes"));
+        assert_eq!(tensor("next_obs", None, 2, Some(0)).unwrap(), Vec::<f32>::new());
+        assert_eq!(tensor("obs", None, 2, Some(1)).unwrap_err().field, "obs");
+        assert_eq!(batch_rows(Some(&pb::Tensor { shape: vec![0], data: vec![] })).unwrap_err().reason, "empty batch");
+    }
+}

@@ -1,0 +1,172 @@
+//! The `RewardCritic` gRPC methods. Each decodes its request, runs the
+//! registry operation on a blocking thread when it may train or touch disk,
+//! and counts itself in the request metrics.
+
+use std::future::Future;
+use std::sync::Arc;
+
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
+
+use super::auth::Tenant;
+use super::convert::{batch_rows, config_from_pb, config_to_pb, stats_to_pb, tensor, to_tensor};
+use super::metric;
+use super::pb::{self, reward_critic_server::RewardCritic};
+use super::registry::{Registry, ServiceError, Session};
+use crate::critic::{Batch, InvalidArgument};
+
+pub struct Handlers {
+    registry: Arc<Registry>,
+}
+
+impl Handlers {
+    pub fn new(registry: Arc<Registry>) -> Self {
+        Handlers { registry }
+    }
+}
+
+fn tenant<T>(req: &Request<T>) -> String {
+    req.extensions().get::<Tenant>().map(|t| t.0.clone()).unwrap_or_default()
+}
+
+/// Runs a request and counts it by method and status code.
+async fn observed<T>(method: &'static str, fut: impl Future<Output = Result<T, Status>>) -> Result<T, Status> {
+    let result = fut.await;
+    let code = match &result {
+        Ok(_) => "Ok".to_string(),
+        Err(s) => format!("{:?}", s.code()),
+    };
+    metrics::counter!(metric::REQUESTS, "method" => method, "code" => code).increment(1);
+    result
+}
+
+/// Runs blocking registry work off the async runtime.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static) -> Result<T, Status> {
+    match tokio::task::spawn_blocking(f).await {
+        Ok(r) => r.map_err(Status::from),
+        Err(e) => Err(Status::internal(format!("worker failed: {e}"))),
+    }
+}
+
+fn session_pb(s: &Session) -> pb::Session {
+    let snap = s.snapshot();
+    pb::Session {
+        id: s.meta.id.clone(),
+        config: Some(config_to_pb(&s.config)),
+        stats: Some(stats_to_pb(&snap.stats, snap.pending, snap.buffer_bytes)),
+        created_unix: s.meta.created_unix,
+    }
+}
+
+fn flags(field: &str, v: &[bool], rows: usize) -> Result<(), InvalidArgument> {
+    if !v.is_empty() && v.len() != rows {
+        return Err(InvalidArgument::new(field, format!("{} flags for {rows} samples", v.len())));
+    }
+    Ok(())
+}
+
+/// One Correct request, unary or from a stream.
+async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectRequest) -> Result<pb::CorrectResponse, Status> {
+    let session = registry.get(&tenant, &req.session_id)?;
+    blocking(move || {
+        let c = &session.config;
+        let rows = batch_rows(req.rewards.as_ref())?;
+        let rewards = tensor("rewards", req.rewards.as_ref(), rows, None)?;
+        let obs = tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?;
+        let actions = tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?;
+        let next_obs = req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?;
+        flags("terminated", &req.terminated, rows)?;
+        flags("truncated", &req.truncated, rows)?;
+        let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: next_obs.as_deref() };
+        let outcome = registry.correct(&session, &batch, req.train)?;
+        metrics::counter!(metric::SAMPLES_CORRECTED).increment(rows as u64);
+        let snap = session.snapshot();
+        Ok(pb::CorrectResponse {
+            rewards: Some(to_tensor(&outcome.correction.rewards)),
+            corrected: outcome.correction.corrected,
+            trained: outcome.trained,
+            rounds: snap.stats.rounds,
+            chosen_bins: snap.stats.chosen_bins,
+        })
+    })
+    .await
+}
+
+#[tonic::async_trait]
+impl RewardCritic for Handlers {
+    async fn create_session(&self, req: Request<pb::CreateSessionRequest>) -> Result<Response<pb::Session>, Status> {
+        let registry = self.registry.clone();
+        let owner = tenant(&req);
+        observed("CreateSession", async move {
+            let config = req.into_inner().config.ok_or_else(|| Status::invalid_argument("config: missing"))?;
+            let config = config_from_pb(&config).map_err(ServiceError::from)?;
+            let session = blocking(move || registry.create(&owner, config)).await?;
+            tracing::info!(session = %session.meta.id, method = ?session.config.method, "session created");
+            Ok(Response::new(session_pb(&session)))
+        })
+        .await
+    }
+
+    async fn get_session(&self, req: Request<pb::GetSessionRequest>) -> Result<Response<pb::Session>, Status> {
+        observed("GetSession", async {
+            let session = self.registry.get(&tenant(&req), &req.get_ref().session_id)?;
+            Ok(Response::new(session_pb(&session)))
+        })
+        .await
+    }
+
+    async fn list_sessions(&self, req: Request<pb::ListSessionsRequest>) -> Result<Response<pb::ListSessionsResponse>, Status> {
+        observed("ListSessions", async {
+            let sessions = self.registry.list(&tenant(&req))?;
+            Ok(Response::new(pb::ListSessionsResponse { sessions: sessions.iter().map(|s| session_pb(s)).collect() }))
+        })
+        .await
+    }
+
+    async fn delete_session(
+        &self,
+        req: Request<pb::DeleteSessionRequest>,
+    ) -> Result<Response<pb::DeleteSessionResponse>, Status> {
+        let registry = self.registry.clone();
+        let owner = tenant(&req);
+        observed("DeleteSession", async move {
+            let id = req.into_inner().session_id;
+            blocking(move || registry.delete(&owner, &id)).await?;
+            Ok(Response::new(pb::DeleteSessionResponse {}))
+        })
+        .await
+    }
+
+    async fn correct(&self, req: Request<pb::CorrectRequest>) -> Result<Response<pb::CorrectResponse>, Status> {
+        let owner = tenant(&req);
+        observed("Correct", correct(self.registry.clone(), owner, req.into_inner())).await.map(Response::new)
+    }
+
+    type CorrectStreamStream = ReceiverStream<Result<pb::CorrectResponse, Status>>;
+
+    async fn correct_stream(
+        &self,
+        req: Request<Streaming<pb::CorrectRequest>>,
+    ) -> Result<Response<Self::CorrectStreamStream>, Status> {
+        let owner = tenant(&req);
+        let registry = self.registry.clone();
+        let mut inbound = req.into_inner();
+        // Requests are answered one at a time, so responses come in request order.
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(async move {
+            loop {
+                let result = match inbound.message().await {
+                    Ok(Some(msg)) => observed("CorrectStream", correct(registry.clone(), owner.clone(), msg)).await,
+                    Ok(None) => break,
+                    Err(status) => Err(status),
+                };
+                let failed = result.is_err();
+                if tx.send(result).await.is_err() || failed {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+}

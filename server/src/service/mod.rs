@@ -1,0 +1,38 @@
+//! The gRPC service around the critic core: sessions, persistence, auth,
+//! limits, health, reflection and metrics. The layout follows tokio's
+//! mini-redis: [`server::run`] serves a bound listener until a shutdown signal;
+//! the binary only parses flags, sets up logging, binds and calls it.
+//!
+//! - [`convert`]: wire messages <-> core types (arrays, configs, stats).
+//! - [`registry`]: the concurrent session map; runs training off the runtime.
+//! - [`store`]: the embedded session store (atomic files in `--data-dir`).
+//! - [`auth`]: bearer tokens and session ownership.
+//! - [`handlers`]: the `RewardCritic` methods.
+//! - [`server`]: wiring, TLS, health, graceful shutdown.
+
+pub mod auth;
+pub mod convert;
+pub mod handlers;
+pub mod registry;
+pub mod server;
+pub mod store;
+
+/// Generated protobuf and gRPC code for `reward_critic.v1`.
+pub mod pb {
+    tonic::include_proto!("reward_critic.v1");
+    /// Encoded descriptors, for the reflection service.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("reward_critic_descriptor");
+}
+
+/// Names of the Prometheus metrics.
+pub mod metric {
+    /// Requests by `method` and gRPC `code`.
+    pub const REQUESTS: &str = "reward_critic_requests_total";
+    /// Rewards returned by Correct and CorrectStream.
+    pub const SAMPLES_CORRECTED: &str = "reward_critic_samples_corrected_total";
+    pub const ROUNDS: &str = "reward_critic_training_rounds_total";
+    pub const ROUND_SECONDS: &str = "reward_critic_training_round_seconds";
+    /// Live sessions.
+    pub const SESSIONS: &str = "reward_critic_sessions";
+    pub const PERSIST_FAILURES: &str = "reward_critic_persist_failures_total";
+}

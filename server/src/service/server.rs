@@ -1,0 +1,150 @@
+//! Wiring: the RewardCritic service behind the auth interceptor, gRPC health
+//! (no token, reflects loading and shutdown), reflection, TLS, and a graceful
+//! shutdown that drains with its own deadline and then stores every session.
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tonic_health::ServingStatus;
+
+use super::auth::Auth;
+use super::handlers::Handlers;
+use super::pb::reward_critic_server::RewardCriticServer;
+use super::pb::FILE_DESCRIPTOR_SET;
+use super::registry::{Limits, Registry};
+use super::store::Store;
+
+/// The gRPC service name health reports on (besides the whole server, "").
+pub const SERVICE_NAME: &str = "reward_critic.v1.RewardCritic";
+
+/// PEM certificate chain and private key.
+#[derive(Clone, Debug)]
+pub struct Tls {
+    pub cert_pem: Vec<u8>,
+    pub key_pem: Vec<u8>,
+}
+
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    pub data_dir: PathBuf,
+    pub auth: Auth,
+    pub tls: Option<Tls>,
+    pub limits: Limits,
+    /// Largest gRPC message in either direction (bigger ones: OUT_OF_RANGE).
+    pub max_message_bytes: usize,
+    /// How long shutdown waits for in-flight calls and open streams.
+    pub shutdown_timeout: Duration,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            data_dir: PathBuf::from("./reward-critic-data"),
+            auth: Auth::disabled(),
+            tls: None,
+            limits: Limits::default(),
+            max_message_bytes: 64 << 20,
+            shutdown_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("data dir: {0}")]
+    Store(std::io::Error),
+    #[error("transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    #[error("reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    #[error("server task failed: {0}")]
+    Join(#[from] tokio::task::JoinError),
+}
+
+/// Serves on `listener` until `shutdown` resolves, then drains (at most
+/// `shutdown_timeout`) and stores every session.
+///
+/// # Errors
+/// When the data dir cannot be opened, TLS is misconfigured, or the transport fails.
+pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Future<Output = ()>) -> Result<(), RunError> {
+    let store = Store::open(&config.data_dir).map_err(RunError::Store)?;
+    let registry = Arc::new(Registry::new(store, config.limits.clone()));
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    for name in ["", SERVICE_NAME] {
+        health.set_service_status(name, ServingStatus::NotServing).await;
+    }
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let critic = RewardCriticServer::new(Handlers::new(registry.clone()))
+        .max_decoding_message_size(config.max_message_bytes)
+        .max_encoding_message_size(config.max_message_bytes);
+    let auth = config.auth.clone();
+    let critic = InterceptedService::new(critic, move |req| auth.check(req));
+
+    let mut builder = Server::builder();
+    if let Some(tls) = &config.tls {
+        builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem)))?;
+    }
+    let router = builder.add_service(health_service).add_service(reflection).add_service(critic);
+
+    // Stored sessions load while the listener already answers health (NOT_SERVING).
+    let loader = {
+        let (registry, health) = (registry.clone(), health.clone());
+        tokio::spawn(async move {
+            match tokio::task::spawn_blocking(move || registry.load()).await {
+                Ok(Ok(failed)) => {
+                    for (path, reason) in failed {
+                        tracing::error!(file = %path.display(), %reason, "skipped a session file that cannot be loaded");
+                    }
+                    for name in ["", SERVICE_NAME] {
+                        health.set_service_status(name, ServingStatus::Serving).await;
+                    }
+                    tracing::info!("sessions loaded; serving");
+                }
+                Ok(Err(e)) => tracing::error!(error = %e, "cannot read the session store; not serving"),
+                Err(e) => tracing::error!(error = %e, "session loader failed"),
+            }
+        })
+    };
+
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let mut server = tokio::spawn(router.serve_with_incoming_shutdown(TcpListenerStream::new(listener), async {
+        let _ = stop_rx.await;
+    }));
+    tokio::select! {
+        () = shutdown => {}
+        result = &mut server => {
+            loader.abort();
+            result??;
+            return Ok(());
+        }
+    }
+
+    tracing::info!("shutting down: draining calls");
+    for name in ["", SERVICE_NAME] {
+        health.set_service_status(name, ServingStatus::NotServing).await;
+    }
+    let _ = stop_tx.send(());
+    // tonic's graceful shutdown waits for every connection to close; a client
+    // holding a stream open would hold us forever, so the drain has a deadline.
+    match tokio::time::timeout(config.shutdown_timeout, &mut server).await {
+        Ok(result) => result??,
+        Err(_) => {
+            tracing::warn!(timeout = ?config.shutdown_timeout, "drain deadline passed; closing remaining connections");
+            server.abort();
+        }
+    }
+    loader.abort();
+    tokio::task::spawn_blocking(move || registry.persist_all()).await?;
+    tracing::info!("sessions stored; stopped");
+    Ok(())
+}
