@@ -65,13 +65,7 @@ impl Samples {
     /// The `n` most recent samples as a batch.
     fn tail(&self, n: usize) -> Batch<'_> {
         let (rows, from) = (self.len(), self.len() - n.min(self.len()));
-        let rows_of = |v: &'_ [f32]| -> usize {
-            if rows == 0 {
-                0
-            } else {
-                v.len() / rows
-            }
-        };
+        let rows_of = |v: &'_ [f32]| -> usize { v.len().checked_div(rows).unwrap_or(0) };
         let (ow, aw) = (rows_of(&self.obs), rows_of(&self.actions));
         Batch {
             obs: &self.obs[from * ow..],

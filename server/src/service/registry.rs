@@ -8,7 +8,6 @@
 //! one session run in parallel).
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, RwLock};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
@@ -16,7 +15,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use tonic::Status;
 
 use super::metric;
-use super::store::{SessionMeta, Store};
+use super::store::{SessionMeta, Skipped, Store};
 use crate::critic::{Batch, CriticConfig, InvalidArgument, Outcome, Rounds, Stats};
 
 /// Server-side limits.
@@ -146,7 +145,7 @@ impl Registry {
     ///
     /// # Errors
     /// When the store directory cannot be read.
-    pub fn load(&self) -> std::io::Result<Vec<(PathBuf, String)>> {
+    pub fn load(&self) -> std::io::Result<Skipped> {
         let (loaded, failed) = self.store.load_all()?;
         let mut map = write(&self.sessions);
         for l in loaded {

@@ -36,6 +36,9 @@ struct FileMeta {
     pending: usize,
 }
 
+/// Files that could not be loaded, with the reason.
+pub type Skipped = Vec<(PathBuf, String)>;
+
 /// A session read back from disk.
 pub struct Loaded {
     pub meta: SessionMeta,
@@ -156,7 +159,7 @@ impl Store {
     ///
     /// # Errors
     /// When the directory itself cannot be read.
-    pub fn load_all(&self) -> std::io::Result<(Vec<Loaded>, Vec<(PathBuf, String)>)> {
+    pub fn load_all(&self) -> std::io::Result<(Vec<Loaded>, Skipped)> {
         let (mut loaded, mut failed) = (Vec::new(), Vec::new());
         let mut paths: Vec<PathBuf> = fs::read_dir(&self.dir)?.filter_map(|e| e.ok().map(|e| e.path())).collect();
         paths.sort();

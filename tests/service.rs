@@ -1,0 +1,440 @@
+//! End-to-end: the real `reward-critic-server` binary on a free loopback port,
+//! driven over gRPC by the Rust client.
+
+use std::io::{Read, Write};
+use std::time::Duration;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use reward_critic::critic::{Batch as CoreBatch, CriticConfig, Rounds};
+use reward_critic::synthetic::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
+use reward_critic_client::{config, pb, request, Batch, Client, ConnectOptions, Error, SessionConfig};
+use reward_critic_e2e::Server;
+
+const OBS: usize = 5;
+const ACT: usize = 2;
+
+/// A finite-key task with GCM noise (as in the core's Theorem 1 test).
+struct Task {
+    keys: Vec<Vec<f32>>,
+    reward: SmoothReward,
+    gcm: Gcm,
+    rng: ChaCha8Rng,
+}
+
+impl Task {
+    fn new(n_r: u32, lo: f32, hi: f32, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let keys = keys(60, OBS + ACT, &mut rng);
+        let reward = SmoothReward::new(OBS + ACT, lo, hi, &mut rng);
+        let gcm = Gcm::new(n_r, 0.3, lo, hi, &mut rng);
+        Task { keys, reward, gcm, rng }
+    }
+
+    fn round(&mut self, rows: usize) -> Samples {
+        let gcm = self.gcm.clone();
+        draw(rows, OBS, ACT, Some(&self.keys), &self.reward, &move |r, rng| gcm.perturb(r, rng), &mut self.rng)
+    }
+}
+
+fn batch(s: &Samples) -> Batch<'_> {
+    Batch { obs: &s.obs, obs_dim: OBS, actions: &s.actions, act_dim: ACT, rewards: &s.observed, next_obs: None }
+}
+
+fn core_batch(s: &Samples) -> CoreBatch<'_> {
+    CoreBatch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
+}
+
+fn drc_config(seed: u64) -> SessionConfig {
+    SessionConfig {
+        n_bins: Some(10),
+        reward_range: Some(pb::Range { lo: -2.0, hi: 3.0 }),
+        hidden: vec![64, 64],
+        lr: Some(3e-3),
+        seed,
+        ..config("drc", OBS as u32, ACT as u32)
+    }
+}
+
+/// The same config in the core's terms, for in-process reference runs.
+fn core_config(c: &SessionConfig) -> CriticConfig {
+    reward_critic::service::convert::config_from_pb(&reward_critic::service::pb::SessionConfig {
+        method: c.method.clone(),
+        obs_dim: c.obs_dim,
+        act_dim: c.act_dim,
+        n_bins: c.n_bins,
+        reward_range: c.reward_range.map(|r| reward_critic::service::pb::Range { lo: r.lo, hi: r.hi }),
+        candidates: c.candidates.clone(),
+        hidden: c.hidden.clone(),
+        lr: c.lr,
+        train_steps: c.train_steps,
+        round_size: c.round_size,
+        replay: c.replay,
+        seed: c.seed,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+fn tmp() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn drc_recovers_through_unary_and_gdrc_matches_the_core_through_a_stream() {
+    let dir = tmp();
+    let server = Server::start(dir.path(), &[]);
+    let mut client = server.client().await;
+
+    // DRC, unary: the Theorem 1 bar through the service.
+    let session = client.create_session(drc_config(1)).await.unwrap();
+    let mut task = Task::new(10, -2.0, 3.0, 11);
+    let probe = task.round(500);
+    let before = client.correct(&session.id, &batch(&probe), false).await.unwrap();
+    assert!(!before.corrected && before.rewards == probe.observed, "pass-through before the first round");
+    for round in 1..=12 {
+        let s = task.round(3000);
+        let out = client.correct(&session.id, &batch(&s), true).await.unwrap();
+        assert!(out.trained && out.corrected && out.rounds == round && out.rewards.len() == 3000);
+    }
+    let eval = task.round(3000);
+    let out = client.correct(&session.id, &batch(&eval), false).await.unwrap();
+    let exact = share_within(&out.rewards, &eval.true_rewards, 1e-4);
+    assert!(exact >= 0.99, "DRC through gRPC recovered {exact:.4} exactly");
+    let stats = client.get_session(&session.id).await.unwrap().stats.unwrap();
+    assert_eq!((stats.rounds, stats.samples_seen, stats.chosen_bins), (12, 36_000, Some(10)));
+
+    // GDRC over one stream, answers in order, bit-identical to the core run in process.
+    let gdrc = SessionConfig {
+        hidden: vec![32, 32],
+        candidates: vec![2, 4, 6, 8, 10, 12],
+        seed: 5,
+        ..config("gdrc", OBS as u32, ACT as u32)
+    };
+    let session = client.create_session(gdrc.clone()).await.unwrap();
+    let mut reference = Rounds::new(core_config(&gdrc)).unwrap();
+    let mut stream = client.correct_stream().await.unwrap();
+    let mut task = Task::new(10, -2.0, 3.0, 12);
+    let rounds: Vec<Samples> = (0..6).map(|i| task.round(1000 + 100 * i)).collect();
+    for s in &rounds {
+        stream.send(request(&session.id, &batch(s), true)).await.unwrap(); // pipelined
+    }
+    let mut last = None;
+    for s in &rounds {
+        let got = stream.next().await.unwrap().expect("an answer per request");
+        assert_eq!(got.rewards.len(), s.observed.len(), "answers come in request order");
+        let want = reference.submit(&core_batch(s), true).unwrap();
+        assert_eq!(bits(&got.rewards), bits(&want.correction.rewards));
+        last = Some(got);
+    }
+    let eval = task.round(2000);
+    let got = stream.correct(&session.id, &batch(&eval), false).await.unwrap();
+    assert_eq!(bits(&got.rewards), bits(&reference.submit(&core_batch(&eval), false).unwrap().correction.rewards));
+    let (gdrc_mae, raw_mae) =
+        (mean_abs_error(&got.rewards, &eval.true_rewards), mean_abs_error(&eval.observed, &eval.true_rewards));
+    assert!(gdrc_mae < raw_mae, "GDRC MAE {gdrc_mae:.3} vs observed {raw_mae:.3}");
+    let stats = client.get_session(&session.id).await.unwrap().stats.unwrap();
+    let expected_votes: f64 = (0..6).map(|i| 0.9f64.powi(i)).sum();
+    assert!((stats.votes.iter().sum::<f64>() - expected_votes).abs() < 1e-9);
+    assert_eq!(stats.chosen_bins, last.unwrap().chosen_bins);
+    assert!(stats.reward_range.is_some());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_session_survives_sigkill_and_sigterm_keeps_pending_samples() {
+    let dir = tmp();
+    let mut server = Server::start(dir.path(), &["--shutdown-timeout", "2"]);
+    let mut client = server.client().await;
+    let session = client.create_session(drc_config(2)).await.unwrap();
+    let streaming = client
+        .create_session(SessionConfig { round_size: Some(100), hidden: vec![16], ..config("gdrc", OBS as u32, ACT as u32) })
+        .await
+        .unwrap();
+    let mut task = Task::new(10, -2.0, 3.0, 3);
+    for _ in 0..2 {
+        client.correct(&session.id, &batch(&task.round(1000)), true).await.unwrap();
+        // acknowledged rounds
+    }
+    let probe = task.round(700);
+    let before = client.correct(&session.id, &batch(&probe), false).await.unwrap();
+
+    server.kill(); // SIGKILL right after the acknowledged round
+    server.restart();
+    let mut client = server.client().await;
+    let back = client.get_session(&session.id).await.unwrap();
+    assert_eq!(back.id, session.id);
+    assert_eq!(back.stats.unwrap().rounds, 2);
+    let after = client.correct(&session.id, &batch(&probe), false).await.unwrap();
+    assert_eq!(bits(&after.rewards), bits(&before.rewards), "same input, same correction after a restart");
+
+    // Streaming samples short of a round are stored by a graceful shutdown.
+    let out = client.correct(&streaming.id, &batch(&task.round(60)), true).await.unwrap();
+    assert!(!out.trained);
+    let status = server.terminate(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}");
+    server.restart();
+    let mut client = server.client().await;
+    let stats = client.get_session(&streaming.id).await.unwrap().stats.unwrap();
+    assert_eq!((stats.pending_samples, stats.rounds), (60, 0));
+    let out = client.correct(&streaming.id, &batch(&task.round(40)), true).await.unwrap();
+    assert!(out.trained, "60 stored + 40 new samples complete the round of 100");
+    assert_eq!(client.list_sessions().await.unwrap().len(), 2);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_corrupt_session_file_is_skipped_and_the_others_load() {
+    let dir = tmp();
+    let mut server = Server::start(dir.path(), &[]);
+    let mut client = server.client().await;
+    let a = client.create_session(drc_config(1)).await.unwrap();
+    let b = client.create_session(drc_config(2)).await.unwrap();
+    server.kill();
+    let path = dir.path().join("sessions").join(format!("{}.rcs", a.id));
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap(); // truncated
+    server.restart();
+    let mut client = server.client().await;
+    assert!(matches!(client.get_session(&a.id).await, Err(Error::NotFound(_))));
+    assert_eq!(client.get_session(&b.id).await.unwrap().id, b.id);
+    assert!(path.exists(), "a bad file is left for inspection, not deleted");
+}
+
+/// Sends a raw request; the error's kind and message.
+async fn expect_err(client: &mut Client, req: pb::CorrectRequest, case: &str) -> Error {
+    client.clone().correct_raw(req).await.err().unwrap_or_else(|| panic!("{case}: bad request accepted"))
+}
+
+trait Raw {
+    async fn correct_raw(&mut self, req: pb::CorrectRequest) -> Result<(), Error>;
+}
+
+impl Raw for Client {
+    async fn correct_raw(&mut self, req: pb::CorrectRequest) -> Result<(), Error> {
+        let mut stream = self.correct_stream().await?;
+        stream.send(req).await?;
+        stream.next().await.map(|_| ())
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn bad_input_gets_the_right_code_and_changes_nothing() {
+    let dir = tmp();
+    let server =
+        Server::start(dir.path(), &["--max-batch-samples", "2000", "--max-sessions", "3", "--max-message-bytes", "100000"]);
+    let mut client = server.client().await;
+    let session = client.create_session(drc_config(1)).await.unwrap();
+    let mut task = Task::new(10, -2.0, 3.0, 4);
+    client.correct(&session.id, &batch(&task.round(500)), true).await.unwrap();
+    let stats_before = client.get_session(&session.id).await.unwrap().stats;
+
+    let good = task.round(10);
+    let ok = request(&session.id, &batch(&good), true);
+    let with = |f: &dyn Fn(&mut pb::CorrectRequest)| {
+        let mut r = ok.clone();
+        f(&mut r);
+        r
+    };
+    let mut nan = good.observed.clone();
+    nan[3] = f32::NAN;
+    let big = task.round(2001);
+    let huge = task.round(4000); // 4000 x 8 float32 = 128 kB: over the 100 kB message limit
+    let cases: Vec<(pb::CorrectRequest, &str, &str)> = vec![
+        (with(&|r| r.obs.as_mut().unwrap().shape = vec![10, 4]), "InvalidArgument", "obs: shape [10, 4]"),
+        (
+            with(&|r| r.rewards = Some(request(&session.id, &Batch { rewards: &nan, ..batch(&good) }, true).rewards.unwrap())),
+            "InvalidArgument",
+            "rewards: NaN at sample 3",
+        ),
+        (with(&|r| r.rewards = Some(pb::Tensor { shape: vec![0], data: vec![] })), "InvalidArgument", "empty batch"),
+        (with(&|r| r.terminated = vec![true; 3]), "InvalidArgument", "terminated: 3 flags for 10 samples"),
+        (with(&|r| r.session_id = "no-such-session".into()), "NotFound", "no-such-session"),
+        (request(&session.id, &batch(&big), true), "ResourceExhausted", "above the server's max batch samples (2000)"),
+        (request(&session.id, &batch(&huge), true), "OutOfRange", ""),
+    ];
+    for (req, kind, text) in cases {
+        let e = expect_err(&mut client, req, text).await;
+        let msg = e.to_string();
+        assert!(format!("{e:?}").starts_with(kind), "{kind}: got {e:?}");
+        assert!(msg.contains(text), "{kind}: {msg:?} should contain {text:?}");
+    }
+    // Unary path gives the same codes.
+    let mut nan_batch = batch(&good);
+    nan_batch.rewards = &nan;
+    assert!(
+        matches!(client.correct(&session.id, &nan_batch, true).await, Err(Error::InvalidArgument(m)) if m.contains("rewards"))
+    );
+
+    let bad_configs: Vec<(SessionConfig, &str)> = vec![
+        (config("magic", 3, 1), "method"),
+        (SessionConfig { n_bins: Some(1), ..drc_config(0) }, "n_bins"),
+        (SessionConfig { reward_range: Some(pb::Range { lo: 1.0, hi: 1.0 }), ..drc_config(0) }, "reward_range"),
+        (
+            SessionConfig {
+                n_bins: Some(2),
+                reward_range: Some(pb::Range { lo: 0.0, hi: 1.0 }),
+                confusion_matrix: vec![0.9, 0.2, 0.1, 0.9],
+                ..config("sr_w", 3, 1)
+            },
+            "confusion_matrix[0]",
+        ),
+        (
+            SessionConfig {
+                n_bins: Some(2),
+                reward_range: Some(pb::Range { lo: 0.0, hi: 1.0 }),
+                confusion_matrix: vec![0.5; 4],
+                ..config("sr_w", 3, 1)
+            },
+            "singular",
+        ),
+        (SessionConfig { candidates: vec![4, 2], ..config("gdrc", 3, 1) }, "candidates"),
+        (SessionConfig { round_size: Some(5000), ..config("gdrc", 3, 1) }, "round_size"),
+    ];
+    for (c, text) in bad_configs {
+        match client.create_session(c).await {
+            Err(Error::InvalidArgument(m)) => assert!(m.contains(text), "{m:?} should name {text:?}"),
+            other => panic!("{text}: expected InvalidArgument, got {other:?}"),
+        }
+    }
+    client.create_session(drc_config(2)).await.unwrap();
+    client.create_session(drc_config(3)).await.unwrap();
+    assert!(
+        matches!(client.create_session(drc_config(4)).await, Err(Error::ResourceExhausted(m)) if m.contains("session limit"))
+    );
+
+    assert!(server.is_serving(), "the server is still up");
+    assert_eq!(client.get_session(&session.id).await.unwrap().stats, stats_before, "rejected calls changed the session");
+    assert_eq!(client.list_sessions().await.unwrap().len(), 3);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn tokens_guard_calls_and_sessions_but_not_health() {
+    let dir = tmp();
+    let tokens = dir.path().join("tokens");
+    std::fs::write(&tokens, "# tenants\ntoken-alpha\n\ntoken-beta\n").unwrap();
+    let server = Server::start(&dir.path().join("data"), &["--auth-token-file", tokens.to_str().unwrap()]);
+    assert!(server.is_serving(), "health needs no token");
+
+    let mut anonymous = server.client().await;
+    assert!(matches!(anonymous.list_sessions().await, Err(Error::Unauthenticated(_))));
+    let opts = |t: &str| ConnectOptions { token: Some(t.into()), ..Default::default() };
+    let mut wrong = server.client_with(opts("token-gamma")).await;
+    assert!(matches!(wrong.list_sessions().await, Err(Error::Unauthenticated(m)) if m.contains("unknown token")));
+
+    let mut alpha = server.client_with(opts("token-alpha")).await;
+    let mut beta = server.client_with(opts("token-beta")).await;
+    let session = alpha.create_session(drc_config(1)).await.unwrap();
+    assert!(matches!(beta.get_session(&session.id).await, Err(Error::PermissionDenied(_))));
+    assert!(matches!(beta.delete_session(&session.id).await, Err(Error::PermissionDenied(_))));
+    let s = Task::new(10, -2.0, 3.0, 1).round(10);
+    assert!(matches!(beta.correct(&session.id, &batch(&s), true).await, Err(Error::PermissionDenied(_))));
+    assert!(beta.list_sessions().await.unwrap().is_empty());
+    assert_eq!(alpha.list_sessions().await.unwrap().len(), 1);
+    alpha.delete_session(&session.id).await.unwrap();
+    assert!(matches!(alpha.get_session(&session.id).await, Err(Error::NotFound(_))));
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn many_sessions_from_several_clients_at_once_all_answer_right() {
+    let dir = tmp();
+    let server = Server::start(dir.path(), &[]);
+    let mut tasks = Vec::new();
+    for c in 0..3u64 {
+        let mut client = server.client().await;
+        tasks.push(tokio::spawn(async move {
+            let mut checked = 0;
+            for s in 0..2u64 {
+                let seed = 10 * c + s;
+                let cfg = SessionConfig { hidden: vec![16, 16], train_steps: Some(10), ..drc_config(seed) };
+                let session = client.create_session(cfg.clone()).await.unwrap();
+                let mut reference = Rounds::new(core_config(&cfg)).unwrap();
+                let mut task = Task::new(10, -2.0, 3.0, seed);
+                for _ in 0..4 {
+                    let data = task.round(400);
+                    let got = client.correct(&session.id, &batch(&data), true).await.unwrap();
+                    let want = reference.submit(&core_batch(&data), true).unwrap();
+                    assert_eq!(bits(&got.rewards), bits(&want.correction.rewards), "session {} diverged", session.id);
+                    checked += 1;
+                }
+            }
+            checked
+        }));
+    }
+    let mut total = 0;
+    for t in tasks {
+        total += t.await.unwrap();
+    }
+    assert_eq!(total, 3 * 2 * 4);
+    assert_eq!(server.client().await.list_sessions().await.unwrap().len(), 6);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn tls_metrics_and_drain_on_shutdown() {
+    let dir = tmp();
+    let cert = rcgen::generate_simple_self_signed(vec!["localhost".into()]).unwrap();
+    let (cert_path, key_path) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert_path, cert.cert.pem()).unwrap();
+    std::fs::write(&key_path, cert.signing_key.serialize_pem()).unwrap();
+    let metrics_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let metrics_addr = format!("127.0.0.1:{metrics_port}");
+    let mut server = Server::start(
+        &dir.path().join("data"),
+        &[
+            "--tls-cert",
+            cert_path.to_str().unwrap(),
+            "--tls-key",
+            key_path.to_str().unwrap(),
+            "--metrics-listen",
+            &metrics_addr,
+            "--shutdown-timeout",
+            "1",
+        ],
+    );
+    assert!(
+        Client::connect(&server.url(), ConnectOptions::default()).await.unwrap().list_sessions().await.is_err(),
+        "plaintext refused"
+    );
+    let opts = ConnectOptions {
+        tls_ca_pem: Some(cert.cert.pem().into_bytes()),
+        tls_domain: Some("localhost".into()),
+        ..Default::default()
+    };
+    let mut client = Client::connect(&format!("https://{}", server.addr), opts).await.unwrap();
+    let session = client.create_session(drc_config(1)).await.unwrap();
+    let data = Task::new(10, -2.0, 3.0, 1).round(200);
+    client.correct(&session.id, &batch(&data), true).await.unwrap();
+    client.correct(&session.id, &batch(&data), false).await.unwrap();
+    let _ = client.get_session("missing").await;
+
+    let text = http_get(&metrics_addr, "/metrics");
+    for needle in [
+        r#"reward_critic_requests_total{method="Correct",code="Ok"} 2"#,
+        r#"reward_critic_requests_total{method="GetSession",code="NotFound"} 1"#,
+        "reward_critic_samples_corrected_total 400",
+        "reward_critic_training_rounds_total 1",
+        "reward_critic_training_round_seconds_bucket",
+        "reward_critic_sessions 1",
+    ] {
+        assert!(text.contains(needle), "metrics lack {needle:?}:\n{text}");
+    }
+
+    // A stream left open must not hold shutdown beyond its deadline (1 s).
+    let mut stream = client.correct_stream().await.unwrap();
+    stream.correct(&session.id, &batch(&data), false).await.unwrap();
+    let started = std::time::Instant::now();
+    let status = server.terminate(Duration::from_secs(15));
+    assert!(status.success(), "{status:?}");
+    assert!(started.elapsed() < Duration::from_secs(8), "shutdown took {:?}", started.elapsed());
+    drop(stream);
+}
+
+fn http_get(addr: &str, path: &str) -> String {
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).unwrap();
+    out
+}
