@@ -25,6 +25,9 @@ fn main() {
         let batch = Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None };
         let t = Instant::now();
         critic.train_round(&batch).unwrap();
-        println!("{{\"seconds\": {:.4}}}", t.elapsed().as_secs_f64());
+        let train = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        critic.correct(&batch).unwrap();
+        println!("{{\"seconds\": {train:.4}, \"inference_ms\": {:.2}}}", t.elapsed().as_secs_f64() * 1e3);
     }
 }

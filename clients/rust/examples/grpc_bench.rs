@@ -1,0 +1,88 @@
+//! Latency and throughput of `correct` through gRPC (benchmark, not a test):
+//! inference-only batches of 4000 samples on a trained GDRC session
+//! (22 features, default 9 critics, 256x256), and one-sample round trips,
+//! unary and on a stream. Prints medians and p99s.
+//!
+//! `benchmarks/grpc_bench.sh` starts a server and runs this against it.
+
+use std::time::Instant;
+
+use reward_critic_client::{config, request, Batch, Client, ConnectOptions};
+
+fn pct(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+#[tokio::main]
+async fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let addr = std::env::args().nth(1).unwrap_or_else(|| "http://127.0.0.1:50051".into());
+    let mut client = Client::connect(&addr, ConnectOptions::default()).await?;
+    let (obs_dim, act_dim, rows) = (19usize, 3usize, 4000usize);
+    if let Some(n) = std::env::args().nth(2).and_then(|a| a.strip_prefix("--idle-sessions=").map(|n| n.parse::<usize>())) {
+        // Memory: n GDRC sessions of the reference shape, each trained one
+        // (one-step) round so every buffer is touched, then left idle.
+        let n = n?;
+        let obs = vec![0.1f32; 100 * obs_dim];
+        let actions = vec![0.2f32; 100 * act_dim];
+        let rewards: Vec<f32> = (0..100).map(|i| i as f32 / 20.0).collect();
+        let batch = Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None };
+        let mut reported = 0u64;
+        for _ in 0..n {
+            let cfg =
+                reward_critic_client::SessionConfig { train_steps: Some(1), ..config("gdrc", obs_dim as u32, act_dim as u32) };
+            let s = client.create_session(cfg).await?;
+            client.correct(&s.id, &batch, true).await?;
+            reported += client.get_session(&s.id).await?.stats.unwrap_or_default().memory_bytes;
+        }
+        println!("{n} idle GDRC sessions: {:.0} MiB reported by their stats", reported as f64 / (1 << 20) as f64);
+        return Ok(());
+    }
+    let session = client.create_session(config("gdrc", obs_dim as u32, act_dim as u32)).await?;
+    let obs: Vec<f32> = (0..rows * obs_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+    let actions: Vec<f32> = (0..rows * act_dim).map(|i| ((i * 104729) % 1000) as f32 / 500.0 - 1.0).collect();
+    let rewards: Vec<f32> = (0..rows).map(|i| ((i * 31) % 60) as f32 / 10.0).collect();
+    let batch = Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None };
+    let t = Instant::now();
+    client.correct(&session.id, &batch, true).await?;
+    println!("one GDRC training round through gRPC: {:.2} s", t.elapsed().as_secs_f64());
+
+    let mut big = Vec::new();
+    for _ in 0..50 {
+        let t = Instant::now();
+        client.correct(&session.id, &batch, false).await?;
+        big.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    println!("inference correct, 4000 samples: p50 {:.2} ms, p99 {:.2} ms (50 calls)", pct(&mut big, 0.5), pct(&mut big, 0.99));
+
+    let one = Batch { obs: &obs[..obs_dim], actions: &actions[..act_dim], rewards: &rewards[..1], ..batch };
+    for _ in 0..200 {
+        client.correct(&session.id, &one, false).await?; // warm-up
+    }
+    let mut unary = Vec::new();
+    for _ in 0..3000 {
+        let t = Instant::now();
+        client.correct(&session.id, &one, false).await?;
+        unary.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    println!("one-sample unary round trip: p50 {:.3} ms, p99 {:.3} ms (3000 calls)", pct(&mut unary, 0.5), pct(&mut unary, 0.99));
+
+    let mut stream = client.correct_stream().await?;
+    let req = request(&session.id, &one, false);
+    let mut streamed = Vec::new();
+    for i in 0..3200 {
+        let t = Instant::now();
+        stream.send(req.clone()).await?;
+        stream.next().await?;
+        if i >= 200 {
+            streamed.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    println!(
+        "one-sample stream round trip: p50 {:.3} ms, p99 {:.3} ms (3000 calls)",
+        pct(&mut streamed, 0.5),
+        pct(&mut streamed, 0.99)
+    );
+    client.delete_session(&session.id).await?;
+    Ok(())
+}
