@@ -66,31 +66,60 @@ fn flags(field: &str, v: &[bool], rows: usize) -> Result<(), InvalidArgument> {
     Ok(())
 }
 
+/// Inference batches up to this many input values run on the async worker when
+/// the session is free (a forward pass of this size takes well under a
+/// millisecond); larger ones, and every training call, go to a blocking thread.
+/// Measured: the hop costs ~0.03-0.05 ms of a ~0.25 ms one-sample round trip.
+const INLINE_VALUES: usize = 16 * 1024;
+
 /// One Correct request, unary or from a stream.
 async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectRequest) -> Result<pb::CorrectResponse, Status> {
     let session = registry.get(&tenant, &req.session_id)?;
-    blocking(move || {
+    let rows = batch_rows(req.rewards.as_ref()).map_err(ServiceError::from)?;
+    if !req.train && rows * session.config.feature_dim() <= INLINE_VALUES {
+        if let Some(answer) = run_correct(&registry, &session, &req, rows, true) {
+            return answer.map_err(Status::from);
+        }
+    }
+    blocking(move || run_correct(&registry, &session, &req, rows, false).expect("blocking calls always answer")).await
+}
+
+/// Decodes and runs one request. With `try_only`, gives up (`None`) instead of
+/// waiting for a round that holds the session.
+fn run_correct(
+    registry: &Registry,
+    session: &Session,
+    req: &pb::CorrectRequest,
+    rows: usize,
+    try_only: bool,
+) -> Option<Result<pb::CorrectResponse, ServiceError>> {
+    let decoded = (|| {
         let c = &session.config;
-        let rows = batch_rows(req.rewards.as_ref())?;
         let rewards = tensor("rewards", req.rewards.as_ref(), rows, None)?;
         let obs = tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?;
         let actions = tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?;
         let next_obs = req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?;
         flags("terminated", &req.terminated, rows)?;
         flags("truncated", &req.truncated, rows)?;
-        let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: next_obs.as_deref() };
-        let outcome = registry.correct(&session, &batch, req.train)?;
+        Ok::<_, InvalidArgument>((obs, actions, rewards, next_obs))
+    })();
+    let (obs, actions, rewards, next_obs) = match decoded {
+        Ok(d) => d,
+        Err(e) => return Some(Err(e.into())),
+    };
+    let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: next_obs.as_deref() };
+    let outcome = if try_only { registry.try_infer(session, &batch)? } else { registry.correct(session, &batch, req.train) };
+    Some(outcome.map(|outcome| {
         metrics::counter!(metric::SAMPLES_CORRECTED).increment(rows as u64);
         let snap = session.snapshot();
-        Ok(pb::CorrectResponse {
+        pb::CorrectResponse {
             rewards: Some(to_tensor(&outcome.correction.rewards)),
             corrected: outcome.correction.corrected,
             trained: outcome.trained,
             rounds: snap.stats.rounds,
             chosen_bins: snap.stats.chosen_bins,
-        })
-    })
-    .await
+        }
+    }))
 }
 
 #[tonic::async_trait]

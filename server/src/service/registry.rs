@@ -249,13 +249,7 @@ impl Registry {
     /// # Errors
     /// INVALID_ARGUMENT for a bad batch, RESOURCE_EXHAUSTED over the batch limit.
     pub fn correct(&self, session: &Session, batch: &Batch, train: bool) -> Result<Outcome, ServiceError> {
-        if batch.len() > self.limits.max_batch_samples {
-            return Err(ServiceError::Exhausted(format!(
-                "rewards: batch of {} samples above the server's max batch samples ({})",
-                batch.len(),
-                self.limits.max_batch_samples
-            )));
-        }
+        self.check_batch(batch)?;
         if !train || session.deleted.load(Ordering::SeqCst) {
             return Ok(read(&session.state).submit_readonly(batch)?);
         }
@@ -269,6 +263,31 @@ impl Registry {
             self.persist(session, &state);
         }
         Ok(outcome)
+    }
+
+    /// Inference without blocking: `None` when a round holds the session (then
+    /// use [`Registry::correct`] on a blocking thread).
+    pub fn try_infer(&self, session: &Session, batch: &Batch) -> Option<Result<Outcome, ServiceError>> {
+        if let Err(e) = self.check_batch(batch) {
+            return Some(Err(e));
+        }
+        let state = match session.state.try_read() {
+            Ok(s) => s,
+            Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
+            Err(std::sync::TryLockError::WouldBlock) => return None,
+        };
+        Some(state.submit_readonly(batch).map_err(ServiceError::from))
+    }
+
+    fn check_batch(&self, batch: &Batch) -> Result<(), ServiceError> {
+        if batch.len() > self.limits.max_batch_samples {
+            return Err(ServiceError::Exhausted(format!(
+                "rewards: batch of {} samples above the server's max batch samples ({})",
+                batch.len(),
+                self.limits.max_batch_samples
+            )));
+        }
+        Ok(())
     }
 
     fn persist(&self, session: &Session, state: &Rounds) {

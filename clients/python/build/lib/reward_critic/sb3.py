@@ -1,0 +1,292 @@
+"""Stable-Baselines3 integration: correct rewards before the agent learns from them.
+
+- :class:`RewardCorrectionCallback` for on-policy algorithms (PPO, A2C): each finished
+  rollout is one training round; the corrections are written into the rollout buffer and
+  returns/advantages recomputed before the update.
+- :class:`VecRewardCorrection` for any algorithm: a ``VecEnvWrapper`` that corrects
+  rewards step by step (give the session a ``round_size``). Place it inside
+  ``VecNormalize`` so that normalisation sees corrected rewards.
+- :class:`ReplayRelabelCallback` for off-policy algorithms (DQN, DDPG, SAC, TD3): the
+  replay buffer keeps the observed rewards; every ``every`` steps the critic trains on a
+  large recent window of the buffer and relabels every stored reward, so old transitions
+  benefit from the improved critic.
+
+Discrete actions are one-hot encoded for the critic; Box actions are flattened.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from .client import Session
+
+
+def action_features(actions: np.ndarray, space: spaces.Space) -> np.ndarray:
+    """``[N, act_dim]`` critic features of actions: one-hot for Discrete, flattened otherwise."""
+    a = np.asarray(actions)
+    if isinstance(space, spaces.Discrete):
+        idx = a.reshape(-1).astype(np.int64) - int(space.start)
+        return np.eye(int(space.n), dtype=np.float32)[idx]
+    if isinstance(space, spaces.MultiDiscrete):
+        cols = a.reshape(-1, len(space.nvec)).astype(np.int64)
+        return np.concatenate([np.eye(int(n), dtype=np.float32)[cols[:, i]] for i, n in enumerate(space.nvec)], axis=1)
+    if isinstance(space, spaces.MultiBinary):
+        return a.reshape(a.shape[0] if a.ndim else 1, -1).astype(np.float32)
+    if isinstance(space, spaces.Box):
+        n = int(np.prod(space.shape))
+        return a.reshape(-1, n).astype(np.float32)
+    raise TypeError(f"reward_critic: unsupported action space {space}")
+
+
+def action_dim(space: spaces.Space) -> int:
+    """The ``act_dim`` a session needs for this action space."""
+    return action_features(space.sample()[None] if not isinstance(space, spaces.Discrete) else np.array([space.start]), space).shape[1]
+
+
+def _flat_obs(obs: Any, n: int) -> np.ndarray:
+    if isinstance(obs, dict):
+        raise TypeError("reward_critic: Dict observation spaces are not supported; flatten them first")
+    return np.asarray(obs, dtype=np.float32).reshape(n, -1)
+
+
+def _uses_next_obs(session: Session) -> bool:
+    return "next_obs" in list(session.config.features)
+
+
+def _next_obs(new_obs: np.ndarray, dones: np.ndarray, infos: list[dict]) -> np.ndarray:
+    """The true next observations: SB3 VecEnvs reset done envs and keep the terminal one in infos."""
+    nxt = np.array(new_obs, dtype=np.float32, copy=True)
+    for i, done in enumerate(dones):
+        if done and infos[i].get("terminal_observation") is not None:
+            nxt[i] = infos[i]["terminal_observation"]
+    return nxt
+
+
+def _record(logger: Any, session: Session, observed: np.ndarray, corrected: np.ndarray) -> None:
+    last = session.last
+    logger.record("reward_critic/changed_fraction", float(np.mean(np.abs(corrected - observed) > 1e-6)))
+    logger.record("reward_critic/mean_abs_change", float(np.mean(np.abs(corrected - observed))))
+    if last is not None:
+        logger.record("reward_critic/rounds", last.rounds)
+        if last.chosen_bins is not None:
+            logger.record("reward_critic/chosen_bins", last.chosen_bins)
+
+
+def _record_stats(logger: Any, session: Session) -> None:
+    st = session.stats()
+    if st.reward_range is not None:
+        logger.record("reward_critic/range_lo", st.reward_range[0])
+        logger.record("reward_critic/range_hi", st.reward_range[1])
+    if st.cross_entropy:
+        k = st.candidates.index(st.chosen_bins) if st.chosen_bins in st.candidates else 0
+        logger.record("reward_critic/cross_entropy", st.cross_entropy[k])
+    if st.train_loss is not None:
+        logger.record("reward_critic/train_loss", st.train_loss)
+
+
+class RewardCorrectionCallback(BaseCallback):
+    """Corrects each on-policy rollout as one training round (the paper's PPO flow).
+
+    SB3 computes advantages before ``on_rollout_end``, after adding ``gamma * V(terminal)``
+    to the rewards of truncated steps. So this callback records the observed rewards at
+    each step, sends the finished rollout as one round, adds the correction *delta* to the
+    buffer's rewards (keeping the bootstrap) and recomputes returns and advantages.
+
+    With ``VecNormalize`` the rewards seen here are the normalised ones; prefer
+    :class:`VecRewardCorrection` inside ``VecNormalize`` then.
+
+    :param session: a session without ``round_size`` (one round per rollout).
+    """
+
+    def __init__(self, session: Session, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.session = session
+        self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = []
+        #: Observed and corrected rewards of the latest rollout, ``[n_steps, n_envs]``.
+        self.last_observed: np.ndarray | None = None
+        self.last_corrected: np.ndarray | None = None
+
+    def _on_training_start(self) -> None:
+        if self.session.round_size is not None:
+            raise ValueError("RewardCorrectionCallback needs a session without round_size: each rollout is one round")
+
+    def _on_rollout_start(self) -> None:
+        self._steps = []
+
+    def _on_step(self) -> bool:
+        loc = self.locals
+        n = self.training_env.num_envs
+        obs = _flat_obs(self.model._last_obs, n)  # the observation the action was taken in
+        acts = action_features(loc["clipped_actions"], self.model.action_space)
+        # Copy: SB3 adds the timeout bootstrap to this very array after this call.
+        rewards = np.array(loc["rewards"], dtype=np.float32, copy=True)
+        nxt = _flat_obs(_next_obs(loc["new_obs"], loc["dones"], loc["infos"]), n) if _uses_next_obs(self.session) else None
+        self._steps.append((obs, acts, rewards, nxt))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if not self._steps:
+            return
+        obs = np.concatenate([s[0] for s in self._steps])
+        acts = np.concatenate([s[1] for s in self._steps])
+        observed = np.stack([s[2] for s in self._steps])  # [n_steps, n_envs]
+        nxt = np.concatenate([s[3] for s in self._steps]) if self._steps[0][3] is not None else None
+        corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=True).reshape(observed.shape)
+        buffer = self.model.rollout_buffer
+        buffer.rewards += corrected - observed
+        buffer.compute_returns_and_advantage(last_values=self.locals["values"], dones=self.locals["dones"])
+        self.last_observed, self.last_corrected = observed, corrected
+        _record(self.logger, self.session, observed, corrected)
+        _record_stats(self.logger, self.session)
+
+
+class VecRewardCorrection(VecEnvWrapper):
+    """Corrects rewards step by step, for any algorithm.
+
+    Each step's ``(obs, action, reward[, next_obs])`` goes to the session: with
+    ``training`` True it trains (the session's ``round_size`` sets how often a round runs),
+    and every step's rewards come back corrected by the current critic. Evaluation: set
+    ``training = False``; nothing is then stored or trained. The observed rewards stay
+    available from :meth:`get_original_reward` and in ``infos[i]["observed_reward"]``.
+
+    Wrap it inside ``VecNormalize`` (``VecNormalize(VecRewardCorrection(venv, s))``).
+
+    :param session: a session with ``round_size`` while ``training``.
+    """
+
+    def __init__(self, venv: VecEnv, session: Session, training: bool = True) -> None:
+        super().__init__(venv)
+        if training and session.round_size is None:
+            raise ValueError("VecRewardCorrection trains per step: create the session with round_size=...")
+        self.session = session
+        self.training = training
+        self._obs: np.ndarray | None = None
+        self._actions: np.ndarray | None = None
+        self._original: np.ndarray | None = None
+
+    def reset(self):
+        obs = self.venv.reset()
+        self._obs = obs
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.array(actions, copy=True)
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        new_obs, rewards, dones, infos = self.venv.step_wait()
+        n = self.num_envs
+        nxt = _flat_obs(_next_obs(new_obs, dones, infos), n) if _uses_next_obs(self.session) else None
+        observed = np.asarray(rewards, dtype=np.float32)
+        corrected = self.session.correct(
+            _flat_obs(self._obs, n), action_features(self._actions, self.action_space), observed, next_obs=nxt, train=self.training
+        )
+        for i in range(n):
+            infos[i]["observed_reward"] = float(observed[i])
+        self._original = observed
+        self._obs = new_obs
+        return new_obs, corrected.astype(np.float32), dones, infos
+
+    def get_original_reward(self) -> np.ndarray:
+        """The observed rewards of the latest step."""
+        assert self._original is not None, "no step yet"
+        return self._original.copy()
+
+
+class ReplayRelabelCallback(BaseCallback):
+    """Off-policy correction by relabelling the replay buffer.
+
+    The callback keeps the observed reward of every stored transition. Every ``every``
+    environment steps it trains one round on the most recent ``window`` stored
+    transitions, then relabels every stored reward with the critic's correction of its
+    observed reward. So a transition stored early is re-corrected as the critic improves
+    (a reward corrected once, at insertion, stays wrong if the critic was still poor).
+
+    Use it on an algorithm whose env has no :class:`VecRewardCorrection`; with
+    ``VecNormalize``, SB3 stores the unnormalised rewards, which is what is relabelled.
+
+    :param session: a session without ``round_size`` (each call here is one round).
+    :param every: environment steps between rounds.
+    :param window: transitions per training round (most recent first).
+    :param relabel_batch: transitions per inference call when relabelling.
+    """
+
+    def __init__(self, session: Session, every: int = 1000, window: int = 20_000, relabel_batch: int = 50_000, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if session.round_size is not None:
+            raise ValueError("ReplayRelabelCallback runs its own rounds: create the session without round_size")
+        self.session = session
+        self.every = int(every)
+        self.window = int(window)
+        self.relabel_batch = int(relabel_batch)
+        self._observed: np.ndarray | None = None
+        self._pos = 0  # replay-buffer position up to which _observed is filled
+        self._last_round = 0
+
+    def _stored(self) -> int:
+        b = self.model.replay_buffer
+        return b.buffer_size if b.full else b.pos
+
+    def _on_training_start(self) -> None:
+        b = self.model.replay_buffer
+        self._observed = np.array(b.rewards, copy=True)  # rows already stored count as observed
+        self._pos = b.pos
+
+    def _capture_new(self) -> None:
+        """Copies the observed rewards of rows stored since the last call. Called every
+        step, and SB3 stores one row per step, so the position difference is exact."""
+        b = self.model.replay_buffer
+        while self._pos != b.pos:
+            self._observed[self._pos] = b.rewards[self._pos]
+            self._pos = (self._pos + 1) % b.buffer_size
+
+    def _rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        b = self.model.replay_buffer
+        n = len(rows) * b.n_envs
+        obs = _flat_obs(b.observations[rows], n)
+        acts = action_features(b.actions[rows], self.model.action_space)
+        nxt = None
+        if _uses_next_obs(self.session):
+            if b.optimize_memory_usage:
+                raise ValueError("next_obs features need a replay buffer without optimize_memory_usage")
+            nxt = _flat_obs(b.next_observations[rows], n)
+        return obs, acts, nxt
+
+    def _on_step(self) -> bool:
+        # SB3 calls on_step before it stores the current step: the buffer holds the ones before.
+        self._capture_new()
+        if self.model.num_timesteps - self._last_round < self.every:
+            return True
+        self._last_round = self.model.num_timesteps
+        b = self.model.replay_buffer
+        stored = self._stored()
+        if stored == 0:
+            return True
+        newest = (b.pos - 1) % b.buffer_size
+        recent = np.arange(newest - min(self.window // b.n_envs, stored) + 1, newest + 1) % b.buffer_size
+        obs, acts, nxt = self._rows(recent)
+        self.session.correct(obs, acts, self._observed[recent].reshape(-1), next_obs=nxt, train=True)
+        all_rows = np.arange(stored)
+        for start in range(0, stored, max(1, self.relabel_batch // b.n_envs)):
+            rows = all_rows[start : start + max(1, self.relabel_batch // b.n_envs)]
+            obs, acts, nxt = self._rows(rows)
+            observed = self._observed[rows]
+            corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
+            b.rewards[rows] = corrected.reshape(observed.shape)
+        _record(self.logger, self.session, self._observed[:stored], b.rewards[:stored])
+        _record_stats(self.logger, self.session)
+        return True
+
+    def observed_rewards(self) -> np.ndarray:
+        """The observed rewards of the stored transitions (``[stored, n_envs]``)."""
+        assert self._observed is not None, "training has not started"
+        self._capture_new()
+        return self._observed[: self._stored()].copy()
+
+
+__all__ = ["ReplayRelabelCallback", "RewardCorrectionCallback", "VecRewardCorrection", "action_dim", "action_features"]

@@ -1,0 +1,50 @@
+"""reward-critic: reward correction for RL under corrupted rewards.
+
+``Client``/``Session`` talk to a reward-critic server; ``perturb`` holds gymnasium
+wrappers that corrupt rewards (for experiments); ``sb3`` attaches correction to
+Stable-Baselines3 (imported on first use: it needs torch).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from . import perturb
+from .client import Client, Correction, CorrectStream, Session, SessionStats
+from .errors import (
+    InvalidArgument,
+    NotFound,
+    OutOfRange,
+    PermissionDenied,
+    ResourceExhausted,
+    RewardCriticError,
+    Unauthenticated,
+    Unavailable,
+)
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("sb3", "experiments"):
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(name)
+
+
+__all__ = [
+    "Client",
+    "Correction",
+    "CorrectStream",
+    "InvalidArgument",
+    "NotFound",
+    "OutOfRange",
+    "PermissionDenied",
+    "ResourceExhausted",
+    "RewardCriticError",
+    "Session",
+    "SessionStats",
+    "Unauthenticated",
+    "Unavailable",
+    "perturb",
+]

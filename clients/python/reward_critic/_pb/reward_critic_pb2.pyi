@@ -1,0 +1,175 @@
+from google.protobuf.internal import containers as _containers
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class Tensor(_message.Message):
+    __slots__ = ("shape", "data")
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    shape: _containers.RepeatedScalarFieldContainer[int]
+    data: bytes
+    def __init__(self, shape: _Optional[_Iterable[int]] = ..., data: _Optional[bytes] = ...) -> None: ...
+
+class Range(_message.Message):
+    __slots__ = ("lo", "hi")
+    LO_FIELD_NUMBER: _ClassVar[int]
+    HI_FIELD_NUMBER: _ClassVar[int]
+    lo: float
+    hi: float
+    def __init__(self, lo: _Optional[float] = ..., hi: _Optional[float] = ...) -> None: ...
+
+class SessionConfig(_message.Message):
+    __slots__ = ("method", "obs_dim", "act_dim", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "loss", "selector", "vote_decay", "range_percentile_low", "range_percentile_high", "range_window", "sr_key_step", "sr_bin_value", "round_size", "replay", "seed")
+    METHOD_FIELD_NUMBER: _ClassVar[int]
+    OBS_DIM_FIELD_NUMBER: _ClassVar[int]
+    ACT_DIM_FIELD_NUMBER: _ClassVar[int]
+    FEATURES_FIELD_NUMBER: _ClassVar[int]
+    N_BINS_FIELD_NUMBER: _ClassVar[int]
+    REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
+    CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    CONFUSION_MATRIX_FIELD_NUMBER: _ClassVar[int]
+    HIDDEN_FIELD_NUMBER: _ClassVar[int]
+    LR_FIELD_NUMBER: _ClassVar[int]
+    TRAIN_STEPS_FIELD_NUMBER: _ClassVar[int]
+    LOSS_FIELD_NUMBER: _ClassVar[int]
+    SELECTOR_FIELD_NUMBER: _ClassVar[int]
+    VOTE_DECAY_FIELD_NUMBER: _ClassVar[int]
+    RANGE_PERCENTILE_LOW_FIELD_NUMBER: _ClassVar[int]
+    RANGE_PERCENTILE_HIGH_FIELD_NUMBER: _ClassVar[int]
+    RANGE_WINDOW_FIELD_NUMBER: _ClassVar[int]
+    SR_KEY_STEP_FIELD_NUMBER: _ClassVar[int]
+    SR_BIN_VALUE_FIELD_NUMBER: _ClassVar[int]
+    ROUND_SIZE_FIELD_NUMBER: _ClassVar[int]
+    REPLAY_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
+    method: str
+    obs_dim: int
+    act_dim: int
+    features: _containers.RepeatedScalarFieldContainer[str]
+    n_bins: int
+    reward_range: Range
+    candidates: _containers.RepeatedScalarFieldContainer[int]
+    confusion_matrix: _containers.RepeatedScalarFieldContainer[float]
+    hidden: _containers.RepeatedScalarFieldContainer[int]
+    lr: float
+    train_steps: int
+    loss: str
+    selector: str
+    vote_decay: float
+    range_percentile_low: float
+    range_percentile_high: float
+    range_window: int
+    sr_key_step: float
+    sr_bin_value: str
+    round_size: int
+    replay: int
+    seed: int
+    def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ...) -> None: ...
+
+class SessionStats(_message.Message):
+    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples")
+    SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
+    ROUNDS_FIELD_NUMBER: _ClassVar[int]
+    REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
+    CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    CHOSEN_BINS_FIELD_NUMBER: _ClassVar[int]
+    ROUND_CHOICE_FIELD_NUMBER: _ClassVar[int]
+    VOTES_FIELD_NUMBER: _ClassVar[int]
+    CROSS_ENTROPY_FIELD_NUMBER: _ClassVar[int]
+    TRAIN_LOSS_FIELD_NUMBER: _ClassVar[int]
+    MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
+    PENDING_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    samples_seen: int
+    rounds: int
+    reward_range: Range
+    candidates: _containers.RepeatedScalarFieldContainer[int]
+    chosen_bins: int
+    round_choice: int
+    votes: _containers.RepeatedScalarFieldContainer[float]
+    cross_entropy: _containers.RepeatedScalarFieldContainer[float]
+    train_loss: float
+    memory_bytes: int
+    pending_samples: int
+    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ...) -> None: ...
+
+class Session(_message.Message):
+    __slots__ = ("id", "config", "stats", "created_unix")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    CONFIG_FIELD_NUMBER: _ClassVar[int]
+    STATS_FIELD_NUMBER: _ClassVar[int]
+    CREATED_UNIX_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    config: SessionConfig
+    stats: SessionStats
+    created_unix: int
+    def __init__(self, id: _Optional[str] = ..., config: _Optional[_Union[SessionConfig, _Mapping]] = ..., stats: _Optional[_Union[SessionStats, _Mapping]] = ..., created_unix: _Optional[int] = ...) -> None: ...
+
+class CreateSessionRequest(_message.Message):
+    __slots__ = ("config",)
+    CONFIG_FIELD_NUMBER: _ClassVar[int]
+    config: SessionConfig
+    def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ...) -> None: ...
+
+class GetSessionRequest(_message.Message):
+    __slots__ = ("session_id",)
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    def __init__(self, session_id: _Optional[str] = ...) -> None: ...
+
+class ListSessionsRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class ListSessionsResponse(_message.Message):
+    __slots__ = ("sessions",)
+    SESSIONS_FIELD_NUMBER: _ClassVar[int]
+    sessions: _containers.RepeatedCompositeFieldContainer[Session]
+    def __init__(self, sessions: _Optional[_Iterable[_Union[Session, _Mapping]]] = ...) -> None: ...
+
+class DeleteSessionRequest(_message.Message):
+    __slots__ = ("session_id",)
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    def __init__(self, session_id: _Optional[str] = ...) -> None: ...
+
+class DeleteSessionResponse(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class CorrectRequest(_message.Message):
+    __slots__ = ("session_id", "obs", "actions", "rewards", "next_obs", "terminated", "truncated", "train")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    OBS_FIELD_NUMBER: _ClassVar[int]
+    ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    REWARDS_FIELD_NUMBER: _ClassVar[int]
+    NEXT_OBS_FIELD_NUMBER: _ClassVar[int]
+    TERMINATED_FIELD_NUMBER: _ClassVar[int]
+    TRUNCATED_FIELD_NUMBER: _ClassVar[int]
+    TRAIN_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    obs: Tensor
+    actions: Tensor
+    rewards: Tensor
+    next_obs: Tensor
+    terminated: _containers.RepeatedScalarFieldContainer[bool]
+    truncated: _containers.RepeatedScalarFieldContainer[bool]
+    train: bool
+    def __init__(self, session_id: _Optional[str] = ..., obs: _Optional[_Union[Tensor, _Mapping]] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., next_obs: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Iterable[bool]] = ..., truncated: _Optional[_Iterable[bool]] = ..., train: _Optional[bool] = ...) -> None: ...
+
+class CorrectResponse(_message.Message):
+    __slots__ = ("rewards", "corrected", "trained", "rounds", "chosen_bins")
+    REWARDS_FIELD_NUMBER: _ClassVar[int]
+    CORRECTED_FIELD_NUMBER: _ClassVar[int]
+    TRAINED_FIELD_NUMBER: _ClassVar[int]
+    ROUNDS_FIELD_NUMBER: _ClassVar[int]
+    CHOSEN_BINS_FIELD_NUMBER: _ClassVar[int]
+    rewards: Tensor
+    corrected: bool
+    trained: bool
+    rounds: int
+    chosen_bins: int
+    def __init__(self, rewards: _Optional[_Union[Tensor, _Mapping]] = ..., corrected: _Optional[bool] = ..., trained: _Optional[bool] = ..., rounds: _Optional[int] = ..., chosen_bins: _Optional[int] = ...) -> None: ...

@@ -1,0 +1,390 @@
+"""Client of the reward-critic gRPC service: sessions and corrections, numpy in and out."""
+
+from __future__ import annotations
+
+import dataclasses
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import grpc
+import numpy as np
+
+from ._pb import reward_critic_pb2 as pb
+from ._pb import reward_critic_pb2_grpc as pb_grpc
+from .errors import RewardCriticError, Unavailable, from_rpc_error
+
+T = TypeVar("T")
+
+ArrayLike = Any  # numpy arrays, or anything np.asarray takes
+
+
+def _tensor(values: ArrayLike, rows: int | None = None) -> pb.Tensor:
+    """Packs an array as little-endian float32: ``[B]`` for rewards (``rows`` None),
+    else ``[B, width]`` with each row flattened. A leading size other than ``rows`` is
+    sent as it is, so that the server's error names the field."""
+    a = np.ascontiguousarray(values, dtype="<f4")
+    if rows is None:
+        shape = [a.size]
+    elif a.ndim >= 1 and a.shape[0] == rows:
+        shape = [rows, a.size // rows if rows else 0]
+    else:
+        shape = list(a.shape)
+    return pb.Tensor(shape=shape, data=a.tobytes())
+
+
+def _array(t: pb.Tensor) -> np.ndarray:
+    return np.frombuffer(t.data, dtype="<f4").astype(np.float32, copy=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionStats:
+    """Live statistics of a session (also readable as ``stats["rounds"]``)."""
+
+    samples_seen: int
+    rounds: int
+    reward_range: tuple[float, float] | None
+    candidates: tuple[int, ...]
+    chosen_bins: int | None
+    round_choice: int | None
+    votes: tuple[float, ...]
+    cross_entropy: tuple[float, ...]
+    train_loss: float | None
+    memory_bytes: int
+    pending_samples: int
+
+    def __getitem__(self, key: str) -> Any:
+        return getattr(self, key)
+
+    @classmethod
+    def from_pb(cls, s: pb.SessionStats) -> SessionStats:
+        return cls(
+            samples_seen=s.samples_seen,
+            rounds=s.rounds,
+            reward_range=(s.reward_range.lo, s.reward_range.hi) if s.HasField("reward_range") else None,
+            candidates=tuple(s.candidates),
+            chosen_bins=s.chosen_bins if s.HasField("chosen_bins") else None,
+            round_choice=s.round_choice if s.HasField("round_choice") else None,
+            votes=tuple(s.votes),
+            cross_entropy=tuple(s.cross_entropy),
+            train_loss=s.train_loss if s.HasField("train_loss") else None,
+            memory_bytes=s.memory_bytes,
+            pending_samples=s.pending_samples,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Correction:
+    """The full answer to one correct call."""
+
+    rewards: np.ndarray
+    corrected: bool
+    trained: bool
+    rounds: int
+    chosen_bins: int | None
+
+
+def _request(session_id: str, obs, actions, rewards, next_obs, train, terminated, truncated) -> pb.CorrectRequest:
+    r = np.asarray(rewards, dtype="<f4").reshape(-1)
+    rows = r.shape[0]
+    req = pb.CorrectRequest(
+        session_id=session_id,
+        obs=_tensor(obs, rows),
+        actions=_tensor(actions, rows),
+        rewards=_tensor(r),
+        train=bool(train),
+    )
+    if next_obs is not None:
+        req.next_obs.CopyFrom(_tensor(next_obs, rows))
+    if terminated is not None:
+        req.terminated.extend(np.asarray(terminated, dtype=bool).reshape(-1).tolist())
+    if truncated is not None:
+        req.truncated.extend(np.asarray(truncated, dtype=bool).reshape(-1).tolist())
+    return req
+
+
+def _correction(resp: pb.CorrectResponse) -> Correction:
+    return Correction(
+        rewards=_array(resp.rewards),
+        corrected=resp.corrected,
+        trained=resp.trained,
+        rounds=resp.rounds,
+        chosen_bins=resp.chosen_bins if resp.HasField("chosen_bins") else None,
+    )
+
+
+class Session:
+    """One critic on the server. Get it from :meth:`Client.create_session` or :meth:`Client.get_session`."""
+
+    def __init__(self, client: Client, msg: pb.Session) -> None:
+        self._client = client
+        self.id: str = msg.id
+        self.config: pb.SessionConfig = msg.config
+        self.created_unix: int = msg.created_unix
+        #: The answer to the latest :meth:`correct` call (``corrected``, ``trained``, ...).
+        self.last: Correction | None = None
+
+    def __repr__(self) -> str:
+        return f"Session(id={self.id!r}, method={self.config.method!r})"
+
+    @property
+    def method(self) -> str:
+        return self.config.method
+
+    @property
+    def round_size(self) -> int | None:
+        return self.config.round_size if self.config.HasField("round_size") else None
+
+    def correct(
+        self,
+        obs: ArrayLike,
+        actions: ArrayLike,
+        rewards: ArrayLike,
+        next_obs: ArrayLike | None = None,
+        train: bool = True,
+        *,
+        terminated: ArrayLike | None = None,
+        truncated: ArrayLike | None = None,
+    ) -> np.ndarray:
+        """Corrected rewards, float32 ``[B]``.
+
+        :param obs: ``[B, obs_dim]`` observations (each row flattened).
+        :param actions: ``[B, act_dim]`` actions; discrete actions one-hot.
+        :param rewards: ``[B]`` observed rewards.
+        :param next_obs: ``[B, obs_dim]``, needed when the session's features include next_obs.
+        :param train: train on these samples (one round, or toward the next streaming round);
+            False for inference only (nothing is stored; retried when the server is unavailable).
+        :raises InvalidArgument: shapes, NaN/Inf, empty batch (the message names the field).
+        """
+        req = _request(self.id, obs, actions, rewards, next_obs, train, terminated, truncated)
+        call = self._client._call(self._client._stub.Correct, req, retry=not train)
+        self.last = _correction(call)
+        return self.last.rewards
+
+    def stats(self) -> SessionStats:
+        return self._client.get_session(self.id).last_stats
+
+    def delete(self) -> None:
+        self._client.delete_session(self.id)
+
+    def correct_stream(self, batches: Iterable[dict[str, Any]], train: bool = True) -> Iterator[np.ndarray]:
+        """Corrects many batches over one stream (for remote jobs), pipelined; yields in order.
+
+        Each batch is a dict with ``obs``, ``actions``, ``rewards`` and optionally
+        ``next_obs``, ``terminated``, ``truncated``, ``train``.
+        """
+        requests = (
+            _request(
+                self.id, b["obs"], b["actions"], b["rewards"], b.get("next_obs"), b.get("train", train), b.get("terminated"), b.get("truncated")
+            )
+            for b in batches
+        )
+        try:
+            for resp in self._client._stub.CorrectStream(requests, metadata=self._client._metadata):
+                self.last = _correction(resp)
+                yield self.last.rewards
+        except grpc.RpcError as e:
+            raise from_rpc_error(e) from None
+
+    def stream(self) -> CorrectStream:
+        """A lock-step stream: ``with session.stream() as s: r = s.correct(obs, actions, rewards)``."""
+        return CorrectStream(self)
+
+
+class CorrectStream:
+    """One open CorrectStream; each :meth:`correct` sends a batch and waits for its answer."""
+
+    _CLOSE = object()
+
+    def __init__(self, session: Session) -> None:
+        self._session = session
+        self._queue: queue.Queue[Any] = queue.Queue()
+        self._lock = threading.Lock()
+
+        def requests() -> Iterator[pb.CorrectRequest]:
+            while (item := self._queue.get()) is not self._CLOSE:
+                yield item
+
+        client = session._client
+        self._responses = client._stub.CorrectStream(requests(), metadata=client._metadata)
+
+    def correct(self, obs, actions, rewards, next_obs=None, train: bool = True, *, terminated=None, truncated=None) -> np.ndarray:
+        with self._lock:
+            self._queue.put(_request(self._session.id, obs, actions, rewards, next_obs, train, terminated, truncated))
+            try:
+                resp = next(self._responses)
+            except grpc.RpcError as e:
+                raise from_rpc_error(e) from None
+            except StopIteration:
+                raise Unavailable("stream ended by the server") from None
+            self._session.last = _correction(resp)
+            return self._session.last.rewards
+
+    def close(self) -> None:
+        self._queue.put(self._CLOSE)
+        self._responses.cancel()
+
+    def __enter__(self) -> CorrectStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Client:
+    """A connection to a reward-critic server.
+
+    :param address: ``host:port``.
+    :param token: bearer token, sent on every call (the server's ``--auth-token-file``).
+    :param root_certificates: PEM bytes or a path: connect with TLS, trusting these roots
+        (``tls=True`` alone uses the system roots).
+    :param tls_domain: TLS server name when it differs from ``address``'s host.
+    :param timeout: deadline of each call in seconds (``None``: none). Training rounds take seconds.
+    :param retries: attempts for calls that are safe to repeat (get, list, inference) when
+        the server is UNAVAILABLE, with exponential backoff.
+    """
+
+    def __init__(
+        self,
+        address: str = "127.0.0.1:50051",
+        token: str | None = None,
+        *,
+        tls: bool = False,
+        root_certificates: bytes | str | Path | None = None,
+        tls_domain: str | None = None,
+        timeout: float | None = 300.0,
+        retries: int = 3,
+    ) -> None:
+        options = [("grpc.max_send_message_length", -1), ("grpc.max_receive_message_length", -1)]
+        if tls_domain:
+            options.append(("grpc.ssl_target_name_override", tls_domain))
+        if tls or root_certificates is not None:
+            roots = root_certificates
+            if isinstance(roots, (str, Path)):
+                roots = Path(roots).read_bytes()
+            self._channel = grpc.secure_channel(address, grpc.ssl_channel_credentials(root_certificates=roots), options=options)
+        else:
+            self._channel = grpc.insecure_channel(address, options=options)
+        self._stub = pb_grpc.RewardCriticStub(self._channel)
+        self._metadata = [("authorization", f"Bearer {token}")] if token else []
+        self.timeout = timeout
+        self.retries = max(1, retries)
+
+    def _call(self, method: Callable[..., T], request: Any, retry: bool = False) -> T:
+        attempts = self.retries if retry else 1
+        for attempt in range(attempts):
+            try:
+                return method(request, timeout=self.timeout, metadata=self._metadata)
+            except grpc.RpcError as e:
+                err = from_rpc_error(e)
+                if isinstance(err, Unavailable) and attempt + 1 < attempts:
+                    time.sleep(0.1 * 2**attempt)
+                    continue
+                raise err from None
+        raise AssertionError("unreachable")
+
+    def create_session(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        method: str = "gdrc",
+        features: Sequence[str] = ("obs", "action"),
+        n_bins: int | None = None,
+        reward_range: tuple[float, float] | None = None,
+        candidates: Sequence[int] | None = None,
+        confusion_matrix: ArrayLike | None = None,
+        hidden: Sequence[int] | None = None,
+        lr: float = 1e-3,
+        train_steps: int | None = None,
+        round_size: int | None = None,
+        replay: int | None = None,
+        seed: int = 0,
+        *,
+        loss: str | None = None,
+        selector: str | None = None,
+        vote_decay: float | None = None,
+        range_percentiles: tuple[float, float] | None = None,
+        range_window: int | None = None,
+        sr_key_step: float | None = None,
+        sr_bin_value: str | None = None,
+    ) -> Session:
+        """Creates a session. Arguments left ``None`` take the method's defaults
+        (``hidden`` 256x256 and ``train_steps`` 40 for drc/gdrc, 64x64 and 80 for re;
+        see ALGORITHMS.md for the rest).
+
+        :param method: none | re | sr_w | sr | drc | gdrc.
+        :param n_bins: drc, sr_w, sr: required.
+        :param reward_range: ``(lo, hi)``; drc, sr_w, sr: required; gdrc: replaces the estimate.
+            For discrete rewards centre each value in its own bin (CartPole's {-1, 1}: ``(-2, 2)``, 2 bins).
+        :param confusion_matrix: sr_w: ``n_bins x n_bins``, rows summing to 1.
+        :param round_size: streaming rounds (per-step callers): train once this many samples arrived.
+        :param replay: streaming: train on this many most recent samples.
+        :raises InvalidArgument: naming the bad setting.
+        """
+        c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
+        if n_bins is not None:
+            c.n_bins = int(n_bins)
+        if reward_range is not None:
+            c.reward_range.CopyFrom(pb.Range(lo=float(reward_range[0]), hi=float(reward_range[1])))
+        if candidates is not None:
+            c.candidates.extend(int(v) for v in candidates)
+        if confusion_matrix is not None:
+            c.confusion_matrix.extend(np.asarray(confusion_matrix, dtype=np.float64).reshape(-1).tolist())
+        if hidden is not None:
+            c.hidden.extend(int(h) for h in hidden)
+        if train_steps is not None:
+            c.train_steps = int(train_steps)
+        if round_size is not None:
+            c.round_size = int(round_size)
+        if replay is not None:
+            c.replay = int(replay)
+        if loss is not None:
+            c.loss = loss
+        if selector is not None:
+            c.selector = selector
+        if vote_decay is not None:
+            c.vote_decay = float(vote_decay)
+        if range_percentiles is not None:
+            c.range_percentile_low, c.range_percentile_high = (float(p) for p in range_percentiles)
+        if range_window is not None:
+            c.range_window = int(range_window)
+        if sr_key_step is not None:
+            c.sr_key_step = float(sr_key_step)
+        if sr_bin_value is not None:
+            c.sr_bin_value = sr_bin_value
+        msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c))
+        return self._session(msg)
+
+    def _session(self, msg: pb.Session) -> Session:
+        s = Session(self, msg)
+        s.last_stats = SessionStats.from_pb(msg.stats)  # type: ignore[attr-defined]
+        return s
+
+    def get_session(self, session_id: str) -> Session:
+        """Reattaches to a session (also after a server restart).
+
+        :raises NotFound: no such session. :raises PermissionDenied: another token's session.
+        """
+        return self._session(self._call(self._stub.GetSession, pb.GetSessionRequest(session_id=session_id), retry=True))
+
+    def list_sessions(self) -> list[Session]:
+        resp = self._call(self._stub.ListSessions, pb.ListSessionsRequest(), retry=True)
+        return [self._session(m) for m in resp.sessions]
+
+    def delete_session(self, session_id: str) -> None:
+        self._call(self._stub.DeleteSession, pb.DeleteSessionRequest(session_id=session_id))
+
+    def close(self) -> None:
+        self._channel.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = ["Client", "Correction", "CorrectStream", "RewardCriticError", "Session", "SessionStats"]

@@ -1,0 +1,136 @@
+"""The Python client against the real server: every contract call and error class."""
+
+import numpy as np
+import pytest
+
+import reward_critic as rc
+from conftest import Server
+
+
+def flip_data(rows, rng, omega=0.3):
+    """CartPole-like: true reward +1, flipped to -1 with probability omega."""
+    obs = rng.uniform(-1, 1, (rows, 4)).astype(np.float32)
+    actions = np.eye(2, dtype=np.float32)[rng.integers(0, 2, rows)]
+    rewards = np.where(rng.random(rows) < omega, -1.0, 1.0).astype(np.float32)
+    return obs, actions, rewards
+
+
+def test_session_lifecycle_and_recovery(client):
+    s = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(32, 32), seed=1)
+    assert s.id and s.method == "drc"
+    rng = np.random.default_rng(0)
+    obs, actions, rewards = flip_data(500, rng)
+    before = s.correct(obs, actions, rewards, train=False)
+    assert before.dtype == np.float32 and before.shape == (500,)
+    assert not s.last.corrected and np.array_equal(before, rewards), "pass-through before the first round"
+    for _ in range(3):
+        out = s.correct(*flip_data(2000, rng))
+        assert s.last.trained and s.last.corrected
+    obs, actions, rewards = flip_data(2000, rng)
+    out = s.correct(obs, actions, rewards, train=False)
+    assert np.mean(out == 1.0) > 0.99 and np.mean(rewards == 1.0) < 0.75
+
+    st = s.stats()
+    assert (st.rounds, st.samples_seen, st.chosen_bins) == (3, 6000, 2)
+    assert st["rounds"] == 3 and st.reward_range == (-2.0, 2.0) and len(st.cross_entropy) == 1
+    again = client.get_session(s.id)
+    assert again.id == s.id and np.array_equal(again.correct(obs, actions, rewards, train=False), out)
+    assert s.id in [x.id for x in client.list_sessions()]
+    s.delete()
+    with pytest.raises(rc.NotFound):
+        client.get_session(s.id)
+
+
+def test_gdrc_defaults_and_stats(client):
+    s = client.create_session(obs_dim=3, act_dim=1, hidden=(16,), train_steps=3)
+    assert s.method == "gdrc" and list(s.config.candidates) == list(range(2, 19, 2))
+    rng = np.random.default_rng(1)
+    s.correct(rng.normal(size=(300, 3)), rng.normal(size=(300, 1)), rng.normal(size=300))
+    st = s.stats()
+    assert st.rounds == 1 and len(st.votes) == 9 and sum(st.votes) == pytest.approx(1.0)
+    assert st.chosen_bins in st.candidates and st.reward_range is not None and st.memory_bytes > 0
+    s.delete()
+
+
+def test_streams_answer_in_order(client):
+    s = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(16,))
+    rng = np.random.default_rng(2)
+    batches = [dict(zip(("obs", "actions", "rewards"), flip_data(100 + 10 * i, rng))) for i in range(5)]
+    outs = list(s.correct_stream(batches))
+    assert [len(o) for o in outs] == [100, 110, 120, 130, 140]
+    assert s.stats().rounds == 5
+    with s.stream() as stream:
+        one = stream.correct(*flip_data(1, rng), train=False)
+        assert one.shape == (1,)
+    s.delete()
+
+
+def test_streaming_round_size(client):
+    s = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(16,), round_size=50)
+    rng = np.random.default_rng(3)
+    for step in range(1, 5):
+        s.correct(*flip_data(20, rng))
+        assert s.last.trained == (step == 3), step  # 60 >= 50 at the third call
+    assert s.stats().pending_samples == 20
+    s.delete()
+
+
+def test_errors_carry_the_servers_message(client):
+    with pytest.raises(rc.InvalidArgument, match="method"):
+        client.create_session(obs_dim=3, act_dim=1, method="magic")
+    with pytest.raises(rc.InvalidArgument, match="n_bins"):
+        client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=1, reward_range=(0, 1))
+    with pytest.raises(rc.InvalidArgument, match="reward_range"):
+        client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=4, reward_range=(1, 0))
+    with pytest.raises(rc.InvalidArgument, match="singular"):
+        client.create_session(obs_dim=3, act_dim=1, method="sr_w", n_bins=2, reward_range=(0, 1), confusion_matrix=[[0.5, 0.5], [0.5, 0.5]])
+    s = client.create_session(obs_dim=3, act_dim=1, hidden=(8,), train_steps=1)
+    rewards = np.zeros(4, np.float32)
+    rewards[2] = np.nan
+    with pytest.raises(rc.InvalidArgument, match="rewards: NaN at sample 2"):
+        s.correct(np.zeros((4, 3)), np.zeros((4, 1)), rewards)
+    with pytest.raises(rc.InvalidArgument, match="obs"):
+        s.correct(np.zeros((4, 2)), np.zeros((4, 1)), np.zeros(4))
+    with pytest.raises(rc.InvalidArgument, match="empty batch"):
+        s.correct(np.zeros((0, 3)), np.zeros((0, 1)), np.zeros(0))
+    with pytest.raises(rc.ResourceExhausted, match="max batch samples"):
+        s.correct(np.zeros((50001, 3)), np.zeros((50001, 1)), np.zeros(50001))
+    assert s.stats().rounds == 0, "rejected calls change nothing"
+    with pytest.raises(rc.NotFound):
+        client.get_session("no-such-session")
+    for cls in (rc.InvalidArgument, rc.NotFound, rc.Unauthenticated, rc.PermissionDenied, rc.ResourceExhausted):
+        assert issubclass(cls, rc.RewardCriticError)
+    s.delete()
+
+
+def test_tokens_and_tenants(auth_server):
+    with rc.Client(auth_server.address) as anonymous:
+        with pytest.raises(rc.Unauthenticated):
+            anonymous.list_sessions()
+    with rc.Client(auth_server.address, token="wrong") as wrong:
+        with pytest.raises(rc.Unauthenticated, match="unknown token"):
+            wrong.list_sessions()
+    with rc.Client(auth_server.address, token="alpha-token") as alpha, rc.Client(auth_server.address, token="beta-token") as beta:
+        s = alpha.create_session(obs_dim=2, act_dim=1, hidden=(8,))
+        with pytest.raises(rc.PermissionDenied):
+            beta.get_session(s.id)
+        assert [x.id for x in alpha.list_sessions()] == [s.id] and beta.list_sessions() == []
+        s.delete()
+
+
+def test_reattach_after_restart(tmp_path):
+    server = Server(tmp_path / "data")
+    try:
+        with rc.Client(server.address) as c:
+            s = c.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(16,))
+            rng = np.random.default_rng(4)
+            s.correct(*flip_data(300, rng))
+            probe = flip_data(200, rng)
+            before = s.correct(*probe, train=False)
+        server.restart()
+        with rc.Client(server.address) as c:
+            again = c.get_session(s.id)
+            assert again.stats().rounds == 1
+            assert np.array_equal(again.correct(*probe, train=False), before)
+    finally:
+        server.stop()

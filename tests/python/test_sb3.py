@@ -1,0 +1,122 @@
+"""Stable-Baselines3 integration on real envs (MuJoCo Hopper, CartPole) and the real server."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import DQN, PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+from reward_critic import perturb
+from reward_critic.sb3 import ReplayRelabelCallback, RewardCorrectionCallback, VecRewardCorrection, action_dim
+
+torch.set_num_threads(1)
+
+DQN_KW = dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=200, train_freq=4, gradient_steps=1,
+              exploration_fraction=0.16, exploration_final_eps=0.04, policy_kwargs=dict(net_arch=[64]), seed=0)
+
+
+def cartpole_flip(omega=0.3):
+    return make_vec_env("CartPole-v1", n_envs=1, seed=0, wrapper_class=lambda e: perturb.FlipPerturbation(e, omega=omega))
+
+
+class SnapshotCallback(RewardCorrectionCallback):
+    """Snapshots the rollout buffer around the correction (SB3 flattens it for training later)."""
+
+    def _on_rollout_end(self):
+        buf = self.model.rollout_buffer
+        self.before = buf.rewards.copy()
+        super()._on_rollout_end()
+        self.after = {k: getattr(buf, k).copy() for k in ("rewards", "advantages", "returns", "values", "episode_starts")}
+        self.answer = self.session.last.rewards.reshape(self.before.shape)
+        self.last_values = self.locals["values"].cpu().numpy().reshape(-1)
+        self.dones = self.locals["dones"].astype(np.float32)
+
+
+def gae(rewards, values, episode_starts, last_values, dones, gamma, lam):
+    adv = np.zeros_like(rewards)
+    last = 0.0
+    for t in reversed(range(len(rewards))):
+        non_terminal = 1.0 - (dones if t == len(rewards) - 1 else episode_starts[t + 1])
+        next_v = last_values if t == len(rewards) - 1 else values[t + 1]
+        delta = rewards[t] + gamma * next_v * non_terminal - values[t]
+        last = delta + gamma * lam * non_terminal * last
+        adv[t] = last
+    return adv
+
+
+def test_ppo_hopper_rollouts_are_corrected_before_the_update(client):
+    venv = make_vec_env("Hopper-v5", n_envs=2, seed=0, wrapper_class=lambda e: perturb.GCMPerturbation(e, n_bins=10, omega=0.3, seed=1))
+    session = client.create_session(obs_dim=11, act_dim=action_dim(venv.action_space), method="gdrc", hidden=(64, 64), train_steps=10)
+    cb = SnapshotCallback(session)
+    model = PPO("MlpPolicy", venv, n_steps=512, batch_size=256, n_epochs=2, gamma=0.99, gae_lambda=0.97, seed=0)
+    model.learn(total_timesteps=2048, callback=cb)
+    assert session.stats().rounds == 2 and session.stats().samples_seen == 2048
+
+    buf = cb.after
+    assert np.array_equal(cb.last_corrected, cb.answer), "the server's corrections of the last rollout"
+    # The delta went in, so SB3's timeout bootstrap (in `before`) survives.
+    assert np.allclose(buf["rewards"], cb.before + cb.answer - cb.last_observed, atol=1e-5)
+    assert not np.allclose(buf["rewards"], cb.before), "the critic changed some rewards"
+    # Returns and advantages were recomputed from the corrected rewards.
+    adv = gae(buf["rewards"], buf["values"], buf["episode_starts"], cb.last_values, cb.dones, model.gamma, model.gae_lambda)
+    assert np.allclose(buf["advantages"], adv, atol=1e-4)
+    assert np.allclose(buf["returns"], buf["advantages"] + buf["values"], atol=1e-5)
+
+
+class Record(BaseCallback):
+    """Records what the agent is given each step (after VecRewardCorrection) and the truth."""
+
+    def __init__(self):
+        super().__init__()
+        self.given, self.true, self.observed = [], [], []
+
+    def _on_step(self):
+        self.given.append(float(self.locals["rewards"][0]))
+        self.true.append(self.locals["infos"][0]["true_reward"])
+        self.observed.append(self.locals["infos"][0].get("observed_reward", np.nan))
+        return True
+
+
+def test_dqn_cartpole_flip_through_the_vec_wrapper(client):
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(64, 64), round_size=500)
+    venv = VecRewardCorrection(cartpole_flip(), session)
+    rec = Record()
+    model = DQN("MlpPolicy", venv, **DQN_KW)
+    model.learn(total_timesteps=3000, callback=rec)
+    given, true, observed = (np.array(v[500:]) for v in (rec.given, rec.true, rec.observed))  # after the first round
+    assert session.stats().rounds == 6
+    assert np.mean(given == true) > 0.97 and np.mean(observed == true) < 0.8, (np.mean(given == true), np.mean(observed == true))
+    # The replay buffer holds exactly what the wrapper returned (the server's answers).
+    stored = model.replay_buffer.rewards[: model.replay_buffer.pos, 0]
+    assert np.array_equal(stored, np.array(rec.given[: len(stored)], dtype=np.float32))
+    assert np.array_equal(venv.get_original_reward(), np.array([rec.observed[-1]], dtype=np.float32))
+
+    venv.training = False  # evaluation: nothing trains or is stored
+    rounds = session.stats().rounds
+    obs = venv.reset()
+    for _ in range(100):
+        obs, *_ = venv.step(model.predict(obs, deterministic=True)[0])
+    st = session.stats()
+    assert st.rounds == rounds and st.pending_samples == session.stats().pending_samples
+
+
+def test_replay_relabelling_dqn_cartpole(client):
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(64, 64))
+    cb = ReplayRelabelCallback(session, every=1000, window=4000)
+    rec = Record()
+    model = DQN("MlpPolicy", cartpole_flip(), **DQN_KW)
+    model.learn(total_timesteps=3001, callback=[rec, cb])
+    assert session.stats().rounds == 3
+    b = model.replay_buffer
+    n = b.pos
+    stored = b.rewards[:n, 0]
+    true = np.array(rec.true[:n], dtype=np.float32)
+    observed = cb.observed_rewards()[:, 0]
+    assert np.array_equal(observed, np.array(rec.given[:n], dtype=np.float32)), "the observed rewards are kept"
+    # The last round ran at step 3000, when rows 0..2998 were stored: all relabelled.
+    relabelled = stored[:2999]
+    assert np.mean(relabelled == true[:2999]) > 0.97 and np.mean(observed[:2999] == true[:2999]) < 0.8
+    with pytest.raises(ValueError, match="round_size"):
+        ReplayRelabelCallback(client.create_session(obs_dim=4, act_dim=2, round_size=10))
