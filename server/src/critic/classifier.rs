@@ -3,7 +3,7 @@
 //! Adam on the round's labels, selected by discounted votes, correcting a reward
 //! by moving it to the predicted bin (`Discretization::shift`).
 
-use super::config::{Loss, Selector};
+use super::config::{Loss, RangeEstimate, Selector};
 use super::labels::Discretization;
 use super::range::RangeWindow;
 use super::select::{select, Votes};
@@ -13,10 +13,11 @@ use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
 #[derive(Clone, Debug, PartialEq)]
 pub enum RangeSource {
     Known(f32, f32),
-    /// Percentiles `(low, high)` of a sliding window of observed rewards.
+    /// Estimated (`how`) from percentiles `(low, high)` of a sliding window of observed rewards.
     Estimated {
         window: RangeWindow,
         percentiles: (f64, f64),
+        how: RangeEstimate,
     },
 }
 
@@ -80,9 +81,9 @@ impl Classifier {
         let rows = rewards.len();
         self.range = Some(match &mut self.range_source {
             RangeSource::Known(lo, hi) => (*lo, *hi),
-            RangeSource::Estimated { window, percentiles } => {
+            RangeSource::Estimated { window, percentiles, how } => {
                 window.push(rewards);
-                window.range(percentiles.0, percentiles.1).expect("window holds this round")
+                window.estimate(*how, percentiles.0, percentiles.1).expect("window holds this round")
             }
         });
         let discs: Vec<Discretization> = (0..self.candidates.len()).map(|k| self.discretization(k).unwrap()).collect();
@@ -105,6 +106,15 @@ impl Classifier {
         self.votes.vote(choice);
         let leader = self.leader();
         correct_rows(ws.output(leader), &discs[leader], rewards)
+    }
+
+    /// Corrections by every candidate (diagnostics: which candidate would have
+    /// recovered what); `None` before the first round.
+    pub fn correct_by_each(&self, x: &[f32], rewards: &[f32]) -> Option<Vec<Vec<f32>>> {
+        self.range?;
+        let mut ws = Workspace::default();
+        self.ensemble.forward(x, rewards.len(), 0..self.candidates.len(), &mut ws);
+        Some((0..self.candidates.len()).map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), rewards)).collect())
     }
 
     /// Corrects `rewards` with the most-voted critic; `None` before the first round.

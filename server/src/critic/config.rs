@@ -67,6 +67,23 @@ pub enum Selector {
     /// The paper's rule: the first rise of the CE differences (ALGORITHMS.md).
     #[default]
     Paper,
+    /// The knee of the CE curve (two-segment line fit), then the lowest CE at
+    /// or after it, where multiples of `n_r` dip (`select::knee_rule`).
+    Knee,
+}
+
+/// How GDRC estimates the range of the discretization from observed rewards.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum RangeEstimate {
+    /// The low/high percentiles of the window, as the paper.
+    #[default]
+    Percentile,
+    /// The percentiles extrapolated to the edge of the support: `lo = 2 p_lo - p_2lo`
+    /// (and mirrored at the top). Percentiles sit inside the support by about
+    /// `p/100` of the range; a locally flat density puts the edge one more such
+    /// step out, so this removes that bias while staying robust to outliers.
+    Edge,
 }
 
 /// The value each bin stands for in SR / SR_W's `phi = C^-1 R`.
@@ -125,6 +142,9 @@ pub struct CriticConfig {
     /// GDRC: low and high percentiles (0..100) of the range window.
     #[serde(default = "default_percentiles")]
     pub range_percentiles: (f64, f64),
+    /// GDRC: how the range is estimated from the window.
+    #[serde(default)]
+    pub range_estimate: RangeEstimate,
     /// GDRC: how many recent rewards the range window holds (20 rounds of 4000).
     #[serde(default = "default_range_window")]
     pub range_window: usize,
@@ -188,6 +208,7 @@ impl CriticConfig {
             selector: Selector::default(),
             vote_decay: default_vote_decay(),
             range_percentiles: default_percentiles(),
+            range_estimate: RangeEstimate::default(),
             range_window: default_range_window(),
             sr_key_step: default_sr_key_step(),
             sr_bin_value: BinValue::default(),
@@ -297,6 +318,9 @@ impl CriticConfig {
             let (p_lo, p_hi) = self.range_percentiles;
             if !(0.0..=100.0).contains(&p_lo) || !(0.0..=100.0).contains(&p_hi) || p_lo >= p_hi {
                 return Err(invalid("range_percentiles", "need 0 <= low < high <= 100"));
+            }
+            if self.range_estimate == RangeEstimate::Edge && (2.0 * p_lo >= 100.0 - 2.0 * (100.0 - p_hi) || p_lo <= 0.0 || p_hi >= 100.0) {
+                return Err(invalid("range_percentiles", "edge estimate needs 0 < 2 low and 2 (100 - high) < 100 - 2 low"));
             }
             if self.range_window == 0 {
                 return Err(invalid("range_window", "must be at least 1"));

@@ -17,7 +17,7 @@ pub mod select;
 mod state;
 
 pub use batch::Batch;
-pub use config::{BinValue, CriticConfig, Feature, Loss, Method, Selector};
+pub use config::{BinValue, CriticConfig, Feature, Loss, Method, RangeEstimate, Selector};
 pub use error::{InvalidArgument, StateError};
 pub use labels::Discretization;
 pub use range::RangeWindow;
@@ -123,6 +123,7 @@ impl Critic {
                     None => RangeSource::Estimated {
                         window: RangeWindow::new(config.range_window),
                         percentiles: config.range_percentiles,
+                        how: config.range_estimate,
                     },
                 };
                 Model::Classifier(Classifier::new(input, config.hidden_widths(), config.candidates.clone(), settings, range))
@@ -175,6 +176,19 @@ impl Critic {
             Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
         };
         Ok(Correction { rewards, corrected: true })
+    }
+
+    /// DRC/GDRC diagnostics: the batch corrected by every candidate critic, in
+    /// candidate order (`None` for other methods or before the first round).
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    pub fn correct_by_each_candidate(&self, batch: &Batch) -> Result<Option<Vec<Vec<f32>>>, InvalidArgument> {
+        batch.validate(&self.config)?;
+        Ok(match &self.model {
+            Model::Classifier(c) => c.correct_by_each(&batch.features(&self.config), batch.rewards),
+            _ => None,
+        })
     }
 
     pub fn stats(&self) -> Stats {

@@ -3,6 +3,8 @@
 
 use std::collections::VecDeque;
 
+use super::config::RangeEstimate;
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct RangeWindow {
     capacity: usize,
@@ -45,13 +47,22 @@ impl RangeWindow {
     /// reward) gets a unit-wide range above `lo`, so bins stay well defined.
     /// `None` while empty.
     pub fn range(&self, p_lo: f64, p_hi: f64) -> Option<(f32, f32)> {
+        self.estimate(RangeEstimate::Percentile, p_lo, p_hi)
+    }
+
+    /// `(lo, hi)` by `how` (see [`RangeEstimate`]) from percentiles `p_lo`, `p_hi`.
+    pub fn estimate(&self, how: RangeEstimate, p_lo: f64, p_hi: f64) -> Option<(f32, f32)> {
         if self.rewards.is_empty() {
             return None;
         }
         let mut sorted: Vec<f32> = self.rewards.iter().copied().collect();
         sorted.sort_unstable_by(f32::total_cmp);
-        let lo = percentile(&sorted, p_lo);
-        let hi = percentile(&sorted, p_hi);
+        let at = |p: f64| percentile(&sorted, p) as f64;
+        let (lo, hi) = match how {
+            RangeEstimate::Percentile => (at(p_lo), at(p_hi)),
+            RangeEstimate::Edge => (2.0 * at(p_lo) - at(2.0 * p_lo), 2.0 * at(p_hi) - at(100.0 - 2.0 * (100.0 - p_hi))),
+        };
+        let (lo, hi) = (lo as f32, hi as f32);
         Some(if hi > lo { (lo, hi) } else { (lo, lo + 1.0) })
     }
 }
@@ -85,5 +96,12 @@ mod tests {
         assert_eq!(w.range(0.0, 100.0), Some((6.0, 9.0)));
         assert_eq!(RangeWindow::from_rewards(3, &[2.0; 3]).range(1.0, 99.0), Some((2.0, 3.0)));
         assert_eq!(RangeWindow::new(3).range(1.0, 99.0), None);
+
+        // Uniform on [0, 100]: the 1st/99th percentiles sit 1 inside; extrapolated, the edges.
+        let r: Vec<f32> = (0..=10_000).map(|v| v as f32 / 100.0).collect();
+        let w = RangeWindow::from_rewards(20_000, &r);
+        assert_eq!(w.estimate(RangeEstimate::Percentile, 1.0, 99.0), Some((1.0, 99.0)));
+        let (lo, hi) = w.estimate(RangeEstimate::Edge, 1.0, 99.0).unwrap();
+        assert!(lo.abs() < 1e-3 && (hi - 100.0).abs() < 1e-3, "{lo} {hi}");
     }
 }

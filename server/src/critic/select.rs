@@ -10,6 +10,7 @@ use super::config::Selector;
 pub fn select(selector: Selector, ce: &[f64]) -> usize {
     match selector {
         Selector::Paper => paper_rule(ce),
+        Selector::Knee => knee_rule(ce),
     }
 }
 
@@ -28,6 +29,61 @@ pub fn paper_rule(ce: &[f64]) -> usize {
         smallest = smallest.min(d);
     }
     ce.len() - 1
+}
+
+/// The plateau after the knee of the curve, entered at its first candidate,
+/// then the lowest cross-entropy from there on.
+///
+/// Why: with a perfect critic the cross-entropy rises with `n_o` up to `n_r` and
+/// is flat after it (Theorem 2); a trained critic's curve creeps up after `n_r`
+/// (misaligned bins are harder to learn) and dips at multiples of `n_r` (aligned
+/// bins are easy). So: split the curve into two line segments with the least
+/// squared error (the L-method, Salvador & Chan 2004); if the right one is not
+/// clearly flatter, the curve never levels off and the largest candidate is the
+/// best guess. Otherwise the plateau's level is the median after the split; the
+/// first candidate within [`PLATEAU_TOLERANCE`] of the curve's span below that
+/// level enters the plateau (`n_r`, when it is a candidate), and the lowest
+/// cross-entropy from there on is taken (a dip at a multiple of `n_r` beats a
+/// misaligned entry).
+pub fn knee_rule(ce: &[f64]) -> usize {
+    let k = ce.len();
+    if k < 3 {
+        return k.saturating_sub(1);
+    }
+    let fit = |j: usize| (line_fit(&ce[..=j], 0), line_fit(&ce[j..], j));
+    let cost = |j: usize| {
+        let ((left, _), (right, _)) = fit(j);
+        left + right
+    };
+    let knee = (1..k - 1).min_by(|&a, &b| cost(a).total_cmp(&cost(b))).expect("k >= 3");
+    let ((_, rise), (_, creep)) = fit(knee);
+    if !(creep < 0.5 * rise) {
+        return k - 1;
+    }
+    let mut after: Vec<f64> = ce[knee..].to_vec();
+    after.sort_by(f64::total_cmp);
+    let level = after[after.len() / 2];
+    let span = ce.iter().copied().fold(f64::NEG_INFINITY, f64::max) - ce.iter().copied().fold(f64::INFINITY, f64::min);
+    let entry = ce.iter().position(|&c| c >= level - PLATEAU_TOLERANCE * span).unwrap_or(knee);
+    (entry..k).fold(entry, |best, i| if ce[i] < ce[best] { i } else { best })
+}
+
+/// How far below the plateau's level (as a share of the curve's span) a
+/// candidate may sit and still be on the plateau.
+pub const PLATEAU_TOLERANCE: f64 = 0.1;
+
+/// Squared error and slope of the least-squares line through `(offset + i, y_i)`.
+fn line_fit(y: &[f64], offset: usize) -> (f64, f64) {
+    let n = y.len() as f64;
+    if y.len() < 2 {
+        return (0.0, 0.0);
+    }
+    let xs: Vec<f64> = (0..y.len()).map(|i| (offset + i) as f64).collect();
+    let (mx, my) = (xs.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let sxx: f64 = xs.iter().map(|x| (x - mx).powi(2)).sum();
+    let sxy: f64 = xs.iter().zip(y).map(|(x, y)| (x - mx) * (y - my)).sum();
+    let slope = sxy / sxx;
+    (xs.iter().zip(y).map(|(x, y)| (y - (my + slope * (x - mx))).powi(2)).sum(), slope)
 }
 
 /// Votes for each candidate, decayed before each round's vote.
@@ -82,6 +138,23 @@ mod tests {
         // A steep rise then flat: the elbow.
         assert_eq!(paper_rule(&[0.5, 0.9, 1.2, 1.2, 1.21, 1.22]), 3);
         assert_eq!(paper_rule(&[0.7]), 0);
+    }
+
+    #[test]
+    fn knee_rule_finds_n_r_and_its_dips() {
+        // The recorded n_r = 8 curve (candidates 2..18): the paper voted 6, the knee finds 8.
+        let ce = [0.49, 0.96, 1.11, 1.29, 1.34, 1.34, 1.37, 1.32, 1.38];
+        assert_eq!(knee_rule(&ce), 3);
+        // A suite curve (n_r = 8, 100 repeated keys): concave rise, flat from 8.
+        let ce = [0.458, 0.831, 0.984, 1.098, 1.123, 1.125, 1.127, 1.130, 1.128];
+        assert_eq!(knee_rule(&ce), 3);
+        // n_r = 5 (not a candidate): steep to 6, creeping after, a dip at the multiple 10.
+        let ce = [0.40, 0.90, 1.20, 1.23, 1.15, 1.27, 1.29, 1.31, 1.30];
+        assert_eq!(knee_rule(&ce), 4);
+        // Still rising everywhere: the last candidate.
+        assert_eq!(knee_rule(&[0.1, 0.4, 0.7, 1.0, 1.3]), 4);
+        assert_eq!(knee_rule(&[0.3, 0.9]), 1);
+        assert_eq!(select(Selector::Knee, &[0.5]), 0);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! an `InvalidArgument` naming the field.
 
 use super::pb;
-use crate::critic::{BinValue, CriticConfig, Feature, InvalidArgument, Loss, Method, Selector, Stats};
+use crate::critic::{BinValue, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Selector, Stats};
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
     InvalidArgument::new(field, reason)
@@ -109,7 +109,13 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
     };
     out.selector = match c.selector.as_str() {
         "" | "paper" => Selector::Paper,
-        other => return Err(invalid("selector", format!("unknown selector {other:?}; expected paper"))),
+        "knee" => Selector::Knee,
+        other => return Err(invalid("selector", format!("unknown selector {other:?}; expected paper or knee"))),
+    };
+    out.range_estimate = match c.range_estimate.as_str() {
+        "" | "percentile" => RangeEstimate::Percentile,
+        "edge" => RangeEstimate::Edge,
+        other => return Err(invalid("range_estimate", format!("unknown estimate {other:?}; expected percentile or edge"))),
     };
     if let Some(d) = c.vote_decay {
         out.vote_decay = d;
@@ -154,6 +160,12 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         .into(),
         selector: match c.selector {
             Selector::Paper => "paper",
+            Selector::Knee => "knee",
+        }
+        .into(),
+        range_estimate: match c.range_estimate {
+            RangeEstimate::Percentile => "percentile",
+            RangeEstimate::Edge => "edge",
         }
         .into(),
         vote_decay: Some(c.vote_decay),

@@ -4,6 +4,8 @@
 
 use rand::{Rng, RngExt};
 
+pub mod suite;
+
 use crate::critic::Discretization;
 
 /// The generalized confusion matrix perturbation of ALGORITHMS.md: `1 - omega`
