@@ -4,36 +4,21 @@
 use std::io::{Read, Write};
 use std::time::Duration;
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use reward_critic::critic::{Batch as CoreBatch, CriticConfig, Rounds};
-use reward_critic::synthetic::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
+use reward_critic::synthetic::{mean_abs_error, share_within, KeyedGcmTask, Samples};
 use reward_critic_client::{config, pb, request, Batch, Client, ConnectOptions, Error, SessionConfig};
 use reward_critic_e2e::Server;
 
 const OBS: usize = 5;
 const ACT: usize = 2;
 
-/// A finite-key task with GCM noise (as in the core's Theorem 1 test).
-struct Task {
-    keys: Vec<Vec<f32>>,
-    reward: SmoothReward,
-    gcm: Gcm,
-    rng: ChaCha8Rng,
-}
+/// The core's Theorem 1 setting (60 keys, GCM omega 0.3) with this file's feature sizes.
+struct Task;
 
 impl Task {
-    fn new(n_r: u32, lo: f32, hi: f32, seed: u64) -> Self {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let keys = keys(60, OBS + ACT, &mut rng);
-        let reward = SmoothReward::new(OBS + ACT, lo, hi, &mut rng);
-        let gcm = Gcm::new(n_r, 0.3, lo, hi, &mut rng);
-        Task { keys, reward, gcm, rng }
-    }
-
-    fn round(&mut self, rows: usize) -> Samples {
-        let gcm = self.gcm.clone();
-        draw(rows, OBS, ACT, Some(&self.keys), &self.reward, &move |r, rng| gcm.perturb(r, rng), &mut self.rng)
+    #[allow(clippy::new_ret_no_self)]
+    fn new(n_r: u32, lo: f32, hi: f32, seed: u64) -> KeyedGcmTask {
+        KeyedGcmTask::new(OBS, ACT, 60, n_r, 0.3, lo, hi, seed)
     }
 }
 

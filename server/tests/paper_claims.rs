@@ -4,7 +4,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use reward_critic::critic::{Batch, Critic, CriticConfig, Method};
-use reward_critic::synthetic::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
+use reward_critic::synthetic::{mean_abs_error, share_within, Gcm, KeyedGcmTask, Samples};
 
 const OBS: usize = 5;
 const ACT: usize = 2;
@@ -20,33 +20,19 @@ fn small(method: Method) -> CriticConfig {
     c
 }
 
-/// A finite-key task: `n_keys` feature vectors, reward a fixed function of them,
-/// GCM noise with `n_r` bins on `[lo, hi)`.
-struct Task {
-    keys: Vec<Vec<f32>>,
-    reward: SmoothReward,
-    gcm: Gcm,
-    rng: ChaCha8Rng,
-}
+/// The Theorem 1 setting with this file's feature sizes.
+struct Task;
 
 impl Task {
-    fn new(n_keys: usize, n_r: u32, omega: f64, lo: f32, hi: f32, seed: u64) -> Self {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let keys = keys(n_keys, OBS + ACT, &mut rng);
-        let reward = SmoothReward::new(OBS + ACT, lo, hi, &mut rng);
-        let gcm = Gcm::new(n_r, omega, lo, hi, &mut rng);
-        Task { keys, reward, gcm, rng }
-    }
-
-    fn round(&mut self, rows: usize) -> Samples {
-        let gcm = self.gcm.clone();
-        draw(rows, OBS, ACT, Some(&self.keys), &self.reward, &move |r, rng| gcm.perturb(r, rng), &mut self.rng)
+    #[allow(clippy::new_ret_no_self)]
+    fn new(n_keys: usize, n_r: u32, omega: f64, lo: f32, hi: f32, seed: u64) -> KeyedGcmTask {
+        KeyedGcmTask::new(OBS, ACT, n_keys, n_r, omega, lo, hi, seed)
     }
 }
 
 /// Trains `rounds` rounds of fresh draws, then corrects a fresh held-out draw
 /// (inference only) and returns it with its truth.
-fn train_and_eval(critic: &mut Critic, task: &mut Task, rounds: usize, rows: usize) -> (Vec<f32>, Samples) {
+fn train_and_eval(critic: &mut Critic, task: &mut KeyedGcmTask, rounds: usize, rows: usize) -> (Vec<f32>, Samples) {
     for _ in 0..rounds {
         let s = task.round(rows);
         critic.train_round(&batch(&s)).unwrap();

@@ -307,6 +307,7 @@ class Client:
         selector: str | None = None,
         vote_decay: float | None = None,
         range_percentiles: tuple[float, float] | None = None,
+        range_estimate: str | None = None,
         range_window: int | None = None,
         sr_key_step: float | None = None,
         sr_bin_value: str | None = None,
@@ -349,6 +350,8 @@ class Client:
             c.vote_decay = float(vote_decay)
         if range_percentiles is not None:
             c.range_percentile_low, c.range_percentile_high = (float(p) for p in range_percentiles)
+        if range_estimate is not None:
+            c.range_estimate = range_estimate
         if range_window is not None:
             c.range_window = int(range_window)
         if sr_key_step is not None:

@@ -65,10 +65,11 @@ pub enum Loss {
 #[serde(rename_all = "snake_case")]
 pub enum Selector {
     /// The paper's rule: the first rise of the CE differences (ALGORITHMS.md).
-    #[default]
     Paper,
-    /// The knee of the CE curve (two-segment line fit), then the lowest CE at
-    /// or after it, where multiples of `n_r` dip (`select::knee_rule`).
+    /// The plateau after the knee of the CE curve, entered at its first
+    /// candidate, then the lowest CE from there (`select::knee_rule`). Default:
+    /// it wins the selector suite (`benchmarks/README.md`).
+    #[default]
     Knee,
 }
 
@@ -139,7 +140,10 @@ pub struct CriticConfig {
     /// GDRC: every vote is multiplied by this before each round's vote.
     #[serde(default = "default_vote_decay")]
     pub vote_decay: f64,
-    /// GDRC: low and high percentiles (0..100) of the range window.
+    /// GDRC: low and high percentiles (0..100) of the range window. Default 0,
+    /// 100 (min and max): under GCM the observed rewards stay inside the
+    /// discretization's range, and the paper's 1/99 shrink it by ~1% a side,
+    /// which misaligns every bin (`benchmarks/README.md`, selector suite).
     #[serde(default = "default_percentiles")]
     pub range_percentiles: (f64, f64),
     /// GDRC: how the range is estimated from the window.
@@ -176,7 +180,7 @@ fn default_vote_decay() -> f64 {
     0.9
 }
 fn default_percentiles() -> (f64, f64) {
-    (1.0, 99.0)
+    (0.0, 100.0)
 }
 fn default_range_window() -> usize {
     80_000
@@ -319,7 +323,9 @@ impl CriticConfig {
             if !(0.0..=100.0).contains(&p_lo) || !(0.0..=100.0).contains(&p_hi) || p_lo >= p_hi {
                 return Err(invalid("range_percentiles", "need 0 <= low < high <= 100"));
             }
-            if self.range_estimate == RangeEstimate::Edge && (2.0 * p_lo >= 100.0 - 2.0 * (100.0 - p_hi) || p_lo <= 0.0 || p_hi >= 100.0) {
+            if self.range_estimate == RangeEstimate::Edge
+                && (2.0 * p_lo >= 100.0 - 2.0 * (100.0 - p_hi) || p_lo <= 0.0 || p_hi >= 100.0)
+            {
                 return Err(invalid("range_percentiles", "edge estimate needs 0 < 2 low and 2 (100 - high) < 100 - 2 low"));
             }
             if self.range_window == 0 {

@@ -116,6 +116,35 @@ pub fn draw(
     s
 }
 
+/// A finite-key task: `n_keys` fixed feature vectors (each seen many times),
+/// the reward a fixed smooth function of them, GCM noise on `[lo, hi)`; the
+/// setting of the paper's Theorem 1.
+pub struct KeyedGcmTask {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub keys: Vec<Vec<f32>>,
+    pub reward: SmoothReward,
+    pub gcm: Gcm,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl KeyedGcmTask {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(obs_dim: usize, act_dim: usize, n_keys: usize, n_r: u32, omega: f64, lo: f32, hi: f32, seed: u64) -> Self {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+        let keys = keys(n_keys, obs_dim + act_dim, &mut rng);
+        let reward = SmoothReward::new(obs_dim + act_dim, lo, hi, &mut rng);
+        let gcm = Gcm::new(n_r, omega, lo, hi, &mut rng);
+        KeyedGcmTask { obs_dim, act_dim, keys, reward, gcm, rng }
+    }
+
+    /// `rows` fresh samples (new keys drawn, new noise).
+    pub fn round(&mut self, rows: usize) -> Samples {
+        let gcm = self.gcm.clone();
+        draw(rows, self.obs_dim, self.act_dim, Some(&self.keys), &self.reward, &move |r, rng| gcm.perturb(r, rng), &mut self.rng)
+    }
+}
+
 /// `count` random feature vectors in `[-1, 1]^dim`.
 pub fn keys(count: usize, dim: usize, rng: &mut (impl Rng + ?Sized)) -> Vec<Vec<f32>> {
     (0..count).map(|_| (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect()

@@ -36,8 +36,11 @@ pub enum Noise {
 
 pub const SELECTORS: [Selector; 2] = [Selector::Paper, Selector::Knee];
 /// Range estimates compared: (name, how, percentiles).
-pub const ESTIMATES: [(&str, RangeEstimate, (f64, f64)); 3] =
-    [("p1-99", RangeEstimate::Percentile, (1.0, 99.0)), ("edge1-99", RangeEstimate::Edge, (1.0, 99.0)), ("minmax", RangeEstimate::Percentile, (0.0, 100.0))];
+pub const ESTIMATES: [(&str, RangeEstimate, (f64, f64)); 3] = [
+    ("p1-99", RangeEstimate::Percentile, (1.0, 99.0)),
+    ("edge1-99", RangeEstimate::Edge, (1.0, 99.0)),
+    ("minmax", RangeEstimate::Percentile, (0.0, 100.0)),
+];
 /// How much each setting trains.
 #[derive(Clone, Copy, Debug)]
 pub struct Size {
@@ -67,7 +70,14 @@ pub struct SettingResult {
     pub observed: (f64, f64),
 }
 
-fn sample(setting: &Setting, reward: &SmoothReward, keyset: &Option<Vec<Vec<f32>>>, gcm: &Option<Gcm>, rows: usize, rng: &mut ChaCha8Rng) -> Samples {
+fn sample(
+    setting: &Setting,
+    reward: &SmoothReward,
+    keyset: &Option<Vec<Vec<f32>>>,
+    gcm: &Option<Gcm>,
+    rows: usize,
+    rng: &mut ChaCha8Rng,
+) -> Samples {
     let (lo, hi) = (setting.lo, setting.hi);
     let noise: Box<dyn Fn(f32, &mut dyn rand::Rng) -> f32> = match &setting.noise {
         Noise::Gcm { .. } => {
@@ -84,7 +94,15 @@ fn sample(setting: &Setting, reward: &SmoothReward, keyset: &Option<Vec<Vec<f32>
         }
         Noise::Uniform { omega } => {
             let o = *omega;
-            Box::new(move |r, rng| if rand::RngExt::random::<f64>(rng) < o { rand::RngExt::random_range(rng, -1.0f32..1.0) } else { r })
+            Box::new(
+                move |r, rng| {
+                    if rand::RngExt::random::<f64>(rng) < o {
+                        rand::RngExt::random_range(rng, -1.0f32..1.0)
+                    } else {
+                        r
+                    }
+                },
+            )
         }
         Noise::RangeUniform { omega } => {
             let o = *omega;
@@ -177,13 +195,23 @@ pub fn settings(full: bool) -> Vec<Setting> {
         // "n_r,omega,lo,hi,dim,keys" (keys 0: continuous), for probing one setting.
         let v: Vec<f64> = one.split(',').map(|x| x.parse().expect("number")).collect();
         let keys = (v[5] > 0.0).then_some(v[5] as usize);
-        return vec![Setting { noise: Noise::Gcm { n_r: v[0] as u32, omega: v[1] }, lo: v[2] as f32, hi: v[3] as f32, dim: v[4] as usize, keys, seed: 1 }];
+        return vec![Setting {
+            noise: Noise::Gcm { n_r: v[0] as u32, omega: v[1] },
+            lo: v[2] as f32,
+            hi: v[3] as f32,
+            dim: v[4] as usize,
+            keys,
+            seed: 1,
+        }];
     }
     let n_rs: &[u32] = if full { &[3, 5, 6, 8, 10, 12, 16, 17, 20] } else { &[5, 6, 8, 10] };
     let omegas: &[f64] = if full { &[0.2, 0.5] } else { &[0.3] };
     // (lo, hi, dim, keys): offsets and widths of the range, feature sizes, continuous and finite keys.
-    let shapes: &[(f32, f32, usize, Option<usize>)] =
-        if full { &[(0.0, 1.0, 12, None), (-5.0, 7.0, 8, Some(100)), (0.5, 6.5, 40, None)] } else { &[(-5.0, 7.0, 8, Some(100))] };
+    let shapes: &[(f32, f32, usize, Option<usize>)] = if full {
+        &[(0.0, 1.0, 12, None), (-5.0, 7.0, 8, Some(100)), (0.5, 6.5, 40, None)]
+    } else {
+        &[(-5.0, 7.0, 8, Some(100))]
+    };
     let mut seed = 0;
     for &n_r in n_rs {
         for &omega in omegas {
@@ -194,14 +222,18 @@ pub fn settings(full: bool) -> Vec<Setting> {
         }
     }
     if full {
-        for noise in [Noise::Gaussian { sigma: 0.1 }, Noise::Gaussian { sigma: 0.4 }, Noise::Uniform { omega: 0.3 }, Noise::RangeUniform { omega: 0.3 }] {
+        for noise in [
+            Noise::Gaussian { sigma: 0.1 },
+            Noise::Gaussian { sigma: 0.4 },
+            Noise::Uniform { omega: 0.3 },
+            Noise::RangeUniform { omega: 0.3 },
+        ] {
             seed += 1;
             out.push(Setting { noise, lo: -1.0, hi: 1.0, dim: 12, keys: None, seed });
         }
     }
     out
 }
-
 
 impl Setting {
     /// Whether `n` is the true bin count (`Some(true)`), a multiple of it

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x13reward_critic.proto\x12\x10reward_critic.v1\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x04\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"\x1f\n\x05Range\x12\n\n\x02lo\x18\x01 \x01(\x02\x12\n\n\x02hi\x18\x02 \x01(\x02\"\xbc\x05\n\rSessionConfig\x12\x0e\n\x06method\x18\x01 \x01(\t\x12\x0f\n\x07obs_dim\x18\x02 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x03 \x01(\r\x12\x10\n\x08\x66\x65\x61tures\x18\x04 \x03(\t\x12\x13\n\x06n_bins\x18\x05 \x01(\rH\x00\x88\x01\x01\x12\x32\n\x0creward_range\x18\x06 \x01(\x0b\x32\x17.reward_critic.v1.RangeH\x01\x88\x01\x01\x12\x12\n\ncandidates\x18\x07 \x03(\r\x12\x18\n\x10\x63onfusion_matrix\x18\x08 \x03(\x01\x12\x0e\n\x06hidden\x18\t \x03(\r\x12\x0f\n\x02lr\x18\n \x01(\x02H\x02\x88\x01\x01\x12\x18\n\x0btrain_steps\x18\x0b \x01(\rH\x03\x88\x01\x01\x12\x0c\n\x04loss\x18\x0c \x01(\t\x12\x10\n\x08selector\x18\r \x01(\t\x12\x17\n\nvote_decay\x18\x0e \x01(\x01H\x04\x88\x01\x01\x12!\n\x14range_percentile_low\x18\x0f \x01(\x01H\x05\x88\x01\x01\x12\"\n\x15range_percentile_high\x18\x10 \x01(\x01H\x06\x88\x01\x01\x12\x19\n\x0crange_window\x18\x11 \x01(\x04H\x07\x88\x01\x01\x12\x18\n\x0bsr_key_step\x18\x12 \x01(\x02H\x08\x88\x01\x01\x12\x14\n\x0csr_bin_value\x18\x13 \x01(\t\x12\x17\n\nround_size\x18\x14 \x01(\x04H\t\x88\x01\x01\x12\x13\n\x06replay\x18\x15 \x01(\x04H\n\x88\x01\x01\x12\x0c\n\x04seed\x18\x16 \x01(\x04\x42\t\n\x07_n_binsB\x0f\n\r_reward_rangeB\x05\n\x03_lrB\x0e\n\x0c_train_stepsB\r\n\x0b_vote_decayB\x17\n\x15_range_percentile_lowB\x18\n\x16_range_percentile_highB\x0f\n\r_range_windowB\x0e\n\x0c_sr_key_stepB\r\n\x0b_round_sizeB\t\n\x07_replay\"\xe0\x02\n\x0cSessionStats\x12\x14\n\x0csamples_seen\x18\x01 \x01(\x04\x12\x0e\n\x06rounds\x18\x02 \x01(\x04\x12\x32\n\x0creward_range\x18\x03 \x01(\x0b\x32\x17.reward_critic.v1.RangeH\x00\x88\x01\x01\x12\x12\n\ncandidates\x18\x04 \x03(\r\x12\x18\n\x0b\x63hosen_bins\x18\x05 \x01(\rH\x01\x88\x01\x01\x12\x19\n\x0cround_choice\x18\x06 \x01(\rH\x02\x88\x01\x01\x12\r\n\x05votes\x18\x07 \x03(\x01\x12\x15\n\rcross_entropy\x18\x08 \x03(\x01\x12\x17\n\ntrain_loss\x18\t \x01(\x01H\x03\x88\x01\x01\x12\x14\n\x0cmemory_bytes\x18\n \x01(\x04\x12\x17\n\x0fpending_samples\x18\x0b \x01(\x04\x42\x0f\n\r_reward_rangeB\x0e\n\x0c_chosen_binsB\x0f\n\r_round_choiceB\r\n\x0b_train_loss\"\x8b\x01\n\x07Session\x12\n\n\x02id\x18\x01 \x01(\t\x12/\n\x06\x63onfig\x18\x02 \x01(\x0b\x32\x1f.reward_critic.v1.SessionConfig\x12-\n\x05stats\x18\x03 \x01(\x0b\x32\x1e.reward_critic.v1.SessionStats\x12\x14\n\x0c\x63reated_unix\x18\x04 \x01(\x04\"G\n\x14\x43reateSessionRequest\x12/\n\x06\x63onfig\x18\x01 \x01(\x0b\x32\x1f.reward_critic.v1.SessionConfig\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x15\n\x13ListSessionsRequest\"C\n\x14ListSessionsResponse\x12+\n\x08sessions\x18\x01 \x03(\x0b\x32\x19.reward_critic.v1.Session\"*\n\x14\x44\x65leteSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x17\n\x15\x44\x65leteSessionResponse\"\x83\x02\n\x0e\x43orrectRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12%\n\x03obs\x18\x02 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12)\n\x07\x61\x63tions\x18\x03 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12)\n\x07rewards\x18\x04 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12*\n\x08next_obs\x18\x05 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12\x12\n\nterminated\x18\x06 \x03(\x08\x12\x11\n\ttruncated\x18\x07 \x03(\x08\x12\r\n\x05train\x18\x08 \x01(\x08\"\x9a\x01\n\x0f\x43orrectResponse\x12)\n\x07rewards\x18\x01 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12\x11\n\tcorrected\x18\x02 \x01(\x08\x12\x0f\n\x07trained\x18\x03 \x01(\x08\x12\x0e\n\x06rounds\x18\x04 \x01(\x04\x12\x18\n\x0b\x63hosen_bins\x18\x05 \x01(\rH\x00\x88\x01\x01\x42\x0e\n\x0c_chosen_bins2\x9b\x04\n\x0cRewardCritic\x12R\n\rCreateSession\x12&.reward_critic.v1.CreateSessionRequest\x1a\x19.reward_critic.v1.Session\x12L\n\nGetSession\x12#.reward_critic.v1.GetSessionRequest\x1a\x19.reward_critic.v1.Session\x12]\n\x0cListSessions\x12%.reward_critic.v1.ListSessionsRequest\x1a&.reward_critic.v1.ListSessionsResponse\x12`\n\rDeleteSession\x12&.reward_critic.v1.DeleteSessionRequest\x1a\'.reward_critic.v1.DeleteSessionResponse\x12N\n\x07\x43orrect\x12 .reward_critic.v1.CorrectRequest\x1a!.reward_critic.v1.CorrectResponse\x12X\n\rCorrectStream\x12 .reward_critic.v1.CorrectRequest\x1a!.reward_critic.v1.CorrectResponse(\x01\x30\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x13reward_critic.proto\x12\x10reward_critic.v1\"%\n\x06Tensor\x12\r\n\x05shape\x18\x01 \x03(\x04\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"\x1f\n\x05Range\x12\n\n\x02lo\x18\x01 \x01(\x02\x12\n\n\x02hi\x18\x02 \x01(\x02\"\xd4\x05\n\rSessionConfig\x12\x0e\n\x06method\x18\x01 \x01(\t\x12\x0f\n\x07obs_dim\x18\x02 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x03 \x01(\r\x12\x10\n\x08\x66\x65\x61tures\x18\x04 \x03(\t\x12\x13\n\x06n_bins\x18\x05 \x01(\rH\x00\x88\x01\x01\x12\x32\n\x0creward_range\x18\x06 \x01(\x0b\x32\x17.reward_critic.v1.RangeH\x01\x88\x01\x01\x12\x12\n\ncandidates\x18\x07 \x03(\r\x12\x18\n\x10\x63onfusion_matrix\x18\x08 \x03(\x01\x12\x0e\n\x06hidden\x18\t \x03(\r\x12\x0f\n\x02lr\x18\n \x01(\x02H\x02\x88\x01\x01\x12\x18\n\x0btrain_steps\x18\x0b \x01(\rH\x03\x88\x01\x01\x12\x0c\n\x04loss\x18\x0c \x01(\t\x12\x10\n\x08selector\x18\r \x01(\t\x12\x17\n\nvote_decay\x18\x0e \x01(\x01H\x04\x88\x01\x01\x12!\n\x14range_percentile_low\x18\x0f \x01(\x01H\x05\x88\x01\x01\x12\"\n\x15range_percentile_high\x18\x10 \x01(\x01H\x06\x88\x01\x01\x12\x19\n\x0crange_window\x18\x11 \x01(\x04H\x07\x88\x01\x01\x12\x18\n\x0bsr_key_step\x18\x12 \x01(\x02H\x08\x88\x01\x01\x12\x14\n\x0csr_bin_value\x18\x13 \x01(\t\x12\x17\n\nround_size\x18\x14 \x01(\x04H\t\x88\x01\x01\x12\x13\n\x06replay\x18\x15 \x01(\x04H\n\x88\x01\x01\x12\x0c\n\x04seed\x18\x16 \x01(\x04\x12\x16\n\x0erange_estimate\x18\x17 \x01(\tB\t\n\x07_n_binsB\x0f\n\r_reward_rangeB\x05\n\x03_lrB\x0e\n\x0c_train_stepsB\r\n\x0b_vote_decayB\x17\n\x15_range_percentile_lowB\x18\n\x16_range_percentile_highB\x0f\n\r_range_windowB\x0e\n\x0c_sr_key_stepB\r\n\x0b_round_sizeB\t\n\x07_replay\"\xe0\x02\n\x0cSessionStats\x12\x14\n\x0csamples_seen\x18\x01 \x01(\x04\x12\x0e\n\x06rounds\x18\x02 \x01(\x04\x12\x32\n\x0creward_range\x18\x03 \x01(\x0b\x32\x17.reward_critic.v1.RangeH\x00\x88\x01\x01\x12\x12\n\ncandidates\x18\x04 \x03(\r\x12\x18\n\x0b\x63hosen_bins\x18\x05 \x01(\rH\x01\x88\x01\x01\x12\x19\n\x0cround_choice\x18\x06 \x01(\rH\x02\x88\x01\x01\x12\r\n\x05votes\x18\x07 \x03(\x01\x12\x15\n\rcross_entropy\x18\x08 \x03(\x01\x12\x17\n\ntrain_loss\x18\t \x01(\x01H\x03\x88\x01\x01\x12\x14\n\x0cmemory_bytes\x18\n \x01(\x04\x12\x17\n\x0fpending_samples\x18\x0b \x01(\x04\x42\x0f\n\r_reward_rangeB\x0e\n\x0c_chosen_binsB\x0f\n\r_round_choiceB\r\n\x0b_train_loss\"\x8b\x01\n\x07Session\x12\n\n\x02id\x18\x01 \x01(\t\x12/\n\x06\x63onfig\x18\x02 \x01(\x0b\x32\x1f.reward_critic.v1.SessionConfig\x12-\n\x05stats\x18\x03 \x01(\x0b\x32\x1e.reward_critic.v1.SessionStats\x12\x14\n\x0c\x63reated_unix\x18\x04 \x01(\x04\"G\n\x14\x43reateSessionRequest\x12/\n\x06\x63onfig\x18\x01 \x01(\x0b\x32\x1f.reward_critic.v1.SessionConfig\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x15\n\x13ListSessionsRequest\"C\n\x14ListSessionsResponse\x12+\n\x08sessions\x18\x01 \x03(\x0b\x32\x19.reward_critic.v1.Session\"*\n\x14\x44\x65leteSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x17\n\x15\x44\x65leteSessionResponse\"\x83\x02\n\x0e\x43orrectRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12%\n\x03obs\x18\x02 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12)\n\x07\x61\x63tions\x18\x03 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12)\n\x07rewards\x18\x04 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12*\n\x08next_obs\x18\x05 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12\x12\n\nterminated\x18\x06 \x03(\x08\x12\x11\n\ttruncated\x18\x07 \x03(\x08\x12\r\n\x05train\x18\x08 \x01(\x08\"\x9a\x01\n\x0f\x43orrectResponse\x12)\n\x07rewards\x18\x01 \x01(\x0b\x32\x18.reward_critic.v1.Tensor\x12\x11\n\tcorrected\x18\x02 \x01(\x08\x12\x0f\n\x07trained\x18\x03 \x01(\x08\x12\x0e\n\x06rounds\x18\x04 \x01(\x04\x12\x18\n\x0b\x63hosen_bins\x18\x05 \x01(\rH\x00\x88\x01\x01\x42\x0e\n\x0c_chosen_bins2\x9b\x04\n\x0cRewardCritic\x12R\n\rCreateSession\x12&.reward_critic.v1.CreateSessionRequest\x1a\x19.reward_critic.v1.Session\x12L\n\nGetSession\x12#.reward_critic.v1.GetSessionRequest\x1a\x19.reward_critic.v1.Session\x12]\n\x0cListSessions\x12%.reward_critic.v1.ListSessionsRequest\x1a&.reward_critic.v1.ListSessionsResponse\x12`\n\rDeleteSession\x12&.reward_critic.v1.DeleteSessionRequest\x1a\'.reward_critic.v1.DeleteSessionResponse\x12N\n\x07\x43orrect\x12 .reward_critic.v1.CorrectRequest\x1a!.reward_critic.v1.CorrectResponse\x12X\n\rCorrectStream\x12 .reward_critic.v1.CorrectRequest\x1a!.reward_critic.v1.CorrectResponse(\x01\x30\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -36,27 +36,27 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_RANGE']._serialized_start=80
   _globals['_RANGE']._serialized_end=111
   _globals['_SESSIONCONFIG']._serialized_start=114
-  _globals['_SESSIONCONFIG']._serialized_end=814
-  _globals['_SESSIONSTATS']._serialized_start=817
-  _globals['_SESSIONSTATS']._serialized_end=1169
-  _globals['_SESSION']._serialized_start=1172
-  _globals['_SESSION']._serialized_end=1311
-  _globals['_CREATESESSIONREQUEST']._serialized_start=1313
-  _globals['_CREATESESSIONREQUEST']._serialized_end=1384
-  _globals['_GETSESSIONREQUEST']._serialized_start=1386
-  _globals['_GETSESSIONREQUEST']._serialized_end=1425
-  _globals['_LISTSESSIONSREQUEST']._serialized_start=1427
-  _globals['_LISTSESSIONSREQUEST']._serialized_end=1448
-  _globals['_LISTSESSIONSRESPONSE']._serialized_start=1450
-  _globals['_LISTSESSIONSRESPONSE']._serialized_end=1517
-  _globals['_DELETESESSIONREQUEST']._serialized_start=1519
-  _globals['_DELETESESSIONREQUEST']._serialized_end=1561
-  _globals['_DELETESESSIONRESPONSE']._serialized_start=1563
-  _globals['_DELETESESSIONRESPONSE']._serialized_end=1586
-  _globals['_CORRECTREQUEST']._serialized_start=1589
-  _globals['_CORRECTREQUEST']._serialized_end=1848
-  _globals['_CORRECTRESPONSE']._serialized_start=1851
-  _globals['_CORRECTRESPONSE']._serialized_end=2005
-  _globals['_REWARDCRITIC']._serialized_start=2008
-  _globals['_REWARDCRITIC']._serialized_end=2547
+  _globals['_SESSIONCONFIG']._serialized_end=838
+  _globals['_SESSIONSTATS']._serialized_start=841
+  _globals['_SESSIONSTATS']._serialized_end=1193
+  _globals['_SESSION']._serialized_start=1196
+  _globals['_SESSION']._serialized_end=1335
+  _globals['_CREATESESSIONREQUEST']._serialized_start=1337
+  _globals['_CREATESESSIONREQUEST']._serialized_end=1408
+  _globals['_GETSESSIONREQUEST']._serialized_start=1410
+  _globals['_GETSESSIONREQUEST']._serialized_end=1449
+  _globals['_LISTSESSIONSREQUEST']._serialized_start=1451
+  _globals['_LISTSESSIONSREQUEST']._serialized_end=1472
+  _globals['_LISTSESSIONSRESPONSE']._serialized_start=1474
+  _globals['_LISTSESSIONSRESPONSE']._serialized_end=1541
+  _globals['_DELETESESSIONREQUEST']._serialized_start=1543
+  _globals['_DELETESESSIONREQUEST']._serialized_end=1585
+  _globals['_DELETESESSIONRESPONSE']._serialized_start=1587
+  _globals['_DELETESESSIONRESPONSE']._serialized_end=1610
+  _globals['_CORRECTREQUEST']._serialized_start=1613
+  _globals['_CORRECTREQUEST']._serialized_end=1872
+  _globals['_CORRECTRESPONSE']._serialized_start=1875
+  _globals['_CORRECTRESPONSE']._serialized_end=2029
+  _globals['_REWARDCRITIC']._serialized_start=2032
+  _globals['_REWARDCRITIC']._serialized_end=2571
 # @@protoc_insertion_point(module_scope)

@@ -1,1 +1,0 @@
-"""Generated gRPC stubs (tools/gen_stubs.py); do not edit."""
