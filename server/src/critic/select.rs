@@ -57,7 +57,7 @@ pub fn knee_rule(ce: &[f64]) -> usize {
     };
     let knee = (1..k - 1).min_by(|&a, &b| cost(a).total_cmp(&cost(b))).expect("k >= 3");
     let ((_, rise), (_, creep)) = fit(knee);
-    if !(creep < 0.5 * rise) {
+    if creep.is_nan() || creep >= 0.5 * rise {
         return k - 1;
     }
     let mut after: Vec<f64> = ce[knee..].to_vec();

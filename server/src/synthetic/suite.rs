@@ -79,7 +79,7 @@ fn sample(
     rng: &mut ChaCha8Rng,
 ) -> Samples {
     let (lo, hi) = (setting.lo, setting.hi);
-    let noise: Box<dyn Fn(f32, &mut dyn rand::Rng) -> f32> = match &setting.noise {
+    let noise: NoiseFn = match &setting.noise {
         Noise::Gcm { .. } => {
             let g = gcm.clone().unwrap();
             Box::new(move |r, rng| g.perturb(r, rng))
