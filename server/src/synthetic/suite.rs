@@ -70,6 +70,9 @@ pub struct SettingResult {
     pub observed: (f64, f64),
 }
 
+/// A perturbation of one reward.
+type NoiseFn = Box<dyn Fn(f32, &mut dyn rand::Rng) -> f32>;
+
 fn sample(
     setting: &Setting,
     reward: &SmoothReward,
