@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from tqdm.auto import tqdm
 
 from .client import Session
 
@@ -214,6 +215,7 @@ class ReplayRelabelCallback(BaseCallback):
     :param every: environment steps between rounds.
     :param window: transitions per training round (most recent first).
     :param relabel_batch: transitions per inference call when relabelling.
+    :param verbose: 1 shows a progress bar while a large buffer is relabelled.
     """
 
     def __init__(self, session: Session, every: int = 1000, window: int = 20_000, relabel_batch: int = 50_000, verbose: int = 0) -> None:
@@ -272,8 +274,11 @@ class ReplayRelabelCallback(BaseCallback):
         obs, acts, nxt = self._rows(recent)
         self.session.correct(obs, acts, self._observed[recent].reshape(-1), next_obs=nxt, train=True)
         all_rows = np.arange(stored)
-        for start in range(0, stored, max(1, self.relabel_batch // b.n_envs)):
-            rows = all_rows[start : start + max(1, self.relabel_batch // b.n_envs)]
+        step = max(1, self.relabel_batch // b.n_envs)
+        starts = range(0, stored, step)
+        # Relabelling a large buffer takes a while: a progress bar with verbose > 0.
+        for start in tqdm(starts, desc="relabel replay buffer", unit="batch", disable=self.verbose == 0 or len(starts) < 2, leave=False):
+            rows = all_rows[start : start + step]
             obs, acts, nxt = self._rows(rows)
             observed = self._observed[rows]
             corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
