@@ -117,17 +117,20 @@ fn theorem_2_cross_entropy_rises_steeply_to_n_r_then_slowly_and_gdrc_bookkeeping
     eprintln!("CE {ce:?}, votes {:?}, chosen {:?}", st.votes, st.chosen_bins);
     assert!(per_step_before > 0.0 && per_step_before > 2.0 * per_step_after, "CE curve {ce:?}");
 
-    // The range estimate: 1st/99th percentiles of every observed reward (the
-    // window of 80 000 holds all 20 000), computed here independently.
+    // The range estimate: the configured percentiles (by default 0 and 100) of
+    // every observed reward (the window of 80 000 holds all 20 000), computed
+    // here independently.
     let mut sorted = all_observed.clone();
     sorted.sort_by(f32::total_cmp);
     let pct = |p: f64| {
         let pos = p / 100.0 * (sorted.len() - 1) as f64;
         let (i, f) = (pos.floor() as usize, pos.fract());
-        (sorted[i] as f64 * (1.0 - f) + sorted[i + 1] as f64 * f) as f32
+        (sorted[i] as f64 * (1.0 - f) + sorted[(i + 1).min(sorted.len() - 1)] as f64 * f) as f32
     };
+    let (p_lo, p_hi) = CriticConfig::new(Method::Gdrc, OBS, ACT).range_percentiles;
     let (est_lo, est_hi) = st.reward_range.unwrap();
-    assert!((est_lo - pct(1.0)).abs() < 1e-5 && (est_hi - pct(99.0)).abs() < 1e-5, "range {:?}", st.reward_range);
+    assert!((est_lo - pct(p_lo)).abs() < 1e-5 && (est_hi - pct(p_hi)).abs() < 1e-5, "range {:?}", st.reward_range);
+    assert_eq!((est_lo, est_hi), (sorted[0], sorted[sorted.len() - 1]), "the default range is the min and max");
 
     // Votes: one per round, decayed by 0.9 before each; the leader corrects.
     let total: f64 = st.votes.iter().sum();
