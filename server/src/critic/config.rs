@@ -65,11 +65,13 @@ pub enum Loss {
 #[serde(rename_all = "snake_case")]
 pub enum Selector {
     /// The paper's rule: the first rise of the CE differences (ALGORITHMS.md).
+    /// Default: with the min/max range it wins the selector suite overall
+    /// (`benchmarks/README.md`), most clearly with continuous features.
+    #[default]
     Paper,
     /// The plateau after the knee of the CE curve, entered at its first
-    /// candidate, then the lowest CE from there (`select::knee_rule`). Default:
-    /// it wins the selector suite (`benchmarks/README.md`).
-    #[default]
+    /// candidate, then the lowest CE from there (`select::knee_rule`). Better
+    /// when states repeat (the suite's finite-key tasks), worse otherwise.
     Knee,
 }
 

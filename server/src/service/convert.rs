@@ -108,8 +108,8 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
         other => return Err(invalid("loss", format!("unknown loss {other:?}; expected plain or ordinal"))),
     };
     out.selector = match c.selector.as_str() {
-        "paper" => Selector::Paper,
-        "" | "knee" => Selector::Knee,
+        "" | "paper" => Selector::Paper,
+        "knee" => Selector::Knee,
         other => return Err(invalid("selector", format!("unknown selector {other:?}; expected paper or knee"))),
     };
     out.range_estimate = match c.range_estimate.as_str() {
