@@ -14,7 +14,7 @@ use super::convert::{batch_rows, config_from_pb, config_to_pb, stats_to_pb, tens
 use super::metric;
 use super::pb::{self, reward_critic_server::RewardCritic};
 use super::registry::{Registry, ServiceError, Session};
-use crate::critic::{Batch, InvalidArgument};
+use crate::critic::{Batch, InvalidArgument, Outcome};
 
 pub struct Handlers {
     registry: Arc<Registry>,
@@ -76,50 +76,59 @@ const INLINE_VALUES: usize = 16 * 1024;
 async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectRequest) -> Result<pb::CorrectResponse, Status> {
     let session = registry.get(&tenant, &req.session_id)?;
     let rows = batch_rows(req.rewards.as_ref()).map_err(ServiceError::from)?;
-    if !req.train && rows * session.config.feature_dim() <= INLINE_VALUES {
-        if let Some(answer) = run_correct(&registry, &session, &req, rows, true) {
-            return answer.map_err(Status::from);
+    let train = req.train;
+    if !train && rows * session.config.feature_dim() <= INLINE_VALUES {
+        let decoded = Decoded::new(&session, &req, rows).map_err(ServiceError::from)?;
+        if let Some(outcome) = registry.try_infer(&session, &decoded.batch()) {
+            return Ok(respond(&session, rows, outcome?));
         }
+        // A round holds the session: wait for it off the runtime, with the batch already decoded.
+        return blocking(move || Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), false)?))).await;
     }
-    blocking(move || run_correct(&registry, &session, &req, rows, false).expect("blocking calls always answer")).await
+    blocking(move || {
+        let decoded = Decoded::new(&session, &req, rows)?;
+        Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), train)?))
+    })
+    .await
 }
 
-/// Decodes and runs one request. With `try_only`, gives up (`None`) instead of
-/// waiting for a round that holds the session.
-fn run_correct(
-    registry: &Registry,
-    session: &Session,
-    req: &pb::CorrectRequest,
-    rows: usize,
-    try_only: bool,
-) -> Option<Result<pb::CorrectResponse, ServiceError>> {
-    let decoded = (|| {
+/// The arrays of a request, decoded and checked against the session's shapes.
+struct Decoded {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Option<Vec<f32>>,
+}
+
+impl Decoded {
+    fn new(session: &Session, req: &pb::CorrectRequest, rows: usize) -> Result<Self, InvalidArgument> {
         let c = &session.config;
-        let rewards = tensor("rewards", req.rewards.as_ref(), rows, None)?;
-        let obs = tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?;
-        let actions = tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?;
-        let next_obs = req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?;
+        let decoded = Decoded {
+            rewards: tensor("rewards", req.rewards.as_ref(), rows, None)?,
+            obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,
+            actions: tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?,
+            next_obs: req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?,
+        };
         flags("terminated", &req.terminated, rows)?;
         flags("truncated", &req.truncated, rows)?;
-        Ok::<_, InvalidArgument>((obs, actions, rewards, next_obs))
-    })();
-    let (obs, actions, rewards, next_obs) = match decoded {
-        Ok(d) => d,
-        Err(e) => return Some(Err(e.into())),
-    };
-    let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: next_obs.as_deref() };
-    let outcome = if try_only { registry.try_infer(session, &batch)? } else { registry.correct(session, &batch, req.train) };
-    Some(outcome.map(|outcome| {
-        metrics::counter!(metric::SAMPLES_CORRECTED).increment(rows as u64);
-        let snap = session.snapshot();
-        pb::CorrectResponse {
-            rewards: Some(to_tensor(&outcome.correction.rewards)),
-            corrected: outcome.correction.corrected,
-            trained: outcome.trained,
-            rounds: snap.stats.rounds,
-            chosen_bins: snap.stats.chosen_bins,
-        }
-    }))
+        Ok(decoded)
+    }
+
+    fn batch(&self) -> Batch<'_> {
+        Batch { obs: &self.obs, actions: &self.actions, rewards: &self.rewards, next_obs: self.next_obs.as_deref() }
+    }
+}
+
+fn respond(session: &Session, rows: usize, outcome: Outcome) -> pb::CorrectResponse {
+    metrics::counter!(metric::SAMPLES_CORRECTED).increment(rows as u64);
+    let snap = session.snapshot();
+    pb::CorrectResponse {
+        rewards: Some(to_tensor(&outcome.correction.rewards)),
+        corrected: outcome.correction.corrected,
+        trained: outcome.trained,
+        rounds: snap.stats.rounds,
+        chosen_bins: snap.stats.chosen_bins,
+    }
 }
 
 #[tonic::async_trait]
