@@ -1,0 +1,150 @@
+"""``python -m reward_critic.experiments``: run and report the paper's experiments.
+
+    python -m reward_critic.experiments list
+    python -m reward_critic.experiments run quick --server 127.0.0.1:50051 --out results/quick.jsonl
+    python -m reward_critic.experiments report results/quick.jsonl --out results/quick
+    python -m reward_critic.experiments synthetic --server 127.0.0.1:50051 --out results/synthetic
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import traceback
+
+from tqdm.auto import tqdm
+
+
+def _client(args: argparse.Namespace):
+    from ..client import Client
+
+    token = None
+    if args.token_file:
+        with open(args.token_file) as f:
+            token = f.read().strip()
+    return Client(args.server, token=token, timeout=None)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from .presets import GROUPS, PRESETS
+
+    for p in PRESETS.values():
+        n = len(p.runs())
+        print(f"{p.name:24} {n:5} runs  {p.description}")
+    for name, members in GROUPS.items():
+        print(f"{name:24} group: {' + '.join(members)}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import torch
+
+    from . import results, runner
+    from .presets import runs_of
+
+    torch.set_num_threads(args.torch_threads)
+    specs = runs_of(args.presets, seeds=args.seeds, steps=args.steps, methods=args.methods, eval_episodes=args.eval_episodes)
+    done = results.done_keys(args.out)
+    todo = [s for s in specs if runner.run_key(s) not in done]
+    print(f"{len(specs)} runs, {len(specs) - len(todo)} already in {args.out}, {len(todo)} to run", flush=True)
+    if args.dry_run:
+        for s in todo:
+            print(json.dumps(s.to_dict()))
+        return 0
+    failed = 0
+    with _client(args) as client, tqdm(total=len(todo), desc="runs", unit="run", disable=args.no_progress) as bar:
+        for spec in todo:
+            bar.set_postfix_str(f"{spec.env} {spec.perturbation.label} {spec.method} seed {spec.seed}")
+            try:
+                record = runner.run(spec, client, progress=not args.no_progress)
+            except Exception:  # one broken run must not take the rest of a long grid with it
+                failed += 1
+                tqdm.write(f"run failed: {json.dumps(spec.to_dict())}\n{traceback.format_exc()}", file=sys.stderr)
+                bar.update(1)
+                continue
+            results.append(args.out, record)
+            tqdm.write(
+                f"{spec.env} {spec.algo} {spec.perturbation.label} {spec.method} seed {spec.seed}: "
+                f"true return {record['eval_mean']:.1f} ({record['train_seconds']:.0f} s)"
+            )
+            bar.update(1)
+    if failed:
+        print(f"{failed} run(s) failed; rerun the same command to retry them", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from . import report, results
+
+    records = [r for path in args.results for r in results.load(path)]
+    if not records:
+        print(f"no results in {args.results}", file=sys.stderr)
+        return 1
+    written = report.write(records, args.out)
+    for path in written:
+        print(path)
+    return 0
+
+
+def cmd_synthetic(args: argparse.Namespace) -> int:
+    from . import synthetic
+
+    with _client(args) as client:
+        written = synthetic.main(client, args)
+    for path in written:
+        print(path)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m reward_critic.experiments", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def server_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--server", default=os.environ.get("REWARD_CRITIC_ADDRESS", "127.0.0.1:50051"), help="host:port (env REWARD_CRITIC_ADDRESS)")
+        p.add_argument("--token-file", help="a file holding the bearer token, when the server requires one")
+
+    sub.add_parser("list", help="the presets and their run counts").set_defaults(func=cmd_list)
+
+    p = sub.add_parser("run", help="run presets; finished runs in --out are skipped")
+    p.add_argument("presets", nargs="+", help="preset or group names (see `list`)")
+    server_args(p)
+    p.add_argument("--out", required=True, help="results file (JSON lines), appended to")
+    p.add_argument("--seeds", type=int, nargs="+", help="override the preset's seeds")
+    p.add_argument("--steps", type=int, help="override the preset's training steps")
+    p.add_argument("--methods", nargs="+", help="override the preset's methods")
+    p.add_argument("--eval-episodes", type=int, help="override the preset's evaluation episodes (20)")
+    p.add_argument("--torch-threads", type=int, default=1, help="torch threads for the agent (1: leave cores to the server)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--dry-run", action="store_true", help="print the runs still to do and stop")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("report", help="markdown tables, CSV and PNG plots from results files")
+    p.add_argument("results", nargs="+", help="results files (JSON lines)")
+    p.add_argument("--out", required=True, help="directory for results.md, summary.csv and plots")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("synthetic", help="the simulator-free benchmark (paper Fig. 1 and 2) through the server")
+    server_args(p)
+    p.add_argument("--out", required=True, help="directory for synthetic.json, synthetic.md and plots")
+    p.add_argument("--n-r", type=int, nargs="+", default=[6, 10], help="true numbers of reward bins")
+    p.add_argument("--omega", type=float, default=0.4)
+    p.add_argument("--candidates", type=int, nargs="+", default=list(range(2, 19)), help="n_o values of the DRC sweep")
+    p.add_argument("--rounds", type=int, default=10)
+    p.add_argument("--samples", type=int, default=4000, help="samples a round")
+    p.add_argument("--dim", type=int, default=8, help="feature dimension")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_synthetic)
+
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as e:  # bad preset, method or perturbation: say which, no traceback
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""The RL algorithms of the paper's experiments, as Stable-Baselines3 models.
+
+Hyperparameters (ALGORITHMS.md, "The paper's settings"):
+- DQN: RL Zoo's CartPole-v1 settings.
+- DDPG: lr 1e-3, batch 200, 256x256 networks (Spinning Up, which the paper used), Gaussian
+  action noise 0.1.
+- PPO: 4000-step epochs from one env, lr 3e-4, GAE lambda 0.97, clip 0.2, (64, 32) networks,
+  gamma 0.999 on Hopper and 0.99 elsewhere. SB3 has one learning rate for policy and value
+  (the paper: 3e-4 and 1e-3) and minibatches (500) where Spinning Up takes full-batch steps
+  with a KL early stop; ``target_kl`` 0.01 gives the same early stop.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import DDPG, DQN, PPO
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import VecEnv
+
+ALGOS = {"dqn": DQN, "ddpg": DDPG, "ppo": PPO}
+OFF_POLICY = {"dqn", "ddpg"}
+
+
+def defaults(algo: str, env_id: str) -> dict[str, Any]:
+    if algo == "dqn":
+        return dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000, gamma=0.99,
+                    target_update_interval=10, train_freq=256, gradient_steps=128, exploration_fraction=0.16,
+                    exploration_final_eps=0.04, policy_kwargs=dict(net_arch=[256, 256]))
+    if algo == "ddpg":
+        return dict(learning_rate=1e-3, batch_size=200, action_noise_sigma=0.1, policy_kwargs=dict(net_arch=[256, 256]))
+    if algo == "ppo":
+        return dict(n_steps=4000, batch_size=500, n_epochs=10, learning_rate=3e-4, gae_lambda=0.97, clip_range=0.2,
+                    target_kl=0.01, gamma=0.999 if env_id.startswith("Hopper") else 0.99,
+                    policy_kwargs=dict(net_arch=dict(pi=[64, 32], vf=[64, 32])))
+    raise ValueError(f"unknown algorithm {algo!r}; one of {sorted(ALGOS)}")
+
+
+def make_model(algo: str, env_id: str, venv: VecEnv, seed: int, overrides: dict[str, Any]) -> BaseAlgorithm:
+    """An SB3 model with the paper's settings for ``algo``; ``overrides`` win."""
+    kw = {**defaults(algo, env_id), **overrides}
+    sigma = kw.pop("action_noise_sigma", None)
+    if sigma is not None:
+        n = int(np.prod(venv.action_space.shape))
+        kw["action_noise"] = NormalActionNoise(np.zeros(n), sigma * np.ones(n))
+    return ALGOS[algo]("MlpPolicy", venv, seed=seed, verbose=0, **kw)

@@ -1,0 +1,64 @@
+"""Session settings of each correction method for a run (no transport, no training here).
+
+Known-discretization methods (drc, sr_w, sr) get the perturbation's own bins: the GCM's
+``n_r`` and range, or CartPole's {-1, +1} centred in two bins of (-2, 2). ``sr_w`` also
+gets the true confusion matrix. ``gdrc``, ``re`` and ``none`` get nothing: they know nothing
+of the perturbation.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .. import perturb
+from .spec import RunSpec
+
+METHODS = ("none", "re", "sr_w", "sr", "drc", "gdrc")
+#: Streaming rounds for per-step (off-policy) hooks: train every 1000 steps on the latest 4000.
+OFF_POLICY_STREAM = {"round_size": 1000, "replay": 4000}
+
+
+def confusion_matrix(spec: RunSpec) -> np.ndarray:
+    """The true confusion matrix of ``spec``'s perturbation (rows: true bin)."""
+    p = spec.perturbation
+    if p.kind == "gcm":
+        # GCMPerturbation draws its matrix from default_rng(seed) first thing: the same here.
+        return perturb.gcm_matrix(int(p.n_bins), p.omega, np.random.default_rng(spec.seed))
+    if p.kind == "flip":
+        # Bin 0 holds -1 (never the true reward), bin 1 holds +1, flipped with probability omega.
+        return np.array([[1.0, 0.0], [p.omega, 1.0 - p.omega]])
+    raise ValueError(f"{p.kind} has no confusion matrix: sr_w needs a discrete perturbation (gcm or flip)")
+
+
+def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
+    """``Client.create_session`` keyword arguments (beyond dims and seed) for ``spec``.
+
+    :raises ValueError: a method that needs a known discretization on a perturbation without one.
+    """
+    if spec.method not in METHODS:
+        raise ValueError(f"unknown method {spec.method!r}; one of {METHODS}")
+    kw: dict[str, Any] = {"method": spec.method}
+    if spec.method in ("drc", "sr_w", "sr"):
+        known = spec.perturbation.known_discretization(spec.env)
+        if known is None:
+            raise ValueError(f"{spec.method} needs a known discretization; {spec.perturbation.kind} has none (use gdrc)")
+        kw["n_bins"], kw["reward_range"] = known
+        if spec.method == "sr_w":
+            kw["confusion_matrix"] = confusion_matrix(spec)
+    if off_policy:
+        kw.update(OFF_POLICY_STREAM)
+    if spec.method != "none":
+        kw.update(spec.session_kwargs)
+    return kw
+
+
+def recovery_tolerance(spec: RunSpec) -> float | None:
+    """A corrected reward within this of the true one counts as recovered: 5% of the
+    perturbation's bin width; None for perturbations without bins."""
+    known = spec.perturbation.known_discretization(spec.env)
+    if known is None:
+        return None
+    n, (lo, hi) = known
+    return 0.05 * (hi - lo) / n

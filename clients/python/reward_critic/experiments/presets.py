@@ -1,0 +1,179 @@
+"""The paper's experiment grids (ALGORITHMS.md, "The paper's settings"), and a quick one.
+
+Step counts are the paper's unless the preset says otherwise; ``--steps`` and ``--seeds``
+override them. Sizing on a 2-core machine (measured, benchmarks/README.md): DQN CartPole
+50k steps ~2 min a run, DDPG Pendulum 30k ~4 min, PPO Hopper 200k ~5-8 min.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from collections.abc import Sequence
+
+from .spec import Perturbation, RunSpec
+
+MUJOCO = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Reacher-v5")
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    name: str
+    description: str
+    envs: tuple[str, ...]
+    algo: str
+    perturbations: tuple[Perturbation, ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    steps: int
+    eval_episodes: int = 20
+    algo_kwargs: dict = dataclasses.field(default_factory=dict)
+    session_kwargs: dict = dataclasses.field(default_factory=dict)
+
+    def runs(
+        self,
+        seeds: Sequence[int] | None = None,
+        steps: int | None = None,
+        methods: Sequence[str] | None = None,
+        eval_episodes: int | None = None,
+    ) -> list[RunSpec]:
+        """Every run of the grid, seed-major: all settings of seed 0 come first, so a grid
+        stopped part-way still covers every setting with the seeds it reached."""
+        return [
+            RunSpec(
+                env=env,
+                algo=self.algo,
+                perturbation=p,
+                method=m,
+                seed=s,
+                steps=steps or self.steps,
+                eval_episodes=eval_episodes or self.eval_episodes,
+                algo_kwargs=dict(self.algo_kwargs),
+                session_kwargs=dict(self.session_kwargs),
+            )
+            for s, env, p, m in itertools.product(seeds or self.seeds, self.envs, self.perturbations, methods or self.methods)
+        ]
+
+
+def _gcm(n_bins: Sequence[int], omegas: Sequence[float]) -> tuple[Perturbation, ...]:
+    return tuple(Perturbation("gcm", omega=w, n_bins=n) for n in n_bins for w in omegas)
+
+
+def _continuous() -> tuple[Perturbation, ...]:
+    return (
+        *(Perturbation("gaussian", omega=s) for s in (0.1, 0.2, 0.3, 0.4)),
+        *(Perturbation("uniform", omega=w) for w in (0.1, 0.3, 0.5, 0.7)),
+        *(Perturbation("range_uniform", omega=w) for w in (0.1, 0.3, 0.5, 0.7)),
+    )
+
+
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in (
+        Preset(
+            "cartpole-dqn-flip",
+            "CartPole-v1, DQN (RL Zoo hyperparameters), 50k steps, flip omega 0.1-0.4",
+            ("CartPole-v1",),
+            "dqn",
+            tuple(Perturbation("flip", omega=w) for w in (0.1, 0.2, 0.3, 0.4)),
+            ("none", "re", "sr", "drc"),
+            seeds=tuple(range(5)),
+            steps=50_000,
+        ),
+        Preset(
+            "pendulum-ddpg-gcm",
+            "Pendulum-v1, DDPG (lr 1e-3, batch 200, 256x256), GCM n_r=17, omega 0.7/0.9; "
+            "30k steps by default (the paper: 150k, ~18 min a run here)",
+            ("Pendulum-v1",),
+            "ddpg",
+            _gcm([17], [0.7, 0.9]),
+            ("none", "re", "sr_w", "drc", "gdrc"),
+            seeds=(0, 1),
+            steps=30_000,
+        ),
+        Preset(
+            "hopper-ppo-gcm",
+            "Hopper-v5, PPO (4000-step epochs, the paper's sizes), GCM n_r=10, omega 0.3/0.7, 200k steps",
+            ("Hopper-v5",),
+            "ppo",
+            _gcm([10], [0.3, 0.7]),
+            ("none", "re", "drc", "gdrc"),
+            seeds=(0, 1),
+            steps=200_000,
+        ),
+        Preset(
+            "mujoco-ppo-gcm",
+            "The paper's full MuJoCo grid: 4 envs x GCM n_r 6/10/16 x omega 0.1-0.7, 10 seeds, 1M steps",
+            MUJOCO,
+            "ppo",
+            _gcm([6, 10, 16], [0.1, 0.3, 0.5, 0.7]),
+            ("none", "re", "sr_w", "drc", "gdrc"),
+            seeds=tuple(range(10)),
+            steps=1_000_000,
+        ),
+        Preset(
+            "mujoco-ppo-continuous",
+            "MuJoCo PPO under continuous perturbations (Gaussian, uniform, range-uniform): "
+            "no known discretization, so GDRC against RE and no correction",
+            MUJOCO,
+            "ppo",
+            _continuous(),
+            ("none", "re", "gdrc"),
+            seeds=tuple(range(10)),
+            steps=1_000_000,
+        ),
+        Preset(
+            "quick-dqn",
+            "The DQN half of the smoke run: CartPole-v1, flip omega 0.3, every method, 3000 steps, small critics",
+            ("CartPole-v1",),
+            "dqn",
+            (Perturbation("flip", omega=0.3),),
+            ("none", "re", "sr_w", "sr", "drc", "gdrc"),
+            seeds=(0,),
+            steps=3000,
+            eval_episodes=3,
+            algo_kwargs={"learning_starts": 500},
+            # Small critics: the smoke run checks the plumbing, not the critic's quality.
+            session_kwargs={"hidden": [32, 32], "train_steps": 10},
+        ),
+        Preset(
+            "quick-ppo",
+            "The PPO half of the smoke run: Hopper-v5, GCM n_r=10 omega 0.3, two 1024-step epochs",
+            ("Hopper-v5",),
+            "ppo",
+            (Perturbation("gcm", omega=0.3, n_bins=10),),
+            ("none", "re", "sr_w", "drc", "gdrc"),
+            seeds=(0,),
+            steps=2048,
+            eval_episodes=2,
+            algo_kwargs={"n_steps": 1024, "batch_size": 256, "n_epochs": 2},
+            session_kwargs={"hidden": [32, 32], "train_steps": 10},
+        ),
+    )
+}
+
+
+#: Names that stand for several presets.
+GROUPS: dict[str, tuple[str, ...]] = {
+    # The smoke run for a 2-core machine (about a minute): both hooks, every method.
+    "quick": ("quick-dqn", "quick-ppo"),
+    # The results recorded in benchmarks/experiments.
+    "paper-2core": ("cartpole-dqn-flip", "pendulum-ddpg-gcm", "hopper-ppo-gcm"),
+}
+
+
+def expand(names: Sequence[str]) -> list[str]:
+    """Preset names with groups expanded.
+
+    :raises ValueError: naming an unknown preset.
+    """
+    out = [p for n in names for p in GROUPS.get(n, (n,))]
+    unknown = [n for n in out if n not in PRESETS]
+    if unknown:
+        raise ValueError(f"unknown preset(s) {unknown}; one of {sorted(PRESETS) + sorted(GROUPS)}")
+    return out
+
+
+def runs_of(names: Sequence[str], **overrides) -> list[RunSpec]:
+    """The runs of several presets (or groups), in order; ``overrides`` as :meth:`Preset.runs`."""
+    return [r for n in expand(names) for r in PRESETS[n].runs(**overrides)]

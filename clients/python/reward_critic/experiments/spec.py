@@ -1,0 +1,121 @@
+"""What one experiment run is: env, algorithm, perturbation, correction method, seed, steps.
+
+A :class:`RunSpec` is plain data. Its :meth:`~RunSpec.key` identifies a run across
+sessions: the results file is keyed by it, so a run that has finished is never repeated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from typing import Any
+
+import gymnasium as gym
+
+from .. import perturb
+
+#: Perturbation kinds and the parameter each takes (``omega``'s meaning per kind).
+KINDS = {
+    "gcm": "omega: off-diagonal mass of the confusion matrix",
+    "flip": "omega: probability that CartPole's +1 becomes -1",
+    "gaussian": "omega: the noise's standard deviation sigma",
+    "uniform": "omega: probability of a U(-1, 1) reward",
+    "range_uniform": "omega: probability of a U(r_min, r_max) reward",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Perturbation:
+    """A reward perturbation of ALGORITHMS.md. ``reward_range`` None: the paper's preset."""
+
+    kind: str
+    omega: float
+    n_bins: int | None = None
+    reward_range: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown perturbation {self.kind!r}; one of {sorted(KINDS)}")
+        if self.kind == "gcm" and self.n_bins is None:
+            raise ValueError("a gcm perturbation needs n_bins")
+
+    @property
+    def label(self) -> str:
+        """Short text for tables, e.g. ``gcm n_r=10 ω=0.3``."""
+        nr = f" n_r={self.n_bins}" if self.n_bins is not None else ""
+        sym = "σ" if self.kind == "gaussian" else "ω"
+        return f"{self.kind}{nr} {sym}={self.omega:g}"
+
+    @property
+    def family(self) -> str:
+        """The label without ``omega``: settings that differ only in ``omega`` share it."""
+        return self.kind + (f" n_r={self.n_bins}" if self.n_bins is not None else "")
+
+    def known_discretization(self, env_id: str) -> tuple[int, tuple[float, float]] | None:
+        """``(n_bins, (lo, hi))`` a known-discretization method (drc, sr_w, sr) may use, or None."""
+        if self.kind == "gcm":
+            return int(self.n_bins), self.range_for(env_id)
+        if self.kind == "flip":
+            return 2, perturb.PAPER_REWARD_RANGES["CartPole"]
+        return None
+
+    def range_for(self, env_id: str) -> tuple[float, float]:
+        if self.reward_range is not None:
+            return tuple(self.reward_range)
+        name = env_id.split("-v")[0]
+        if name not in perturb.PAPER_REWARD_RANGES:
+            raise ValueError(f"no preset reward range for {env_id}; give the perturbation a reward_range")
+        return perturb.PAPER_REWARD_RANGES[name]
+
+    def wrap(self, env: gym.Env, seed: int) -> gym.Env:
+        """``env`` with this perturbation; ``seed`` fixes the GCM matrix and the noise stream."""
+        if self.kind == "gcm":
+            return perturb.GCMPerturbation(env, n_bins=int(self.n_bins), omega=self.omega, reward_range=self.reward_range, seed=seed)
+        if self.kind == "flip":
+            return perturb.FlipPerturbation(env, omega=self.omega, seed=seed)
+        if self.kind == "gaussian":
+            return perturb.GaussianPerturbation(env, sigma=self.omega, seed=seed)
+        if self.kind == "uniform":
+            return perturb.UniformPerturbation(env, omega=self.omega, seed=seed)
+        return perturb.RangeUniformPerturbation(env, omega=self.omega, reward_range=self.reward_range, seed=seed)
+
+
+def _plain(value: Any) -> Any:
+    return value.tolist() if hasattr(value, "tolist") else list(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One training run. ``algo_kwargs``/``session_kwargs`` override the preset's defaults."""
+
+    env: str
+    algo: str
+    perturbation: Perturbation
+    method: str
+    seed: int
+    steps: int
+    eval_episodes: int = 20
+    algo_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    session_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunSpec:
+        p = dict(d["perturbation"])
+        if p.get("reward_range") is not None:
+            p["reward_range"] = tuple(p["reward_range"])
+        return cls(**{**d, "perturbation": Perturbation(**p)})
+
+    def key(self, resolved: dict[str, Any] | None = None) -> str:
+        """A stable id of this run's configuration and of ``resolved``, the settings the
+        spec leaves to defaults (so that changing a default makes new runs, not mixed ones)."""
+        text = json.dumps({"spec": self.to_dict(), "resolved": resolved}, sort_keys=True, default=_plain)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def setting(self) -> tuple[str, str, str]:
+        """What a results table compares methods within: env, algorithm, perturbation."""
+        return self.env, self.algo, self.perturbation.label
