@@ -55,7 +55,7 @@ def test_rerun_skips_finished_runs(server, quick_results):
 
 
 def test_report_writes_tables_csv_and_plots(quick_results, tmp_path):
-    p = cli("report", str(quick_results), "--out", str(tmp_path))
+    p = cli("report", str(quick_results), str(quick_results), "--out", str(tmp_path))  # a run counts once
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "results.md").read_text()
     assert "## CartPole-v1 DQN flip" in md and "## Hopper-v5 PPO gcm n_r=10" in md
@@ -90,6 +90,12 @@ def test_unknown_preset_or_method_is_a_clear_error(tmp_path):
     assert p.returncode == 2 and "unknown method 'bogus'" in p.stderr
     p = cli("run", "quick-ppo", "--methods", "drc", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
     assert p.returncode == 0 and "1 to run" in p.stdout
+    p = cli("run", "quick", "quick-dqn", "--seeds", "0", "0", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
+    assert p.returncode == 0 and "11 runs" in p.stdout, "a run named twice runs once"
+    p = cli("run", "mujoco-ppo-continuous", "--methods", "drc", "gdrc", "--seeds", "0", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
+    assert p.returncode == 0 and "drc needs a known discretization" in p.stderr and "48 runs" in p.stdout
+    p = cli("report", str(tmp_path / "missing.jsonl"), "--out", str(tmp_path))
+    assert p.returncode == 2 and "no such results file" in p.stderr
 
 
 def test_results_file_survives_a_torn_line(tmp_path):

@@ -16,6 +16,8 @@ import traceback
 
 from tqdm.auto import tqdm
 
+from ..errors import RewardCriticError
+
 
 def _client(args: argparse.Namespace):
     from ..client import Client
@@ -42,19 +44,36 @@ def cmd_run(args: argparse.Namespace) -> int:
     import torch
 
     from . import results, runner
+    from .methods import METHODS
     from .presets import runs_of
 
+    if args.steps is not None and args.steps < 1:
+        raise ValueError("--steps must be positive")
+    if args.eval_episodes is not None and not 1 <= args.eval_episodes <= 100:
+        raise ValueError("--eval-episodes must be in 1..100 (evaluation seeds of different training seeds stay apart)")
+    if args.methods:
+        unknown = [m for m in args.methods if m not in METHODS]
+        if unknown:
+            raise ValueError(f"unknown method {unknown[0]!r}; one of {METHODS}")
     torch.set_num_threads(args.torch_threads)
     specs = runs_of(args.presets, seeds=args.seeds, steps=args.steps, methods=args.methods, eval_episodes=args.eval_episodes)
+    keys: dict[str, object] = {}
+    for s in specs:
+        try:
+            keys.setdefault(runner.run_key(s), s)  # the same run named twice runs once
+        except ValueError as e:  # e.g. drc asked of a perturbation without known bins
+            print(f"skipped {s.env} {s.perturbation.label} {s.method}: {e}", file=sys.stderr)
     done = results.done_keys(args.out)
-    todo = [s for s in specs if runner.run_key(s) not in done]
-    print(f"{len(specs)} runs, {len(specs) - len(todo)} already in {args.out}, {len(todo)} to run", flush=True)
+    todo = [s for k, s in keys.items() if k not in done]
+    print(f"{len(keys)} runs, {len(keys) - len(todo)} already in {args.out}, {len(todo)} to run", flush=True)
     if args.dry_run:
         for s in todo:
             print(json.dumps(s.to_dict()))
         return 0
     failed = 0
     with _client(args) as client, tqdm(total=len(todo), desc="runs", unit="run", disable=args.no_progress) as bar:
+        if todo:
+            client.list_sessions()  # fail fast, once, when the server is not there
         for spec in todo:
             bar.set_postfix_str(f"{spec.env} {spec.perturbation.label} {spec.method} seed {spec.seed}")
             try:
@@ -78,7 +97,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from . import report, results
 
-    records = [r for path in args.results for r in results.load(path)]
+    missing = [p for p in args.results if not os.path.exists(p)]
+    if missing:
+        raise ValueError(f"no such results file: {', '.join(missing)}")
+    # The same run in two files (or twice in one) counts once.
+    records = list({r["key"]: r for path in args.results for r in results.load(path)}.values())
     if not records:
         print(f"no results in {args.results}", file=sys.stderr)
         return 1
@@ -144,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # bad preset, method or perturbation: say which, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except RewardCriticError as e:  # e.g. the server is not reachable
+        print(f"error: {args.server}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -46,8 +46,8 @@ class Preset:
                 perturbation=p,
                 method=m,
                 seed=s,
-                steps=steps or self.steps,
-                eval_episodes=eval_episodes or self.eval_episodes,
+                steps=self.steps if steps is None else steps,
+                eval_episodes=self.eval_episodes if eval_episodes is None else eval_episodes,
                 algo_kwargs=dict(self.algo_kwargs),
                 session_kwargs=dict(self.session_kwargs),
             )

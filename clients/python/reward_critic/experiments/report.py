@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import collections
 import csv
+import hashlib
+import json
 import math
 import os
 import pathlib
@@ -56,15 +58,19 @@ def _method_order(methods: Iterable[str]) -> list[str]:
 
 
 class Group:
-    """Every record of one env, algorithm and perturbation family, by omega and method."""
+    """Every record of one env, algorithm, perturbation family, step budget and set of
+    overrides, by omega and method: runs that differ in anything but omega, method and
+    seed are never pooled."""
 
-    def __init__(self, env: str, algo: str, family: str) -> None:
-        self.env, self.algo, self.family = env, algo, family
+    def __init__(self, env: str, algo: str, family: str, steps: int, variant: str) -> None:
+        self.env, self.algo, self.family, self.variant = env, algo, family, variant
+        self.budget = steps
         self.cells: dict[float, dict[str, list[dict[str, Any]]]] = collections.defaultdict(lambda: collections.defaultdict(list))
 
     @property
     def title(self) -> str:
-        return f"{self.env} {self.algo.upper()} {self.family}"
+        extra = f" [{self.variant}]" if self.variant else ""
+        return f"{self.env} {self.algo.upper()} {self.family}, {self.budget} steps{extra}"
 
     @property
     def omegas(self) -> list[float]:
@@ -75,16 +81,29 @@ class Group:
         return _method_order(m for cell in self.cells.values() for m in cell)
 
     @property
-    def steps(self) -> list[int]:
-        return sorted({r["spec"]["steps"] for cell in self.cells.values() for rs in cell.values() for r in rs})
+    def slug(self) -> str:
+        """File-name part of the group's plots."""
+        tag = hashlib.sha256(self.variant.encode()).hexdigest()[:6] if self.variant else ""
+        return _slug(self.env, self.algo, self.family, str(self.budget), tag)
+
+
+def _variant(spec: dict[str, Any]) -> str:
+    """The spec's overrides of the preset's defaults, as short text ('' for none)."""
+    parts = [f"{k}: {json.dumps(spec[k], sort_keys=True)}" for k in ("algo_kwargs", "session_kwargs") if spec.get(k)]
+    if spec["perturbation"].get("reward_range") is not None:
+        parts.append(f"range: {spec['perturbation']['reward_range']}")
+    if spec["eval_episodes"] != 20:
+        parts.append(f"eval episodes: {spec['eval_episodes']}")
+    return "; ".join(parts)
 
 
 def group(records: Iterable[dict[str, Any]]) -> list[Group]:
-    groups: dict[tuple[str, str, str], Group] = {}
+    groups: dict[tuple[str, str, str, int, str], Group] = {}
     for r in records:
         spec, p = r["spec"], r["spec"]["perturbation"]
         family = p["kind"] + (f" n_r={p['n_bins']}" if p.get("n_bins") is not None else "")
-        g = groups.setdefault((spec["env"], spec["algo"], family), Group(spec["env"], spec["algo"], family))
+        key = (spec["env"], spec["algo"], family, int(spec["steps"]), _variant(spec))
+        g = groups.setdefault(key, Group(*key))
         g.cells[float(p["omega"])][spec["method"]].append(r)
     return [groups[k] for k in sorted(groups)]
 
@@ -117,7 +136,8 @@ def summary_rows(groups: Sequence[Group]) -> list[dict[str, Any]]:
                         "omega": w,
                         "method": m,
                         "seeds": len(rs),
-                        "steps": "/".join(str(s) for s in sorted({r["spec"]["steps"] for r in rs})),
+                        "steps": g.budget,
+                        "variant": g.variant,
                         "true_return_mean": round(mean, 2),
                         "true_return_se": round(se, 2),
                         "win_tie": m in wins,
@@ -141,7 +161,7 @@ def markdown(groups: Sequence[Group], rows: Sequence[dict[str, Any]]) -> str:
     ]
     for g in groups:
         ms = g.methods
-        out += [f"## {g.title}", "", f"Training steps: {', '.join(str(s) for s in g.steps)}.", ""]
+        out += [f"## {g.title}", ""]
         out += ["| ω | " + " | ".join(ms) + " |", "|---" * (len(ms) + 1) + "|"]
         for w in g.omegas:
             cells = []
@@ -162,8 +182,7 @@ def markdown(groups: Sequence[Group], rows: Sequence[dict[str, Any]]) -> str:
                 v = None if r is None else r["recovered_final"]
                 cells.append("–" if v is None else f"{100 * v:.1f}%")
             out.append(f"| {w:g} | " + " | ".join(cells) + " |")
-        slug = _slug(g.env, g.algo, g.family)
-        out += ["", *(f"![{kind}](plots/{kind}_{slug}.png)" for kind in ("return_vs_omega", "learning", "chosen_bins", "reconstruction")), ""]
+        out += ["", *(f"![{kind}](plots/{kind}_{g.slug}.png)" for kind in ("return_vs_omega", "learning", "chosen_bins", "reconstruction")), ""]
     return "\n".join(out)
 
 
@@ -204,7 +223,7 @@ def plot(g: Group, plots: pathlib.Path) -> list[pathlib.Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    slug, written = _slug(g.env, g.algo, g.family), []
+    slug, written = g.slug, []
 
     def save(fig: Any, kind: str) -> None:
         path = plots / f"{kind}_{slug}.png"
@@ -223,8 +242,7 @@ def plot(g: Group, plots: pathlib.Path) -> list[pathlib.Path]:
     ax.legend(fontsize=8)
     save(fig, "return_vs_omega")
 
-    max_step = max(g.steps)
-    edges = np.linspace(0, max_step, 31)
+    edges = np.linspace(0, g.budget, 31)
     mids = (edges[1:] + edges[:-1]) / 2
 
     # Learning curves: training episodes' true returns, binned, averaged over seeds.

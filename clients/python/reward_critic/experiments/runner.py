@@ -16,6 +16,8 @@ What a run records besides the final evaluation:
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 from typing import Any
 
@@ -49,9 +51,12 @@ class RunRecorder(BaseCallback):
     """Collects the learning curve and per-round reconstruction errors of a run.
 
     Off-policy (``rollout_hook`` None): the rewards SB3 sees are already corrected by
-    ``VecRewardCorrection``; a window closes every ``window`` steps. On-policy: the
-    corrections are those of ``rollout_hook`` at each rollout's end (this callback must
-    come after it in the ``CallbackList``).
+    ``VecRewardCorrection``; a window closes every ``window`` steps, in step with the
+    session's streaming rounds. Its rewards were corrected at insert time by the critic of
+    the rounds *before* it (the first window's by an untrained critic), while its
+    ``rounds``/``chosen_bins`` are those after the round it triggered. On-policy: the
+    corrections are those of ``rollout_hook`` at each rollout's end, by the critic just
+    trained on that rollout (this callback must come after it in the ``CallbackList``).
     """
 
     def __init__(self, session: Session, tol: float | None, window: int, rollout_hook: RewardCorrectionCallback | None, bar: Any = None) -> None:
@@ -62,6 +67,7 @@ class RunRecorder(BaseCallback):
         self._true: list[np.ndarray] = []
         self._observed: list[np.ndarray] = []
         self._corrected: list[np.ndarray] = []
+        self._pending = 0  # steps in the open window
 
     def _on_step(self) -> bool:
         infos = self.locals["infos"]
@@ -75,9 +81,14 @@ class RunRecorder(BaseCallback):
                 self.episodes.append([self.num_timesteps, round(float(info["episode"]["r"]), 4)])
         if self.bar is not None:
             self.bar.update(len(infos))
-        if self.rollout_hook is None and sum(len(t) for t in self._true) >= self.window:
+        self._pending += len(infos)
+        if self.rollout_hook is None and self._pending >= self.window:
             self._close(np.concatenate(self._corrected))
         return True
+
+    def _on_training_end(self) -> None:
+        if self.rollout_hook is None and self._pending:  # the last, partial window
+            self._close(np.concatenate(self._corrected))
 
     def _on_rollout_end(self) -> None:
         if self.rollout_hook is not None and self._true and self.rollout_hook.last_corrected is not None:
@@ -95,7 +106,7 @@ class RunRecorder(BaseCallback):
                 **_errors(true, observed, corrected, self.tol),
             }
         )
-        self._true, self._observed, self._corrected = [], [], []
+        self._true, self._observed, self._corrected, self._pending = [], [], [], 0
 
 
 def evaluate(model: Any, env_id: str, episodes: int, seed: int) -> list[float]:
@@ -132,40 +143,51 @@ def run(spec: RunSpec, client: Client, progress: bool = True) -> dict[str, Any]:
     """Trains and evaluates ``spec``; the session is deleted afterwards. Returns the result record."""
     off_policy = spec.algo in algos.OFF_POLICY
     venv = make_vec_env(spec.env, n_envs=1, seed=spec.seed, wrapper_class=lambda e: spec.perturbation.wrap(e, spec.seed))
-    obs_dim = int(np.prod(venv.observation_space.shape))
-    session = client.create_session(obs_dim=obs_dim, act_dim=action_dim(venv.action_space), seed=spec.seed, **methods.session_kwargs(spec, off_policy))
-    started = time.monotonic()
+    with contextlib.ExitStack() as cleanup:
+        cleanup.callback(venv.close)
+        obs_dim = int(np.prod(venv.observation_space.shape))
+        session = client.create_session(obs_dim=obs_dim, act_dim=action_dim(venv.action_space), seed=spec.seed, **methods.session_kwargs(spec, off_policy))
+        cleanup.callback(_delete_quietly, session)
+        return _train_and_evaluate(spec, venv, session, off_policy, progress)
+
+
+def _delete_quietly(session: Session) -> None:
+    """Deletes the run's session; a failure here must not hide the run's own error."""
     try:
-        hook: RewardCorrectionCallback | None = None
-        if off_policy:
-            venv = VecRewardCorrection(venv, session)
-            window = session.round_size or methods.OFF_POLICY_STREAM["round_size"]
-        else:
-            hook = RewardCorrectionCallback(session)
-        model = algos.make_model(spec.algo, spec.env, venv, spec.seed, spec.algo_kwargs)
-        if not off_policy:
-            window = model.n_steps
-        with tqdm(total=spec.steps, desc=f"{spec.env} {spec.method} s{spec.seed}", leave=False, disable=not progress, unit="step") as bar:
-            recorder = RunRecorder(session, methods.recovery_tolerance(spec), window, hook, bar)
-            model.learn(total_timesteps=spec.steps, callback=CallbackList([c for c in (hook, recorder) if c is not None]))
-        train_seconds = time.monotonic() - started
-        returns = evaluate(model, spec.env, spec.eval_episodes, spec.seed)
-        stats = session.stats()
-        return {
-            "key": run_key(spec),
-            "spec": spec.to_dict(),
-            "resolved": resolved(spec),
-            "session_config": MessageToDict(session.config, preserving_proto_field_name=True),
-            "eval_returns": returns,
-            "eval_mean": float(np.mean(returns)),
-            "episodes": recorder.episodes,
-            "windows": recorder.windows,
-            "final_stats": {"rounds": stats.rounds, "samples_seen": stats.samples_seen, "chosen_bins": stats.chosen_bins,
-                            "candidates": list(stats.candidates), "votes": list(stats.votes),
-                            "cross_entropy": list(stats.cross_entropy), "reward_range": stats.reward_range},
-            "train_seconds": round(train_seconds, 1),
-            "finished_unix": int(time.time()),
-        }
-    finally:
-        venv.close()
         session.delete()
+    except Exception as e:  # noqa: BLE001
+        print(f"could not delete session {session.id}: {e}", file=sys.stderr)
+
+
+def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: bool, progress: bool) -> dict[str, Any]:
+    started = time.monotonic()
+    hook: RewardCorrectionCallback | None = None
+    if off_policy:
+        venv = VecRewardCorrection(venv, session)
+        window = session.round_size or methods.OFF_POLICY_STREAM["round_size"]
+    else:
+        hook = RewardCorrectionCallback(session)
+    model = algos.make_model(spec.algo, spec.env, venv, spec.seed, spec.algo_kwargs)
+    if not off_policy:
+        window = model.n_steps
+    with tqdm(total=spec.steps, desc=f"{spec.env} {spec.method} s{spec.seed}", leave=False, disable=not progress, unit="step") as bar:
+        recorder = RunRecorder(session, methods.recovery_tolerance(spec), window, hook, bar)
+        model.learn(total_timesteps=spec.steps, callback=CallbackList([c for c in (hook, recorder) if c is not None]))
+    train_seconds = time.monotonic() - started
+    returns = evaluate(model, spec.env, spec.eval_episodes, spec.seed)
+    stats = session.stats()
+    return {
+        "key": run_key(spec),
+        "spec": spec.to_dict(),
+        "resolved": resolved(spec),
+        "session_config": MessageToDict(session.config, preserving_proto_field_name=True),
+        "eval_returns": returns,
+        "eval_mean": float(np.mean(returns)),
+        "episodes": recorder.episodes,
+        "windows": recorder.windows,
+        "final_stats": {"rounds": stats.rounds, "samples_seen": stats.samples_seen, "chosen_bins": stats.chosen_bins,
+                        "candidates": list(stats.candidates), "votes": list(stats.votes),
+                        "cross_entropy": list(stats.cross_entropy), "reward_range": stats.reward_range},
+        "train_seconds": round(train_seconds, 1),
+        "finished_unix": int(time.time()),
+    }
