@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Runs, or resumes, the recorded experiment grids of benchmarks/experiments/README.md on a
+# 2-core machine: two lanes in parallel against one fresh server (CartPole DQN in one;
+# Hopper PPO and Pendulum DDPG, seed by seed, in the other), then writes the report.
+# Finished runs are kept in benchmarks/results/experiments/*.jsonl and skipped when this
+# runs again, so it can be stopped at any time and restarted in a later session.
+# Usage: benchmarks/experiments/run.sh        (from the repo root, after ./scripts/test made .venv)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+results=benchmarks/results/experiments
+lanes='
+py=.venv/bin/python; r=benchmarks/results/experiments
+run() { $py -m reward_critic.experiments run "$1" --seeds "$2" --server "$ADDR" --out "$r/$1.jsonl" --no-progress; }
+(for s in 0 1 2 3 4; do run cartpole-dqn-flip $s; done) &
+(for s in 0 1; do run hopper-ppo-gcm $s; run pendulum-ddpg-gcm $s; done) &
+wait
+'
+benchmarks/with_server.sh bash -c "$lanes"
+.venv/bin/python -m reward_critic.experiments report "$results"/{cartpole-dqn-flip,pendulum-ddpg-gcm,hopper-ppo-gcm}.jsonl --out benchmarks/experiments
