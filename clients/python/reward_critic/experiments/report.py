@@ -283,7 +283,9 @@ def plot(g: Group, plots: pathlib.Path) -> list[pathlib.Path]:
                 _line(ax, mids, _nanmean([_curve(p, edges) for p in pts]), label=m)
         if observed:
             _line(ax, mids, _curve(observed, edges), color="grey", ls=":", label="observed")
-        ax.set(title=f"ω={w:g}", xlabel="steps", ylabel="reconstruction error")
+        # Log scale: SR_W's inverted matrix can err by 100x the others at high omega.
+        ax.set_yscale("symlog", linthresh=0.01)
+        ax.set(title=f"ω={w:g}", xlabel="steps", ylabel="reconstruction error (symlog)")
     axes[0].legend(fontsize=8)
     save(fig, "reconstruction")
     return written
