@@ -33,10 +33,18 @@ fn config(method: Method) -> CriticConfig {
 
 const ALL: [Method; 6] = [Method::None, Method::Re, Method::SrW, Method::Sr, Method::Drc, Method::Gdrc];
 
+/// Every method's config, and DRC with a known confusion matrix (likelihood decoding).
+fn every_config() -> Vec<CriticConfig> {
+    let mut drc_w = config(Method::Drc);
+    drc_w.confusion_matrix = config(Method::SrW).confusion_matrix;
+    ALL.into_iter().map(config).chain([drc_w]).collect()
+}
+
 #[test]
 fn save_load_gives_bit_identical_corrections_and_next_round() {
-    for method in ALL {
-        let mut critic = Critic::new(config(method)).unwrap();
+    for config in every_config() {
+        let method = (config.method, config.confusion_matrix.is_some());
+        let mut critic = Critic::new(config).unwrap();
         for seed in 0..2 {
             critic.train_round(&batch(&samples(200, seed))).unwrap();
         }
@@ -133,6 +141,12 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.vote_decay = 0.0)), "vote_decay");
     assert_eq!(field_of(with(&|c| c.range_percentiles = (99.0, 1.0))), "range_percentiles");
     assert_eq!(field_of(with(&|c| c.range_window = 0)), "range_window");
+    // A confusion matrix is for the known-discretization methods only (sr_w, drc).
+    let matrix = config(Method::SrW).confusion_matrix;
+    assert_eq!(field_of(with(&|c| c.confusion_matrix = matrix.clone())), "confusion_matrix");
+    let mut drc_w = config(Method::Drc);
+    drc_w.confusion_matrix = Some(vec![vec![0.5, 0.5, 0.5, 0.5]; 4]);
+    assert_eq!(field_of(drc_w), "confusion_matrix[0]"); // validated as for sr_w
 
     let mut srw = config(Method::SrW);
     srw.confusion_matrix = None;

@@ -75,6 +75,30 @@ def test_streaming_round_size(client):
     s.delete()
 
 
+def test_drc_with_a_confusion_matrix_decodes_by_likelihood(client):
+    # Three states, one true reward each (bins of (0, 3)); row 1 of C peaks off its
+    # diagonal, so the mode of what state 1 observes is bin 2, not its true bin 1.
+    c = np.array([[0.8, 0.1, 0.1], [0.2, 0.3, 0.5], [0.1, 0.1, 0.8]])
+    rng = np.random.default_rng(0)
+    states = rng.integers(0, 3, 3000)
+    observed_bins = np.array([rng.choice(3, p=c[y]) for y in states])
+    obs, no_actions = np.eye(3)[states], np.zeros((3000, 0))
+    true, observed = states + 0.5, (observed_bins + 0.5).astype(np.float32)
+    corrected = {}
+    for name, matrix in (("mode", None), ("likelihood", c)):
+        s = client.create_session(obs_dim=3, act_dim=0, method="drc", n_bins=3, reward_range=(0, 3), hidden=(16,), lr=1e-2, confusion_matrix=matrix)
+        for _ in range(5):
+            s.correct(obs, no_actions, observed)
+        corrected[name] = s.correct(obs, no_actions, observed, train=False)
+        s.delete()
+    assert np.mean(corrected["likelihood"] == true) > 0.99
+    state_1 = states == 1
+    assert np.all(corrected["mode"][state_1] == 2.5), "the mode sends state 1 to bin 2"
+    assert np.all(corrected["mode"][~state_1] == true[~state_1])
+    with pytest.raises(rc.InvalidArgument, match="confusion_matrix"):
+        client.create_session(obs_dim=3, act_dim=0, method="gdrc", confusion_matrix=c)
+
+
 def test_errors_carry_the_servers_message(client):
     with pytest.raises(rc.InvalidArgument, match="method"):
         client.create_session(obs_dim=3, act_dim=1, method="magic")

@@ -320,7 +320,10 @@ class Client:
         :param n_bins: drc, sr_w, sr: required.
         :param reward_range: ``(lo, hi)``; drc, sr_w, sr: required; gdrc: replaces the estimate.
             For discrete rewards centre each value in its own bin (CartPole's {-1, 1}: ``(-2, 2)``, 2 bins).
-        :param confusion_matrix: sr_w: ``n_bins x n_bins``, rows summing to 1.
+        :param confusion_matrix: sr_w: ``n_bins x n_bins``, rows summing to 1 (required).
+            drc: optional; when given, each reward's true bin is the row of the matrix that best
+            explains the critic's predicted distribution, not its mode (right even where rows
+            peak off the diagonal, as the paper's GCM does at omega 0.9 with 17 bins).
         :param round_size: streaming rounds (per-step callers): train once this many samples arrived.
         :param replay: streaming: train on this many most recent samples.
         :raises InvalidArgument: naming the bad setting.

@@ -32,9 +32,17 @@ def preset_range(env: gym.Env) -> tuple[float, float]:
     :raises ValueError: for an env without a preset.
     """
     spec = env.unwrapped.spec
-    name = spec.name if spec is not None else type(env.unwrapped).__name__
+    return preset_range_for(spec.name if spec is not None else type(env.unwrapped).__name__)
+
+
+def preset_range_for(env_id: str) -> tuple[float, float]:
+    """The paper's reward range for an env id (``"Hopper-v5"``) or name (``"Hopper"``).
+
+    :raises ValueError: for an env without a preset.
+    """
+    _, name, _ = gym.envs.registration.parse_env_id(env_id)
     if name not in PAPER_REWARD_RANGES:
-        raise ValueError(f"no preset reward range for {name!r}; pass reward_range=(lo, hi)")
+        raise ValueError(f"no preset reward range for {env_id!r}; pass reward_range=(lo, hi)")
     return PAPER_REWARD_RANGES[name]
 
 

@@ -2,6 +2,13 @@
 //! count (DRC is the one-candidate, known-range case), trained with full-batch
 //! Adam on the round's labels, selected by discounted votes, correcting a reward
 //! by moving it to the predicted bin (`Discretization::shift`).
+//!
+//! The predicted bin is the mode of the critic's distribution of observed bins
+//! (the paper). With a known confusion matrix `C` (DRC only), it is instead the
+//! true bin whose row of `C` best explains that distribution: `argmax_y sum_k
+//! p_k log C[y][k]`. The mode is right only while every row of `C` peaks on its
+//! diagonal; the likelihood needs only distinct rows. The paper's own GCM breaks
+//! the first at omega 0.9 with 17 bins (most rows peak off the diagonal).
 
 use super::config::{Loss, RangeEstimate, Selector};
 use super::labels::Discretization;
@@ -37,6 +44,42 @@ pub struct Classifier {
     pub(crate) cross_entropy: Vec<f64>,
     /// The latest round's own choice (before votes).
     pub(crate) round_choice: Option<usize>,
+    /// How a distribution over observed bins becomes a true bin.
+    pub(crate) decode: Decode,
+}
+
+/// How a critic's predicted distribution over observed bins picks the true bin.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Decode {
+    /// Its mode (the paper).
+    Mode,
+    /// The row of a known confusion matrix that explains it best. Holds
+    /// `ln C`, `n x n` row-major, entries floored at [`LOG_FLOOR`] so a zero
+    /// entry rules a row out without making it `-inf * 0 = NaN`.
+    Likelihood(Vec<f32>),
+}
+
+const LOG_FLOOR: f64 = 1e-9;
+
+impl Decode {
+    /// Likelihood decoding with the known confusion matrix `c` (rows: true bin).
+    pub fn likelihood(c: &[Vec<f64>]) -> Self {
+        Decode::Likelihood(c.iter().flatten().map(|&v| v.max(LOG_FLOOR).ln() as f32).collect())
+    }
+
+    /// The true bin for one row of logits.
+    fn bin(&self, logits: &[f32], probs: &mut [f32]) -> usize {
+        match self {
+            Decode::Mode => argmax(logits),
+            Decode::Likelihood(log_c) => {
+                softmax(logits, probs);
+                let n = logits.len();
+                let scores: Vec<f32> =
+                    log_c.chunks_exact(n).map(|row| row.iter().zip(&*probs).map(|(l, p)| l * p).sum()).collect();
+                argmax(&scores)
+            }
+        }
+    }
 }
 
 impl Classifier {
@@ -46,6 +89,7 @@ impl Classifier {
         candidates: Vec<u32>,
         settings: ClassifierSettings,
         range_source: RangeSource,
+        decode: Decode,
     ) -> Self {
         let outputs = candidates.iter().map(|&n| n as usize).collect();
         let ensemble = Ensemble::new(EnsembleSpec { input, hidden, outputs }, settings.seed);
@@ -63,6 +107,17 @@ impl Classifier {
             votes: Votes::new(k, settings.vote_decay),
             cross_entropy: Vec::new(),
             round_choice: None,
+            decode,
+        }
+    }
+
+    /// The decoder of candidate `k`: likelihood decoding applies to a one-candidate
+    /// (DRC) critic only, whose bins are the matrix's.
+    fn decoder(&self, k: usize) -> &Decode {
+        if self.candidates.len() == 1 && k == 0 {
+            &self.decode
+        } else {
+            &Decode::Mode
         }
     }
 
@@ -105,7 +160,7 @@ impl Classifier {
         self.round_choice = Some(choice);
         self.votes.vote(choice);
         let leader = self.leader();
-        correct_rows(ws.output(leader), &discs[leader], rewards)
+        correct_rows(ws.output(leader), &discs[leader], self.decoder(leader), rewards)
     }
 
     /// Corrections by every candidate (diagnostics: which candidate would have
@@ -114,7 +169,11 @@ impl Classifier {
         self.range?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), 0..self.candidates.len(), &mut ws);
-        Some((0..self.candidates.len()).map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), rewards)).collect())
+        Some(
+            (0..self.candidates.len())
+                .map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), self.decoder(k), rewards))
+                .collect(),
+        )
     }
 
     /// Corrects `rewards` with the most-voted critic; `None` before the first round.
@@ -123,7 +182,7 @@ impl Classifier {
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
-        Some(correct_rows(ws.output(leader), &disc, rewards))
+        Some(correct_rows(ws.output(leader), &disc, self.decoder(leader), rewards))
     }
 }
 
@@ -198,8 +257,41 @@ fn cross_entropy(out: &[f32], targets: &[u32], ordinal: bool) -> f64 {
     total / targets.len() as f64
 }
 
-/// Moves each reward to the argmax bin of its row of one critic's logits.
-fn correct_rows(out: &[f32], disc: &Discretization, rewards: &[f32]) -> Vec<f32> {
+/// Moves each reward to the bin `decode` picks from its row of one critic's logits.
+fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, rewards: &[f32]) -> Vec<f32> {
     let n = out.len() / rewards.len();
-    out.chunks_exact(n).zip(rewards).map(|(logits, &r)| disc.shift(r, argmax(logits) as u32)).collect()
+    let mut probs = vec![0.0f32; n];
+    out.chunks_exact(n).zip(rewards).map(|(logits, &r)| disc.shift(r, decode.bin(logits, &mut probs) as u32)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn logits_of(probs: &[f32]) -> Vec<f32> {
+        probs.iter().map(|p| p.ln()).collect()
+    }
+
+    #[test]
+    fn likelihood_decoding_finds_the_row_where_the_mode_does_not() {
+        // Row 1 peaks off its diagonal (0.5 on bin 2): its mode names bin 2.
+        let c = vec![vec![0.8, 0.1, 0.1], vec![0.2, 0.3, 0.5], vec![0.1, 0.1, 0.8]];
+        let likelihood = Decode::likelihood(&c);
+        let mut probs = vec![0.0; 3];
+        for (y, row) in c.iter().enumerate() {
+            let row: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+            assert_eq!(likelihood.bin(&logits_of(&row), &mut probs), y, "row {y}");
+        }
+        assert_eq!(Decode::Mode.bin(&logits_of(&[0.2, 0.3, 0.5]), &mut probs), 2);
+    }
+
+    #[test]
+    fn likelihood_decoding_handles_zero_entries() {
+        // CartPole's flip matrix: bin 0 never is the truth, so row 0 is [1, 0].
+        let likelihood = Decode::likelihood(&[vec![1.0, 0.0], vec![0.3, 0.7]]);
+        let mut probs = vec![0.0; 2];
+        assert_eq!(likelihood.bin(&logits_of(&[0.3, 0.7]), &mut probs), 1);
+        assert_eq!(likelihood.bin(&logits_of(&[0.99, 0.01]), &mut probs), 0);
+        assert!(probs.iter().all(|p| p.is_finite()));
+    }
 }

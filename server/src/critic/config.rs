@@ -124,7 +124,10 @@ pub struct CriticConfig {
     /// GDRC candidate bin counts, increasing. Default `2, 4, ..., 18`.
     #[serde(default = "default_candidates")]
     pub candidates: Vec<u32>,
-    /// SR_W: the known `n_bins x n_bins` confusion matrix, rows sum to 1.
+    /// SR_W: the known `n_bins x n_bins` confusion matrix, rows sum to 1 (required).
+    /// DRC: optional; when given, a reward's true bin is the row of this matrix
+    /// that best explains the critic's predicted distribution (likelihood), not
+    /// that distribution's mode: right even where rows peak off the diagonal.
     #[serde(default)]
     pub confusion_matrix: Option<Vec<Vec<f64>>>,
     /// Hidden widths. Default 256x256 (DRC/GDRC), 64x64 (RE).
@@ -339,8 +342,8 @@ impl CriticConfig {
         }
         match (self.method, &self.confusion_matrix) {
             (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),
-            (Method::SrW, Some(c)) => super::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
-            (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w")),
+            (Method::SrW | Method::Drc, Some(c)) => super::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
+            (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w and drc")),
             _ => {}
         }
         Ok(())

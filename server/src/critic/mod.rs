@@ -23,7 +23,7 @@ pub use labels::Discretization;
 pub use range::RangeWindow;
 pub use rounds::{Outcome, Rounds, Samples};
 
-use classifier::{Classifier, ClassifierSettings, RangeSource};
+use classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
 use confusion::ConfusionCorrector;
 use regression::Regressor;
 use serde::Serialize;
@@ -109,12 +109,14 @@ impl Critic {
             Method::Sr => Model::Confusion(ConfusionCorrector::estimated(disc(), config.sr_key_step, config.sr_bin_value)),
             Method::Drc => {
                 let d = disc();
+                let decode = config.confusion_matrix.as_deref().map_or(Decode::Mode, Decode::likelihood);
                 Model::Classifier(Classifier::new(
                     input,
                     config.hidden_widths(),
                     vec![d.n],
                     settings,
                     RangeSource::Known(d.lo, d.hi),
+                    decode,
                 ))
             }
             Method::Gdrc => {
@@ -126,7 +128,14 @@ impl Critic {
                         how: config.range_estimate,
                     },
                 };
-                Model::Classifier(Classifier::new(input, config.hidden_widths(), config.candidates.clone(), settings, range))
+                Model::Classifier(Classifier::new(
+                    input,
+                    config.hidden_widths(),
+                    config.candidates.clone(),
+                    settings,
+                    range,
+                    Decode::Mode,
+                ))
             }
         };
         Ok(Critic { config, model, samples_seen: 0, rounds: 0 })

@@ -1,8 +1,9 @@
 """Session settings of each correction method for a run (no transport, no training here).
 
-Known-discretization methods (drc, sr_w, sr) get the perturbation's own bins: the GCM's
-``n_r`` and range, or CartPole's {-1, +1} centred in two bins of (-2, 2). ``sr_w`` also
-gets the true confusion matrix. ``gdrc``, ``re`` and ``none`` get nothing: they know nothing
+Known-discretization methods (drc, drc_w, sr_w, sr) get the perturbation's own bins: the
+GCM's ``n_r`` and range, or CartPole's {-1, +1} centred in two bins of (-2, 2). ``sr_w``
+and ``drc_w`` also get the true confusion matrix: ``drc_w`` is a ``drc`` session that
+decodes each reward's bin by likelihood under that matrix instead of taking the mode. ``gdrc``, ``re`` and ``none`` get nothing: they know nothing
 of the perturbation.
 """
 
@@ -15,7 +16,9 @@ import numpy as np
 from .. import perturb
 from .spec import RunSpec
 
-METHODS = ("none", "re", "sr_w", "sr", "drc", "gdrc")
+METHODS = ("none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc")
+#: Experiment methods that are a server method with more knowledge.
+SERVER_METHOD = {"drc_w": "drc"}
 #: Streaming rounds for per-step (off-policy) hooks: train every 1000 steps on the latest 4000.
 OFF_POLICY_STREAM = {"round_size": 1000, "replay": 4000}
 
@@ -29,7 +32,7 @@ def confusion_matrix(spec: RunSpec) -> np.ndarray:
     if p.kind == "flip":
         # Bin 0 holds -1 (never the true reward), bin 1 holds +1, flipped with probability omega.
         return np.array([[1.0, 0.0], [p.omega, 1.0 - p.omega]])
-    raise ValueError(f"{p.kind} has no confusion matrix: sr_w needs a discrete perturbation (gcm or flip)")
+    raise ValueError(f"{p.kind} has no confusion matrix: sr_w and drc_w need a discrete perturbation (gcm or flip)")
 
 
 def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
@@ -39,13 +42,13 @@ def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
     """
     if spec.method not in METHODS:
         raise ValueError(f"unknown method {spec.method!r}; one of {METHODS}")
-    kw: dict[str, Any] = {"method": spec.method}
-    if spec.method in ("drc", "sr_w", "sr"):
+    kw: dict[str, Any] = {"method": SERVER_METHOD.get(spec.method, spec.method)}
+    if spec.method in ("drc", "drc_w", "sr_w", "sr"):
         known = spec.perturbation.known_discretization(spec.env)
         if known is None:
             raise ValueError(f"{spec.method} needs a known discretization; {spec.perturbation.kind} has none (use gdrc)")
         kw["n_bins"], kw["reward_range"] = known
-        if spec.method == "sr_w":
+        if spec.method in ("sr_w", "drc_w"):
             kw["confusion_matrix"] = confusion_matrix(spec)
     if off_policy:
         kw.update(OFF_POLICY_STREAM)

@@ -92,6 +92,17 @@ PRESETS: dict[str, Preset] = {
             steps=30_000,
         ),
         Preset(
+            "pendulum-ddpg-gcm-150k",
+            "Pendulum-v1, DDPG as pendulum-ddpg-gcm at the paper's budget (150k steps), omega 0.9 only, "
+            "none against drc: does the 30k-step shortfall close with the paper's step count?",
+            ("Pendulum-v1",),
+            "ddpg",
+            _gcm([17], [0.9]),
+            ("none", "drc"),
+            seeds=(0, 1),
+            steps=150_000,
+        ),
+        Preset(
             "hopper-ppo-gcm",
             "Hopper-v5, PPO (4000-step epochs, the paper's sizes), GCM n_r=10, omega 0.3/0.7, 200k steps",
             ("Hopper-v5",),

@@ -63,10 +63,7 @@ class Perturbation:
     def range_for(self, env_id: str) -> tuple[float, float]:
         if self.reward_range is not None:
             return tuple(self.reward_range)
-        name = env_id.split("-v")[0]
-        if name not in perturb.PAPER_REWARD_RANGES:
-            raise ValueError(f"no preset reward range for {env_id}; give the perturbation a reward_range")
-        return perturb.PAPER_REWARD_RANGES[name]
+        return perturb.preset_range_for(env_id)
 
     def wrap(self, env: gym.Env, seed: int) -> gym.Env:
         """``env`` with this perturbation; ``seed`` fixes the GCM matrix and the noise stream."""
