@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from reward_critic.experiments import PRESETS, report, results
+from reward_critic.experiments.methods import SERVER_METHOD
 from reward_critic.experiments.presets import expand
 
 
@@ -37,7 +38,9 @@ def test_quick_preset_records_every_run_with_its_curves(quick_results):
         assert steps and steps == sorted(steps) and steps[0] > 0
         # Off-policy collection runs in train_freq chunks, so it may pass the budget a little.
         assert r["windows"] and r["windows"][-1]["step"] >= spec["steps"], "a reconstruction record per round, to the end"
-        assert r["session_config"]["method"] == spec["method"]
+        assert r["session_config"]["method"] == SERVER_METHOD.get(spec["method"], spec["method"])
+        if spec["method"] in ("sr_w", "drc_w"):  # the true matrix reached the server
+            assert len(r["session_config"]["confusion_matrix"]) == r["session_config"]["n_bins"] ** 2
         if spec["method"] == "none":  # pass-through: the corrected rewards are the observed ones
             assert all(w["mae_corrected"] == pytest.approx(w["mae_observed"]) for w in r["windows"])
         if spec["method"] == "gdrc":
@@ -59,7 +62,7 @@ def test_report_writes_tables_csv_and_plots(quick_results, tmp_path):
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "results.md").read_text()
     assert "## CartPole-v1 DQN flip" in md and "## Hopper-v5 PPO gcm n_r=10" in md
-    assert "| ω | none | re | sr_w | sr | drc | gdrc |" in md
+    assert "| ω | none | re | sr_w | sr | drc | drc_w | gdrc |" in md
     rows = (tmp_path / "summary.csv").read_text().splitlines()
     assert len(rows) == 1 + len(results.load(quick_results))
     pngs = sorted((tmp_path / "plots").glob("*.png"))
@@ -91,7 +94,8 @@ def test_unknown_preset_or_method_is_a_clear_error(tmp_path):
     p = cli("run", "quick-ppo", "--methods", "drc", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
     assert p.returncode == 0 and "1 to run" in p.stdout
     p = cli("run", "quick", "quick-dqn", "--seeds", "0", "0", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
-    assert p.returncode == 0 and "11 runs" in p.stdout, "a run named twice runs once"
+    quick_runs = sum(len(PRESETS[name].methods) for name in expand(["quick"]))
+    assert p.returncode == 0 and f"{quick_runs} runs" in p.stdout, "a run named twice runs once"
     p = cli("run", "mujoco-ppo-continuous", "--methods", "drc", "gdrc", "--seeds", "0", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
     assert p.returncode == 0 and "drc needs a known discretization" in p.stderr and "48 runs" in p.stdout
     p = cli("report", str(tmp_path / "missing.jsonl"), "--out", str(tmp_path))

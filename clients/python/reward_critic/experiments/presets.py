@@ -139,7 +139,7 @@ PRESETS: dict[str, Preset] = {
             ("CartPole-v1",),
             "dqn",
             (Perturbation("flip", omega=0.3),),
-            ("none", "re", "sr_w", "sr", "drc", "gdrc"),
+            ("none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc"),
             seeds=(0,),
             steps=3000,
             eval_episodes=3,
