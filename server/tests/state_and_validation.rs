@@ -36,7 +36,8 @@ const ALL: [Method; 6] = [Method::None, Method::Re, Method::SrW, Method::Sr, Met
 /// Every method's config, and DRC with a known confusion matrix (likelihood decoding).
 fn every_config() -> Vec<CriticConfig> {
     let mut drc_w = config(Method::Drc);
-    drc_w.confusion_matrix = config(Method::SrW).confusion_matrix;
+    // At omega 0.9 rows peak off the diagonal, so likelihood and mode decoding differ.
+    drc_w.confusion_matrix = Some(Gcm::new(4, 0.9, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
     ALL.into_iter().map(config).chain([drc_w]).collect()
 }
 
@@ -127,7 +128,7 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.train_steps = Some(0))), "train_steps");
     assert_eq!(field_of(with(&|c| c.replay = Some(10))), "replay");
     assert_eq!(field_of(with(&|c| c.round_size = Some(0))), "round_size");
-    assert_eq!(field_of(with(&|c| c.confusion_matrix = Some(vec![vec![1.0]]))), "confusion_matrix");
+    assert_eq!(field_of(with(&|c| c.confusion_matrix = Some(vec![vec![1.0]]))), "confusion_matrix"); // 1 x 1 for 4 bins
 
     let gdrc = config(Method::Gdrc);
     let with = |f: &dyn Fn(&mut CriticConfig)| {
@@ -143,7 +144,8 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.range_window = 0)), "range_window");
     // A confusion matrix is for the known-discretization methods only (sr_w, drc).
     let matrix = config(Method::SrW).confusion_matrix;
-    assert_eq!(field_of(with(&|c| c.confusion_matrix = matrix.clone())), "confusion_matrix");
+    let e = Critic::new(with(&|c| c.confusion_matrix = matrix.clone())).unwrap_err();
+    assert_eq!((e.field.as_str(), e.reason.as_str()), ("confusion_matrix", "only used by sr_w and drc"));
     let mut drc_w = config(Method::Drc);
     drc_w.confusion_matrix = Some(vec![vec![0.5, 0.5, 0.5, 0.5]; 4]);
     assert_eq!(field_of(drc_w), "confusion_matrix[0]"); // validated as for sr_w

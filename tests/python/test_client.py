@@ -95,7 +95,7 @@ def test_drc_with_a_confusion_matrix_decodes_by_likelihood(client):
     state_1 = states == 1
     assert np.all(corrected["mode"][state_1] == 2.5), "the mode sends state 1 to bin 2"
     assert np.all(corrected["mode"][~state_1] == true[~state_1])
-    with pytest.raises(rc.InvalidArgument, match="confusion_matrix"):
+    with pytest.raises(rc.InvalidArgument, match="confusion_matrix: only used by sr_w and drc"):
         client.create_session(obs_dim=3, act_dim=0, method="gdrc", confusion_matrix=c)
 
 

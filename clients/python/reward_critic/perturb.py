@@ -40,7 +40,10 @@ def preset_range_for(env_id: str) -> tuple[float, float]:
 
     :raises ValueError: for an env without a preset.
     """
-    _, name, _ = gym.envs.registration.parse_env_id(env_id)
+    try:
+        _, name, _ = gym.envs.registration.parse_env_id(env_id)
+    except gym.error.Error as e:
+        raise ValueError(f"not an env id: {env_id!r} ({e})") from e
     if name not in PAPER_REWARD_RANGES:
         raise ValueError(f"no preset reward range for {env_id!r}; pass reward_range=(lo, hi)")
     return PAPER_REWARD_RANGES[name]

@@ -7,7 +7,8 @@
 //! (the paper). With a known confusion matrix `C` (DRC only), it is instead the
 //! true bin whose row of `C` best explains that distribution: `argmax_y sum_k
 //! p_k log C[y][k]`. The mode is right only while every row of `C` peaks on its
-//! diagonal; the likelihood needs only distinct rows. The paper's own GCM breaks
+//! diagonal; the likelihood needs only distinct rows (the config still asks for
+//! an invertible `C`, as for SR_W). The paper's own GCM breaks
 //! the first at omega 0.9 with 17 bins (most rows peak off the diagonal).
 
 use super::config::{Loss, RangeEstimate, Selector};

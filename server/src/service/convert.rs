@@ -87,13 +87,16 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
     }
     if !c.confusion_matrix.is_empty() {
         let n = c.n_bins.unwrap_or(0) as usize;
-        if n == 0 || c.confusion_matrix.len() != n * n {
+        if n > 0 && c.confusion_matrix.len() != n * n {
             return Err(invalid(
                 "confusion_matrix",
                 format!("{} values, expected n_bins x n_bins = {} (row-major)", c.confusion_matrix.len(), n * n),
             ));
         }
-        out.confusion_matrix = Some(c.confusion_matrix.chunks(n).map(<[f64]>::to_vec).collect());
+        // Without n_bins the matrix has no shape: pass it on as one row, so the core's
+        // validation says what is wrong (n_bins missing, or no matrix for this method).
+        let row = if n > 0 { n } else { c.confusion_matrix.len() };
+        out.confusion_matrix = Some(c.confusion_matrix.chunks(row).map(<[f64]>::to_vec).collect());
     }
     if !c.hidden.is_empty() {
         out.hidden = Some(c.hidden.iter().map(|&h| h as usize).collect());
@@ -223,6 +226,11 @@ mod tests {
         let base = pb::SessionConfig { method: "sr_w".into(), obs_dim: 1, act_dim: 1, n_bins: Some(2), ..Default::default() };
         let e = config_from_pb(&pb::SessionConfig { confusion_matrix: vec![1.0; 3], ..base.clone() }).unwrap_err();
         assert_eq!(e.field, "confusion_matrix");
+        let square = config_from_pb(&pb::SessionConfig { confusion_matrix: vec![0.9, 0.1, 0.2, 0.8], ..base.clone() }).unwrap();
+        assert_eq!(square.confusion_matrix, Some(vec![vec![0.9, 0.1], vec![0.2, 0.8]]), "row-major, n_bins per row");
+        let gdrc = pb::SessionConfig { method: "gdrc".into(), n_bins: None, confusion_matrix: vec![0.5; 4], ..base.clone() };
+        let e = config_from_pb(&gdrc).and_then(|c| c.validate().map(|_| c)).unwrap_err();
+        assert_eq!((e.field.as_str(), e.reason.as_str()), ("confusion_matrix", "only used by sr_w and drc"));
         assert_eq!(config_from_pb(&pb::SessionConfig { method: "magic".into(), ..base.clone() }).unwrap_err().field, "method");
         assert_eq!(
             config_from_pb(&pb::SessionConfig { features: vec!["reward".into()], ..base.clone() }).unwrap_err().field,

@@ -94,11 +94,11 @@ PRESETS: dict[str, Preset] = {
         Preset(
             "pendulum-ddpg-gcm-150k",
             "Pendulum-v1, DDPG as pendulum-ddpg-gcm at the paper's budget (150k steps), omega 0.9 only, "
-            "none against drc: does the 30k-step shortfall close with the paper's step count?",
+            "none against drc and drc_w: does the 30k-step shortfall close with the paper's step count?",
             ("Pendulum-v1",),
             "ddpg",
             _gcm([17], [0.9]),
-            ("none", "drc"),
+            ("none", "drc", "drc_w"),
             seeds=(0, 1),
             steps=150_000,
         ),
