@@ -93,6 +93,10 @@ def test_unknown_preset_or_method_is_a_clear_error(tmp_path):
     assert p.returncode == 2 and "unknown method 'bogus'" in p.stderr
     p = cli("run", "quick-ppo", "--methods", "drc", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
     assert p.returncode == 0 and "1 to run" in p.stdout
+    p = cli("run", "pendulum-ddpg-gcm", "--omegas", "0.9", "--seeds", "1", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
+    todo = [json.loads(line) for line in p.stdout.splitlines()[1:]]
+    assert p.returncode == 0 and len(todo) == len(PRESETS["pendulum-ddpg-gcm"].methods)
+    assert {(r["perturbation"]["omega"], r["seed"]) for r in todo} == {(0.9, 1)}
     p = cli("run", "quick", "quick-dqn", "--seeds", "0", "0", "--out", str(tmp_path / "r.jsonl"), "--dry-run")
     quick_runs = sum(len(PRESETS[name].methods) for name in expand(["quick"]))
     assert p.returncode == 0 and f"{quick_runs} runs" in p.stdout, "a run named twice runs once"

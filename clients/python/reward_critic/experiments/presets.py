@@ -36,9 +36,12 @@ class Preset:
         steps: int | None = None,
         methods: Sequence[str] | None = None,
         eval_episodes: int | None = None,
+        omegas: Sequence[float] | None = None,
     ) -> list[RunSpec]:
         """Every run of the grid, seed-major: all settings of seed 0 come first, so a grid
-        stopped part-way still covers every setting with the seeds it reached."""
+        stopped part-way still covers every setting with the seeds it reached. ``omegas``
+        keeps only the perturbations of those strengths."""
+        perturbations = [p for p in self.perturbations if omegas is None or p.omega in omegas]
         return [
             RunSpec(
                 env=env,
@@ -51,7 +54,7 @@ class Preset:
                 algo_kwargs=dict(self.algo_kwargs),
                 session_kwargs=dict(self.session_kwargs),
             )
-            for s, env, p, m in itertools.product(seeds or self.seeds, self.envs, self.perturbations, methods or self.methods)
+            for s, env, p, m in itertools.product(seeds or self.seeds, self.envs, perturbations, methods or self.methods)
         ]
 
 
