@@ -64,18 +64,22 @@ def cmd_run(args: argparse.Namespace) -> int:
         except ValueError as e:  # e.g. drc asked of a perturbation without known bins
             print(f"skipped {s.env} {s.perturbation.label} {s.method}: {e}", file=sys.stderr)
     done = results.done_keys(args.out)
-    todo = [s for k, s in keys.items() if k not in done]
+    todo = [(k, s) for k, s in keys.items() if k not in done]
     print(f"{len(keys)} runs, {len(keys) - len(todo)} already in {args.out}, {len(todo)} to run", flush=True)
     if args.dry_run:
-        for s in todo:
+        for _, s in todo:
             print(json.dumps(s.to_dict()))
         return 0
     failed = 0
     with _client(args) as client, tqdm(total=len(todo), desc="runs", unit="run", disable=args.no_progress) as bar:
         if todo:
             client.list_sessions()  # fail fast, once, when the server is not there
-        for spec in todo:
+        for key, spec in todo:
             bar.set_postfix_str(f"{spec.env} {spec.perturbation.label} {spec.method} seed {spec.seed}")
+            if key in results.done_keys(args.out):  # finished meanwhile by another process on the same file
+                tqdm.write(f"{spec.env} {spec.algo} {spec.perturbation.label} {spec.method} seed {spec.seed}: already done")
+                bar.update(1)
+                continue
             try:
                 record = runner.run(spec, client, progress=not args.no_progress)
             except Exception:  # one broken run must not take the rest of a long grid with it
