@@ -72,6 +72,19 @@ def test_report_writes_tables_csv_and_plots(quick_results, tmp_path):
         assert f"plots/{png.name}" in md
 
 
+def test_report_tables_keep_budgets_apart(quick_results):
+    # The same setting at two budgets: two tables, each with its own runs' returns.
+    (base,) = [r for r in results.load(quick_results) if r["spec"]["env"] == "CartPole-v1" and r["spec"]["method"] == "none"]
+    longer = json.loads(json.dumps(base))
+    longer["spec"]["steps"] *= 10
+    longer["key"], longer["eval_mean"] = "longer", base["eval_mean"] + 123.0
+    groups = report.group([base, longer])
+    md = report.markdown(groups, report.summary_rows(groups))
+    short_table, long_table = md.split(f"## CartPole-v1 DQN flip, ")[1:]
+    assert short_table.startswith(str(base["spec"]["steps"])) and f"{base['eval_mean']:.1f} ± 0.0 (n=1)" in short_table
+    assert long_table.startswith(str(longer["spec"]["steps"])) and f"{longer['eval_mean']:.1f} ± 0.0 (n=1)" in long_table
+
+
 def test_synthetic_benchmark_through_the_server(server, tmp_path):
     p = cli("synthetic", "--server", server.address, "--out", str(tmp_path), "--n-r", "4", "--candidates", "2", "4", "6",
             "--rounds", "3", "--samples", "1500")

@@ -150,7 +150,8 @@ def summary_rows(groups: Sequence[Group]) -> list[dict[str, Any]]:
 
 
 def markdown(groups: Sequence[Group], rows: Sequence[dict[str, Any]]) -> str:
-    by = {(r["env"], r["algo"], r["perturbation"], r["omega"], r["method"]): r for r in rows}
+    # A cell is (group, omega, method): runs of other budgets or overrides are other groups.
+    by = {(r["env"], r["algo"], r["perturbation"], r["steps"], r["variant"], r["omega"], r["method"]): r for r in rows}
     out = [
         "# Experiment results",
         "",
@@ -166,7 +167,7 @@ def markdown(groups: Sequence[Group], rows: Sequence[dict[str, Any]]) -> str:
         for w in g.omegas:
             cells = []
             for m in ms:
-                r = by.get((g.env, g.algo, g.family, w, m))
+                r = by.get((g.env, g.algo, g.family, g.budget, g.variant, w, m))
                 if r is None:
                     cells.append("–")
                     continue
@@ -178,7 +179,7 @@ def markdown(groups: Sequence[Group], rows: Sequence[dict[str, Any]]) -> str:
         for w in g.omegas:
             cells = []
             for m in ms:
-                r = by.get((g.env, g.algo, g.family, w, m))
+                r = by.get((g.env, g.algo, g.family, g.budget, g.variant, w, m))
                 v = None if r is None else r["recovered_final"]
                 cells.append("–" if v is None else f"{100 * v:.1f}%")
             out.append(f"| {w:g} | " + " | ".join(cells) + " |")
