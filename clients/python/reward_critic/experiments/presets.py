@@ -116,6 +116,18 @@ PRESETS: dict[str, Preset] = {
             steps=200_000,
         ),
         Preset(
+            "hopper-ppo-gcm-gdrc-known-range",
+            "Hopper-v5 PPO as hopper-ppo-gcm, GDRC told the perturbation's range (0.5, 6.5): "
+            "is GDRC's shortfall there its range estimate or its choice of n_o?",
+            ("Hopper-v5",),
+            "ppo",
+            _gcm([10], [0.3, 0.7]),
+            ("gdrc",),
+            seeds=(0, 1),
+            steps=200_000,
+            session_kwargs={"reward_range": (0.5, 6.5)},
+        ),
+        Preset(
             "mujoco-ppo-gcm",
             "The paper's full MuJoCo grid: 4 envs x GCM n_r 6/10/16 x omega 0.1-0.7, 10 seeds, 1M steps",
             MUJOCO,
