@@ -23,6 +23,11 @@ wait
 $py -m reward_critic.experiments run pendulum-ddpg-gcm-150k --seeds 0 --methods none --server "$ADDR" --out "$r/pendulum-ddpg-gcm-150k.jsonl" --no-progress &
 $py -m reward_critic.experiments run pendulum-ddpg-gcm-150k --seeds 0 --methods drc --server "$ADDR" --out "$r/pendulum-ddpg-gcm-150k.jsonl" --no-progress &
 wait
+# GDRC told the true range on Hopper (seed 0), one omega a lane.
+for w in 0.3 0.7; do
+  $py -m reward_critic.experiments run hopper-ppo-gcm-gdrc-known-range --seeds 0 --omegas $w --server "$ADDR" --out "$r/hopper-ppo-gcm-gdrc-known-range.jsonl" --no-progress &
+done
+wait
 '
 benchmarks/with_server.sh bash -c "$lanes"
-.venv/bin/python -m reward_critic.experiments report "$results"/{cartpole-dqn-flip,pendulum-ddpg-gcm,pendulum-ddpg-gcm-150k,hopper-ppo-gcm}.jsonl --out benchmarks/experiments
+.venv/bin/python -m reward_critic.experiments report "$results"/{cartpole-dqn-flip,pendulum-ddpg-gcm,pendulum-ddpg-gcm-150k,hopper-ppo-gcm,hopper-ppo-gcm-gdrc-known-range}.jsonl --out benchmarks/experiments
