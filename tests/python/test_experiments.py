@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from reward_critic.experiments import PRESETS, report, results
-from reward_critic.experiments.methods import SERVER_METHOD
+from reward_critic.experiments.methods import KNOWN_MATRIX, SERVER_METHOD
 from reward_critic.experiments.presets import expand
 
 
@@ -39,7 +39,7 @@ def test_quick_preset_records_every_run_with_its_curves(quick_results):
         # Off-policy collection runs in train_freq chunks, so it may pass the budget a little.
         assert r["windows"] and r["windows"][-1]["step"] >= spec["steps"], "a reconstruction record per round, to the end"
         assert r["session_config"]["method"] == SERVER_METHOD.get(spec["method"], spec["method"])
-        if spec["method"] in ("sr_w", "drc_w"):  # the true matrix reached the server
+        if spec["method"] in KNOWN_MATRIX:  # the true matrix reached the server
             assert len(r["session_config"]["confusion_matrix"]) == r["session_config"]["n_bins"] ** 2
         if spec["method"] == "none":  # pass-through: the corrected rewards are the observed ones
             assert all(w["mae_corrected"] == pytest.approx(w["mae_observed"]) for w in r["windows"])
@@ -80,7 +80,7 @@ def test_report_tables_keep_budgets_apart(quick_results):
     longer["key"], longer["eval_mean"] = "longer", base["eval_mean"] + 123.0
     groups = report.group([base, longer])
     md = report.markdown(groups, report.summary_rows(groups))
-    short_table, long_table = md.split(f"## CartPole-v1 DQN flip, ")[1:]
+    short_table, long_table = md.split("## CartPole-v1 DQN flip, ")[1:]
     assert short_table.startswith(str(base["spec"]["steps"])) and f"{base['eval_mean']:.1f} ± 0.0 (n=1)" in short_table
     assert long_table.startswith(str(longer["spec"]["steps"])) and f"{longer['eval_mean']:.1f} ± 0.0 (n=1)" in long_table
 

@@ -8,8 +8,8 @@
 //! true bin whose row of `C` best explains that distribution: `argmax_y sum_k
 //! p_k log C[y][k]`. The mode is right only while every row of `C` peaks on its
 //! diagonal; the likelihood needs only distinct rows (the config still asks for
-//! an invertible `C`, as for SR_W). The paper's own GCM breaks
-//! the first at omega 0.9 with 17 bins (most rows peak off the diagonal).
+//! an invertible `C`, as for SR_W). The paper's own GCM breaks the first at
+//! omega 0.9 with 17 bins (most rows peak off the diagonal).
 
 use super::config::{Loss, RangeEstimate, Selector};
 use super::labels::Discretization;
@@ -45,7 +45,8 @@ pub struct Classifier {
     pub(crate) cross_entropy: Vec<f64>,
     /// The latest round's own choice (before votes).
     pub(crate) round_choice: Option<usize>,
-    /// How a distribution over observed bins becomes a true bin.
+    /// How a distribution over observed bins becomes a true bin (likelihood:
+    /// a one-candidate DRC critic only, whose bins are the matrix's).
     pub(crate) decode: Decode,
 }
 
@@ -74,10 +75,18 @@ impl Decode {
             Decode::Mode => argmax(logits),
             Decode::Likelihood(log_c) => {
                 softmax(logits, probs);
-                let n = logits.len();
-                let scores: Vec<f32> =
-                    log_c.chunks_exact(n).map(|row| row.iter().zip(&*probs).map(|(l, p)| l * p).sum()).collect();
-                argmax(&scores)
+                let score = |row: &[f32]| -> f32 { row.iter().zip(&*probs).map(|(l, p)| l * p).sum() };
+                // argmax over rows without a per-sample allocation (the first best wins, as in `argmax`).
+                let mut rows = log_c.chunks_exact(logits.len()).enumerate();
+                let (_, first) = rows.next().expect("n >= 2 bins");
+                let mut best = (0, score(first));
+                for (y, row) in rows {
+                    let s = score(row);
+                    if s > best.1 {
+                        best = (y, s);
+                    }
+                }
+                best.0
             }
         }
     }
@@ -92,6 +101,7 @@ impl Classifier {
         range_source: RangeSource,
         decode: Decode,
     ) -> Self {
+        debug_assert!(decode == Decode::Mode || candidates.len() == 1, "likelihood decoding is for one (DRC) critic");
         let outputs = candidates.iter().map(|&n| n as usize).collect();
         let ensemble = Ensemble::new(EnsembleSpec { input, hidden, outputs }, settings.seed);
         let adam = Adam::new(ensemble.params().len(), settings.lr);
@@ -109,16 +119,6 @@ impl Classifier {
             cross_entropy: Vec::new(),
             round_choice: None,
             decode,
-        }
-    }
-
-    /// The decoder of candidate `k`: likelihood decoding applies to a one-candidate
-    /// (DRC) critic only, whose bins are the matrix's.
-    fn decoder(&self, k: usize) -> &Decode {
-        if self.candidates.len() == 1 && k == 0 {
-            &self.decode
-        } else {
-            &Decode::Mode
         }
     }
 
@@ -161,7 +161,7 @@ impl Classifier {
         self.round_choice = Some(choice);
         self.votes.vote(choice);
         let leader = self.leader();
-        correct_rows(ws.output(leader), &discs[leader], self.decoder(leader), rewards)
+        correct_rows(ws.output(leader), &discs[leader], &self.decode, rewards)
     }
 
     /// Corrections by every candidate (diagnostics: which candidate would have
@@ -172,7 +172,7 @@ impl Classifier {
         self.ensemble.forward(x, rewards.len(), 0..self.candidates.len(), &mut ws);
         Some(
             (0..self.candidates.len())
-                .map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), self.decoder(k), rewards))
+                .map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), &self.decode, rewards))
                 .collect(),
         )
     }
@@ -183,7 +183,7 @@ impl Classifier {
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
-        Some(correct_rows(ws.output(leader), &disc, self.decoder(leader), rewards))
+        Some(correct_rows(ws.output(leader), &disc, &self.decode, rewards))
     }
 }
 

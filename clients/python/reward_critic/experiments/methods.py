@@ -3,8 +3,8 @@
 Known-discretization methods (drc, drc_w, sr_w, sr) get the perturbation's own bins: the
 GCM's ``n_r`` and range, or CartPole's {-1, +1} centred in two bins of (-2, 2). ``sr_w``
 and ``drc_w`` also get the true confusion matrix: ``drc_w`` is a ``drc`` session that
-decodes each reward's bin by likelihood under that matrix instead of taking the mode. ``gdrc``, ``re`` and ``none`` get nothing: they know nothing
-of the perturbation.
+decodes each reward's bin by likelihood under that matrix instead of taking the mode.
+``gdrc``, ``re`` and ``none`` get nothing: they know nothing of the perturbation.
 """
 
 from __future__ import annotations
@@ -19,6 +19,9 @@ from .spec import RunSpec
 METHODS = ("none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc")
 #: Experiment methods that are a server method with more knowledge.
 SERVER_METHOD = {"drc_w": "drc"}
+#: Methods told the perturbation's bins, and those also told its confusion matrix.
+KNOWN_BINS = ("drc", "drc_w", "sr_w", "sr")
+KNOWN_MATRIX = ("sr_w", "drc_w")
 #: Streaming rounds for per-step (off-policy) hooks: train every 1000 steps on the latest 4000.
 OFF_POLICY_STREAM = {"round_size": 1000, "replay": 4000}
 
@@ -43,12 +46,12 @@ def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
     if spec.method not in METHODS:
         raise ValueError(f"unknown method {spec.method!r}; one of {METHODS}")
     kw: dict[str, Any] = {"method": SERVER_METHOD.get(spec.method, spec.method)}
-    if spec.method in ("drc", "drc_w", "sr_w", "sr"):
+    if spec.method in KNOWN_BINS:
         known = spec.perturbation.known_discretization(spec.env)
         if known is None:
             raise ValueError(f"{spec.method} needs a known discretization; {spec.perturbation.kind} has none (use gdrc)")
         kw["n_bins"], kw["reward_range"] = known
-        if spec.method in ("sr_w", "drc_w"):
+        if spec.method in KNOWN_MATRIX:
             kw["confusion_matrix"] = confusion_matrix(spec)
     if off_policy:
         kw.update(OFF_POLICY_STREAM)
