@@ -55,6 +55,12 @@ class SessionStats:
     train_loss: float | None
     memory_bytes: int
     pending_samples: int
+    #: gdrc with ``bins="lattice"``: ``"lattice"`` (rewards move by whole steps of
+    #: ``lattice_spacing`` and are corrected), ``"no_lattice"`` (they pass through), or
+    #: ``None`` before the first round and for other methods.
+    regime: str | None = None
+    lattice_spacing: float | None = None
+    lattice_confidence: float | None = None
 
     def __getitem__(self, key: str) -> Any:
         return getattr(self, key)
@@ -73,6 +79,9 @@ class SessionStats:
             train_loss=s.train_loss if s.HasField("train_loss") else None,
             memory_bytes=s.memory_bytes,
             pending_samples=s.pending_samples,
+            regime=s.regime or None,
+            lattice_spacing=s.lattice_spacing if s.HasField("lattice_spacing") else None,
+            lattice_confidence=s.lattice_confidence if s.HasField("lattice_confidence") else None,
         )
 
 
@@ -311,6 +320,7 @@ class Client:
         range_window: int | None = None,
         sr_key_step: float | None = None,
         sr_bin_value: str | None = None,
+        bins: str | None = None,
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
         (``hidden`` 256x256 and ``train_steps`` 40 for drc/gdrc, 64x64 and 80 for re;
@@ -326,6 +336,9 @@ class Client:
             peak off the diagonal, as the paper's GCM does at omega 0.9 with 17 bins).
         :param round_size: streaming rounds (per-step callers): train once this many samples arrived.
         :param replay: streaming: train on this many most recent samples.
+        :param bins: gdrc: ``"lattice"`` (default: find the spacing the perturbation moves
+            rewards along, correct on it, pass rewards through where there is none) or
+            ``"candidates"`` (the paper's ensemble of candidate bin counts and votes).
         :raises InvalidArgument: naming the bad setting.
         """
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
@@ -361,6 +374,8 @@ class Client:
             c.sr_key_step = float(sr_key_step)
         if sr_bin_value is not None:
             c.sr_bin_value = sr_bin_value
+        if bins is not None:
+            c.bins = bins
         msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c))
         return self._session(msg)
 

@@ -75,6 +75,20 @@ pub enum Selector {
     Knee,
 }
 
+/// How GDRC lays out its bins.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Bins {
+    /// Estimate the spacing the perturbation moves rewards along and lay one
+    /// critic's bins on it; pass rewards through where no lattice shows
+    /// (`critic::lattice`). Default: it wins the MuJoCo replay suite
+    /// (`benchmarks/README.md`).
+    Lattice,
+    /// The paper: one critic per candidate bin count over the estimated range,
+    /// chosen by `selector` and discounted votes.
+    Candidates,
+}
+
 /// How GDRC estimates the range of the discretization from observed rewards.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -121,7 +135,11 @@ pub struct CriticConfig {
     /// given, a known range replaces the percentile estimate.
     #[serde(default)]
     pub reward_range: Option<(f32, f32)>,
-    /// GDRC candidate bin counts, increasing. Default `2, 4, ..., 18`.
+    /// GDRC: how the bins are laid out. Default `lattice` for new sessions; a
+    /// stored config without the field predates it and keeps `candidates`.
+    #[serde(default = "stored_bins")]
+    pub bins: Bins,
+    /// GDRC candidate bin counts, increasing (`bins = candidates`). Default `2, 4, ..., 18`.
     #[serde(default = "default_candidates")]
     pub candidates: Vec<u32>,
     /// SR_W: the known `n_bins x n_bins` confusion matrix, rows sum to 1 (required).
@@ -175,6 +193,9 @@ pub struct CriticConfig {
 fn default_features() -> Vec<Feature> {
     vec![Feature::Obs, Feature::Action]
 }
+fn stored_bins() -> Bins {
+    Bins::Candidates
+}
 fn default_candidates() -> Vec<u32> {
     (2..=18).step_by(2).collect()
 }
@@ -208,6 +229,7 @@ impl CriticConfig {
             features: default_features(),
             n_bins: None,
             reward_range: None,
+            bins: Bins::Lattice,
             candidates: default_candidates(),
             confusion_matrix: None,
             hidden: None,

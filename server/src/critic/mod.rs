@@ -9,6 +9,8 @@ mod classifier;
 mod config;
 mod confusion;
 mod error;
+mod gdrc;
+pub mod lattice;
 mod labels;
 mod range;
 mod regression;
@@ -17,14 +19,17 @@ pub mod select;
 mod state;
 
 pub use batch::Batch;
-pub use config::{BinValue, CriticConfig, Feature, Loss, Method, RangeEstimate, Selector};
+pub use config::{BinValue, Bins, CriticConfig, Feature, Loss, Method, RangeEstimate, Selector};
 pub use error::{InvalidArgument, StateError};
+pub use gdrc::{Grid, Regime};
 pub use labels::Discretization;
+pub use lattice::{Lattice, PairSource};
 pub use range::RangeWindow;
 pub use rounds::{Outcome, Rounds, Samples};
 
 use classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
 use confusion::ConfusionCorrector;
+use gdrc::LatticeGdrc;
 use regression::Regressor;
 use serde::Serialize;
 
@@ -57,6 +62,10 @@ pub struct Stats {
     pub train_loss: Option<f64>,
     /// Bytes held by parameters, optimiser state and windows.
     pub memory_bytes: usize,
+    /// GDRC on a lattice: the spacing found (`None`: none found or not looked for).
+    pub lattice: Option<Lattice>,
+    /// GDRC on a lattice: what the latest round concluded (`None` before it).
+    pub regime: Option<Regime>,
 }
 
 #[derive(Clone, Debug)]
@@ -65,6 +74,7 @@ pub(crate) enum Model {
     Re(Regressor),
     Confusion(ConfusionCorrector),
     Classifier(Classifier),
+    Lattice(LatticeGdrc),
 }
 
 /// One session's critic.
@@ -119,6 +129,13 @@ impl Critic {
                     decode,
                 ))
             }
+            Method::Gdrc if config.bins == Bins::Lattice => Model::Lattice(LatticeGdrc::new(
+                input,
+                config.hidden_widths(),
+                settings,
+                config.range_window,
+                config.reward_range,
+            )),
             Method::Gdrc => {
                 let range = match config.reward_range {
                     Some((lo, hi)) => RangeSource::Known(lo, hi),
@@ -161,6 +178,7 @@ impl Critic {
                 c.correct(batch.rewards)
             }
             Model::Classifier(c) => c.fit_round(&x, batch.rewards),
+            Model::Lattice(g) => g.fit_round(&x, batch.rewards),
         };
         self.samples_seen += batch.len() as u64;
         self.rounds += 1;
@@ -183,6 +201,7 @@ impl Critic {
             Model::Re(re) => re.predict(&x, batch.len()),
             Model::Confusion(c) => c.correct(batch.rewards),
             Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
+            Model::Lattice(g) => g.correct(&x, batch.rewards),
         };
         Ok(Correction { rewards, corrected: true })
     }
@@ -196,6 +215,7 @@ impl Critic {
         batch.validate(&self.config)?;
         Ok(match &self.model {
             Model::Classifier(c) => c.correct_by_each(&batch.features(&self.config), batch.rewards),
+            Model::Lattice(g) => (self.rounds > 0).then(|| vec![g.correct(&batch.features(&self.config), batch.rewards)]),
             _ => None,
         })
     }
@@ -213,6 +233,8 @@ impl Critic {
             cross_entropy: Vec::new(),
             train_loss: None,
             memory_bytes: 0,
+            lattice: None,
+            regime: None,
         };
         match &self.model {
             Model::None => {}
@@ -239,6 +261,17 @@ impl Critic {
                     RangeSource::Known(..) => 0,
                 };
                 s.memory_bytes = 3 * 4 * c.ensemble.params().len() + window;
+            }
+            Model::Lattice(g) => {
+                s.lattice = g.lattice;
+                s.regime = g.regime;
+                s.memory_bytes = g.memory_bytes();
+                if let (Some(grid), Some(c)) = (g.grid, &g.critic) {
+                    s.reward_range = Some((grid.lo as f32, (grid.lo + grid.n as f64 * grid.spacing) as f32));
+                    s.candidates = vec![grid.n];
+                    s.chosen_bins = (g.regime == Some(Regime::Lattice)).then_some(grid.n);
+                    s.cross_entropy = c.cross_entropy.clone();
+                }
             }
         }
         s

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::classifier::RangeSource;
 use super::error::StateError;
-use super::{Critic, CriticConfig, Model, RangeWindow};
+use super::{Critic, CriticConfig, Grid, Lattice, Model, RangeWindow, Regime};
 use crate::nn::{Adam, Ensemble};
 
 const META_KEY: &str = "reward_critic.state";
@@ -42,7 +42,17 @@ struct Meta {
     sr_matrix: Option<Vec<Vec<f64>>>,
     #[serde(default)]
     sr_phi: Vec<f64>,
+    /// GDRC on a lattice: the estimate, the critic's grid and the regime.
+    #[serde(default)]
+    lattice: Option<Lattice>,
+    #[serde(default)]
+    grid: Option<Grid>,
+    #[serde(default)]
+    regime: Option<Regime>,
 }
+
+/// Tensor names of the lattice pair windows, by source.
+const PAIR_TENSORS: [&str; 3] = ["pairs.consecutive", "pairs.neighbour", "pairs.linear_order"];
 
 fn to_le(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
@@ -94,6 +104,9 @@ impl Critic {
             sr_counts: Vec::new(),
             sr_matrix: None,
             sr_phi: Vec::new(),
+            lattice: None,
+            grid: None,
+            regime: None,
         };
         let mut tensors: Vec<(&'static str, Vec<u8>, usize)> = Vec::new();
         match &self.model {
@@ -123,6 +136,24 @@ impl Critic {
                     let w: Vec<f32> = window.rewards().collect();
                     tensors.push(("range.window", to_le(&w), w.len()));
                 }
+            }
+            Model::Lattice(g) => {
+                let w: Vec<f32> = g.rewards.rewards().collect();
+                tensors.push(("range.window", to_le(&w), w.len()));
+                for (name, diffs) in PAIR_TENSORS.iter().zip(&g.pairs.diffs) {
+                    let d: Vec<f32> = diffs.iter().copied().collect();
+                    tensors.push((name, to_le(&d), d.len()));
+                }
+                if let Some(c) = &g.critic {
+                    save_net(&mut tensors, &c.ensemble, &c.adam);
+                    meta.adam_step = c.adam.step;
+                    meta.range = c.range;
+                    meta.cross_entropy = c.cross_entropy.clone();
+                    meta.votes = c.votes.votes.clone();
+                }
+                meta.lattice = g.lattice;
+                meta.grid = g.grid;
+                meta.regime = g.regime;
             }
         }
         let views: Vec<(&str, TensorView)> = tensors
@@ -184,6 +215,30 @@ impl Critic {
                 if let RangeSource::Estimated { window, .. } = &mut c.range_source {
                     let view = st.tensor("range.window").map_err(|e| StateError::Format(format!("range.window: {e}")))?;
                     *window = RangeWindow::from_rewards(critic.config.range_window, &from_le(&view, "range.window")?);
+                }
+            }
+            Model::Lattice(g) => {
+                let get = |name: &str| -> Result<Vec<f32>, StateError> {
+                    let view = st.tensor(name).map_err(|e| StateError::Format(format!("{name}: {e}")))?;
+                    from_le(&view, name)
+                };
+                g.rewards = RangeWindow::from_rewards(critic.config.range_window, &get("range.window")?);
+                for (i, name) in PAIR_TENSORS.iter().enumerate() {
+                    g.pairs.set(i, &get(name)?);
+                }
+                g.lattice = meta.lattice;
+                g.regime = meta.regime;
+                g.grid = meta.grid;
+                if let Some(grid) = meta.grid {
+                    let mut c = g.critic_for(&grid);
+                    load_net(&st, &mut c.ensemble, &mut c.adam, meta.adam_step)?;
+                    if meta.votes.len() != c.votes.votes.len() {
+                        return Err(StateError::Format("votes do not match the grid".into()));
+                    }
+                    c.votes.votes = meta.votes;
+                    c.range = meta.range;
+                    c.cross_entropy = meta.cross_entropy;
+                    g.critic = Some(c);
                 }
             }
         }

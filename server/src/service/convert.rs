@@ -2,7 +2,7 @@
 //! an `InvalidArgument` naming the field.
 
 use super::pb;
-use crate::critic::{BinValue, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Selector, Stats};
+use crate::critic::{BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, Selector, Stats};
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
     InvalidArgument::new(field, reason)
@@ -115,6 +115,11 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
         "knee" => Selector::Knee,
         other => return Err(invalid("selector", format!("unknown selector {other:?}; expected paper or knee"))),
     };
+    out.bins = match c.bins.as_str() {
+        "" | "lattice" => Bins::Lattice,
+        "candidates" => Bins::Candidates,
+        other => return Err(invalid("bins", format!("unknown bins {other:?}; expected lattice or candidates"))),
+    };
     out.range_estimate = match c.range_estimate.as_str() {
         "" | "percentile" => RangeEstimate::Percentile,
         "edge" => RangeEstimate::Edge,
@@ -171,6 +176,15 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
             RangeEstimate::Edge => "edge",
         }
         .into(),
+        bins: if c.method == Method::Gdrc {
+            match c.bins {
+                Bins::Lattice => "lattice",
+                Bins::Candidates => "candidates",
+            }
+        } else {
+            ""
+        }
+        .into(),
         vote_decay: Some(c.vote_decay),
         range_percentile_low: Some(c.range_percentiles.0),
         range_percentile_high: Some(c.range_percentiles.1),
@@ -200,6 +214,14 @@ pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize) -> pb::Sessio
         train_loss: s.train_loss,
         memory_bytes: (s.memory_bytes + buffer_bytes) as u64,
         pending_samples: pending as u64,
+        regime: match s.regime {
+            Some(Regime::Lattice) => "lattice",
+            Some(Regime::NoLattice) => "no_lattice",
+            None => "",
+        }
+        .into(),
+        lattice_spacing: s.lattice.map(|l| l.spacing),
+        lattice_confidence: s.lattice.map(|l| l.confidence),
     }
 }
 

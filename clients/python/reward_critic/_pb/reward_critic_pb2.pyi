@@ -23,7 +23,7 @@ class Range(_message.Message):
     def __init__(self, lo: _Optional[float] = ..., hi: _Optional[float] = ...) -> None: ...
 
 class SessionConfig(_message.Message):
-    __slots__ = ("method", "obs_dim", "act_dim", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "loss", "selector", "vote_decay", "range_percentile_low", "range_percentile_high", "range_window", "sr_key_step", "sr_bin_value", "round_size", "replay", "seed", "range_estimate")
+    __slots__ = ("method", "obs_dim", "act_dim", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "loss", "selector", "vote_decay", "range_percentile_low", "range_percentile_high", "range_window", "sr_key_step", "sr_bin_value", "round_size", "replay", "seed", "range_estimate", "bins")
     METHOD_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
     ACT_DIM_FIELD_NUMBER: _ClassVar[int]
@@ -47,6 +47,7 @@ class SessionConfig(_message.Message):
     REPLAY_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     RANGE_ESTIMATE_FIELD_NUMBER: _ClassVar[int]
+    BINS_FIELD_NUMBER: _ClassVar[int]
     method: str
     obs_dim: int
     act_dim: int
@@ -70,10 +71,11 @@ class SessionConfig(_message.Message):
     replay: int
     seed: int
     range_estimate: str
-    def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ...) -> None: ...
+    bins: str
+    def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ..., bins: _Optional[str] = ...) -> None: ...
 
 class SessionStats(_message.Message):
-    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples")
+    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence")
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
     ROUNDS_FIELD_NUMBER: _ClassVar[int]
     REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
@@ -85,6 +87,9 @@ class SessionStats(_message.Message):
     TRAIN_LOSS_FIELD_NUMBER: _ClassVar[int]
     MEMORY_BYTES_FIELD_NUMBER: _ClassVar[int]
     PENDING_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    REGIME_FIELD_NUMBER: _ClassVar[int]
+    LATTICE_SPACING_FIELD_NUMBER: _ClassVar[int]
+    LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     samples_seen: int
     rounds: int
     reward_range: Range
@@ -96,7 +101,10 @@ class SessionStats(_message.Message):
     train_loss: float
     memory_bytes: int
     pending_samples: int
-    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ...) -> None: ...
+    regime: str
+    lattice_spacing: float
+    lattice_confidence: float
+    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ...) -> None: ...
 
 class Session(_message.Message):
     __slots__ = ("id", "config", "stats", "created_unix")

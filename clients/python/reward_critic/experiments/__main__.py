@@ -125,6 +125,39 @@ def cmd_synthetic(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    import pathlib
+
+    from . import replay
+
+    perts = [*(replay.GCM_GRID if "gcm" in args.noise else ()), *(replay.CONTINUOUS if "continuous" in args.noise else ())]
+    if args.omegas:
+        perts = [p for p in perts if p.omega in args.omegas]
+    if args.n_r:
+        perts = [p for p in perts if p.n_bins in args.n_r or p.kind != "gcm"]
+    todo = replay.settings(args.envs, args.seeds, args.steps, perts)
+    with _client(args) as client:
+        replay.run(client, todo, args.methods, pathlib.Path(args.out), log=lambda m: print(m, flush=True))
+    return 0
+
+
+def cmd_replay_report(args: argparse.Namespace) -> int:
+    import pathlib
+
+    from . import replay
+
+    records = list({r["key"]: r for path in args.results for r in replay.load(pathlib.Path(path))}.values())
+    if not records:
+        print(f"no results in {args.results}", file=sys.stderr)
+        return 1
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "replay.md").write_text(replay.markdown(records))
+    for path in [out / "replay.md", *replay.plot(records, out)]:
+        print(path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m reward_critic.experiments", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -165,6 +198,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dim", type=int, default=8, help="feature dimension")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_synthetic)
+
+    p = sub.add_parser("replay", help="the MuJoCo replay suite: recorded rollouts, perturbed, streamed through the server in rounds")
+    server_args(p)
+    p.add_argument("--out", required=True, help="results file (JSON lines), appended to; finished settings are skipped")
+    p.add_argument("--envs", nargs="+", default=["Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Reacher-v5"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="rollout seeds (a missing rollout is recorded first)")
+    p.add_argument("--steps", type=int, default=56_000, help="steps per rollout")
+    p.add_argument("--noise", nargs="+", default=["gcm", "continuous"], choices=["gcm", "continuous"])
+    p.add_argument("--omegas", type=float, nargs="+", help="only these strengths")
+    p.add_argument("--n-r", type=int, nargs="+", help="only GCM settings with these n_r")
+    p.add_argument("--methods", nargs="+", default=["none", "drc", "gdrc", "gdrc_candidates"])
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("replay-report", help="tables and plots from replay results")
+    p.add_argument("results", nargs="+")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_replay_report)
 
     args = ap.parse_args(argv)
     try:

@@ -1,0 +1,236 @@
+"""The MuJoCo replay suite: recorded rollouts, perturbed offline, streamed through the
+server in rounds as the PPO callback streams them, with no RL in the loop.
+
+It decides GDRC's defaults beside the synthetic selector suite. Per setting (env, rollout
+seed, perturbation) and method it records the share of corrected rewards within 5% of a
+bin of the true reward (GCM: the perturbation's bin; otherwise a tenth of the paper's
+range) and the mean absolute error, per round and over the last third of the rounds.
+
+Methods: ``none`` (the observed rewards), ``drc`` (told ``n_r`` and the range; GCM only),
+``gdrc`` (the server's default, ``bins="lattice"``) and ``gdrc_candidates`` (the paper's
+ensemble, ``bins="candidates"``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import pathlib
+import time
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from ..client import Client
+from . import rollouts
+from .spec import Perturbation
+
+METHODS = ("none", "drc", "gdrc", "gdrc_candidates")
+GCM_GRID = tuple(Perturbation("gcm", omega=w, n_bins=n) for n in (6, 10, 16) for w in (0.1, 0.3, 0.5, 0.7))
+CONTINUOUS = (
+    Perturbation("gaussian", omega=0.4),
+    Perturbation("uniform", omega=0.3),
+    Perturbation("range_uniform", omega=0.3),
+)
+
+
+@dataclass(frozen=True)
+class Setting:
+    env_id: str
+    seed: int
+    steps: int
+    perturbation: Perturbation
+    round_size: int = 4000
+
+    def key(self, method: str) -> str:
+        p = self.perturbation
+        return f"{self.env_id}|{self.seed}|{self.steps}|{self.round_size}|{p.kind}|{p.n_bins}|{p.omega}|{method}"
+
+
+def perturbed(setting: Setting, rewards: np.ndarray) -> np.ndarray:
+    """The rollout's clean rewards through the perturbation's own wrapper (seeded by the
+    rollout seed), so the suite perturbs exactly as training does."""
+    env = setting.perturbation.wrap(gym.make(setting.env_id), seed=setting.seed)
+    try:
+        return np.array([env.perturb(float(r)) for r in rewards], np.float32)
+    finally:
+        env.close()
+
+
+def tolerance(setting: Setting) -> float:
+    p = setting.perturbation
+    lo, hi = p.range_for(setting.env_id)
+    return 0.05 * (hi - lo) / (p.n_bins if p.kind == "gcm" else 10)
+
+
+def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_dim: int):
+    p = setting.perturbation
+    if method == "drc":
+        return client.create_session(obs_dim, act_dim, method="drc", n_bins=p.n_bins, reward_range=p.range_for(setting.env_id), seed=setting.seed)
+    bins = {"gdrc": None, "gdrc_candidates": "candidates"}[method]
+    return client.create_session(obs_dim, act_dim, method="gdrc", bins=bins, seed=setting.seed)
+
+
+def run_one(client: Client, setting: Setting, method: str, ro: rollouts.Rollout, observed: np.ndarray) -> dict[str, Any]:
+    tol = tolerance(setting)
+    n = setting.round_size
+    rounds = len(observed) // n
+    corrected = []
+    per_round = []
+    stats: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    session = None if method == "none" else _session(client, method, setting, ro.obs.shape[1], ro.actions.shape[1])
+    try:
+        for k in range(rounds):
+            sl = slice(k * n, (k + 1) * n)
+            if session is None:
+                out = observed[sl]
+            else:
+                out = session.correct(ro.obs[sl], ro.actions[sl], observed[sl], train=True)
+                st = session.stats()
+                stats.append(dict(chosen_bins=st.chosen_bins, regime=st.regime, lattice_spacing=st.lattice_spacing, lattice_confidence=st.lattice_confidence))
+            corrected.append(out)
+            err = np.abs(out - ro.rewards[sl])
+            per_round.append(dict(recovered=float((err < tol).mean()), mae=float(err.mean())))
+    finally:
+        if session is not None:
+            session.delete()
+    last = per_round[-max(1, rounds // 3):]
+    p = setting.perturbation
+    return dict(
+        key=setting.key(method),
+        env_id=setting.env_id,
+        seed=setting.seed,
+        steps=setting.steps,
+        round_size=n,
+        perturbation=dict(kind=p.kind, omega=p.omega, n_bins=p.n_bins),
+        method=method,
+        recovered=float(np.mean([r["recovered"] for r in last])),
+        mae=float(np.mean([r["mae"] for r in last])),
+        per_round=per_round,
+        stats=stats,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def done_keys(path: pathlib.Path) -> set[str]:
+    if not path.exists():
+        return set()
+    keys = set()
+    for line in path.read_text().splitlines():
+        try:
+            keys.add(json.loads(line)["key"])
+        except (json.JSONDecodeError, KeyError):
+            continue  # a torn last line
+    return keys
+
+
+def load(path: pathlib.Path) -> list[dict[str, Any]]:
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def _append(path: pathlib.Path, record: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def settings(envs: Sequence[str], seeds: Sequence[int], steps: int, perturbations: Iterable[Perturbation]) -> list[Setting]:
+    return [Setting(e, s, steps, p) for e, s, p in itertools.product(envs, seeds, perturbations)]
+
+
+def run(client: Client, todo: Sequence[Setting], methods: Sequence[str], out: pathlib.Path, log=print) -> int:
+    """Runs every (setting, method) not yet in ``out``; returns how many ran."""
+    done = done_keys(out)
+    ran = 0
+    for setting in todo:
+        wanted = [m for m in methods if setting.key(m) not in done and not (m == "drc" and setting.perturbation.kind != "gcm")]
+        if not wanted:
+            continue
+        ro = rollouts.load_or_record(setting.env_id, setting.seed, setting.steps)
+        observed = perturbed(setting, ro.rewards)
+        for m in wanted:
+            rec = run_one(client, setting, m, ro, observed)
+            _append(out, rec)
+            ran += 1
+            log(f"{setting.env_id} seed {setting.seed} {setting.perturbation.label} {m}: recovered {rec['recovered']:.3f} mae {rec['mae']:.4f} ({rec['seconds']:.0f} s)")
+    return ran
+
+
+def table(records: Sequence[dict[str, Any]]) -> dict[tuple, dict[str, dict[str, float]]]:
+    """``{(env, seed, kind, n_bins, omega): {method: {recovered, mae}}}``."""
+    out: dict[tuple, dict[str, dict[str, float]]] = {}
+    for r in records:
+        p = r["perturbation"]
+        out.setdefault((r["env_id"], r["seed"], p["kind"], p["n_bins"], p["omega"]), {})[r["method"]] = dict(recovered=r["recovered"], mae=r["mae"])
+    return out
+
+
+def markdown(records: Sequence[dict[str, Any]]) -> str:
+    """The GCM table (recovered share), the continuous table (MAE), and the tallies the
+    defaults are judged by."""
+    t = table(records)
+    methods = [m for m in METHODS if any(m in v for v in t.values())]
+    lines = ["| env | seed | perturbation | " + " | ".join(methods) + " |", "|" + " --- |" * (3 + len(methods))]
+    gcm = sorted(k for k in t if k[2] == "gcm")
+    within = {m: 0 for m in methods}
+    for k in gcm:
+        row = t[k]
+        lines.append(f"| {k[0]} | {k[1]} | gcm n_r={k[3]} ω={k[4]} | " + " | ".join(f"{row[m]['recovered']:.3f}" if m in row else "" for m in methods) + " |")
+        if "drc" in row:
+            for m in methods:
+                if m in row and row[m]["recovered"] >= row["drc"]["recovered"] - 0.05:
+                    within[m] += 1
+    lines += ["", f"GCM settings where a method is within 5 points of drc (of {sum(1 for k in gcm if 'drc' in t[k])}): "
+              + ", ".join(f"{m} {within[m]}" for m in methods), ""]
+    cont = sorted(k for k in t if k[2] != "gcm")
+    if cont:
+        lines += ["| env | seed | perturbation | " + " | ".join(f"{m} MAE" for m in methods) + " | gdrc vs none |", "|" + " --- |" * (4 + len(methods))]
+        for k in cont:
+            row = t[k]
+            ratio = row["gdrc"]["mae"] / row["none"]["mae"] - 1 if "gdrc" in row and "none" in row else float("nan")
+            lines.append(f"| {k[0]} | {k[1]} | {k[2]} ω={k[4]} | " + " | ".join(f"{row[m]['mae']:.4f}" if m in row else "" for m in methods) + f" | {ratio:+.1%} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(records: Sequence[dict[str, Any]], out: pathlib.Path) -> list[pathlib.Path]:
+    """One figure per env: recovered share per GCM setting, by method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = table(records)
+    paths = []
+    for env in sorted({k[0] for k in t}):
+        keys = sorted(k for k in t if k[0] == env and k[2] == "gcm")
+        if not keys:
+            continue
+        fig, ax = plt.subplots(figsize=(max(6, 0.5 * len(keys)), 3.5))
+        x = np.arange(len(keys))
+        methods = [m for m in METHODS if any(m in t[k] for k in keys)]
+        for i, m in enumerate(methods):
+            ax.bar(x + (i - len(methods) / 2 + 0.5) * 0.2, [t[k].get(m, {}).get("recovered", np.nan) for k in keys], 0.2, label=m)
+        ax.set_xticks(x, [f"s{k[1]} n{k[3]} ω{k[4]}" for k in keys], rotation=70, fontsize=7)
+        ax.set_ylabel("recovered (last third)")
+        ax.set_ylim(0, 1)
+        ax.set_title(f"{env}: GCM replay suite")
+        ax.legend(fontsize=7, ncol=len(methods))
+        fig.tight_layout()
+        out.mkdir(parents=True, exist_ok=True)
+        p = out / f"replay-{env}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths

@@ -1,0 +1,381 @@
+//! GDRC's lattice estimate: the spacing `l_r` along which a perturbation moves
+//! rewards, found from the observed rewards alone.
+//!
+//! Why: a GCM-like perturbation moves a reward by whole bins, `r~ - r = l_r k`
+//! for an integer `k`, so DRC's correction `r^ = r~ + l (y^ - y~)` is exact
+//! whenever the critic's bin width `l` is `l_r`, whatever the grid's offset. The
+//! range and the candidate bin counts matter only through `l`.
+//!
+//! How: take pairs of samples whose true rewards are likely close (consecutive
+//! samples, nearest neighbours in feature space, neighbours in the order of a
+//! linear fit of the reward). Their observed differences are `d = delta + l_r j`
+//! with `delta` small. For a spacing `l`, score the pairs with `|d| >= l / 2`
+//! (the ones that jumped at least one lattice step) by `mean cos(2 pi d / l)`:
+//! near 1 at `l = l_r` when `delta << l_r`, near 0 for continuous noise. The
+//! best-scoring spacing on a log grid is refined by least squares over the
+//! pairs' lattice steps. The score at the refined spacing is the confidence.
+
+use std::collections::VecDeque;
+use std::f64::consts::TAU;
+
+use serde::{Deserialize, Serialize};
+
+/// A spacing found in the data, with how sure the estimate is.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Lattice {
+    /// The lattice spacing `l_r`.
+    pub spacing: f64,
+    /// Mean `cos(2 pi d / l)` over the pairs that jumped (1: an exact lattice).
+    pub confidence: f64,
+    /// Which pairs found it.
+    pub pairs: PairSource,
+}
+
+/// Where the pairs of (probably) equal true rewards come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PairSource {
+    /// Consecutive samples (consecutive env steps of one trajectory).
+    Consecutive,
+    /// Each sample and its nearest neighbour in standardised feature space.
+    Neighbour,
+    /// Neighbours in the order of a least-squares linear fit of the reward.
+    LinearOrder,
+}
+
+pub const PAIR_SOURCES: [PairSource; 3] = [PairSource::Consecutive, PairSource::Neighbour, PairSource::LinearOrder];
+
+/// A lattice is accepted at this confidence or above.
+pub const MIN_CONFIDENCE: f64 = 0.15;
+/// A spacing coarser than a quarter of the observed span must be exact (e.g.
+/// CartPole's {-1, +1}): ordinary reward changes look like a coarse lattice.
+const COARSE_SHARE: f64 = 0.25;
+const EXACT_CONFIDENCE: f64 = 0.9;
+/// Finest spacing searched: the span over this many steps.
+const MAX_STEPS: f64 = 64.0;
+const GRID: usize = 320;
+/// Diffs scored on the grid (the most recent); the refinement uses all.
+const SCORED: usize = 8000;
+/// Fewest jumping pairs a spacing needs before its score counts.
+const MIN_JUMPS: usize = 40;
+/// Rows whose neighbours are searched per round (the most recent).
+const NEIGHBOUR_ROWS: usize = 4096;
+
+/// Differences of observed rewards over pairs from `source`, for a round of
+/// `rewards` with features `x` (`[rows, width]`).
+pub fn pair_differences(source: PairSource, x: &[f32], width: usize, rewards: &[f32]) -> Vec<f32> {
+    let rows = rewards.len();
+    match source {
+        PairSource::Consecutive => rewards.windows(2).map(|w| w[1] - w[0]).collect(),
+        PairSource::Neighbour => {
+            let from = rows.saturating_sub(NEIGHBOUR_ROWS);
+            let z = standardised(&x[from * width..], width);
+            nearest_neighbours(&z, width).into_iter().enumerate().map(|(i, j)| rewards[from + i] - rewards[from + j]).collect()
+        }
+        PairSource::LinearOrder => {
+            let fit = linear_fit(x, width, rewards);
+            let mut order: Vec<usize> = (0..rows).collect();
+            order.sort_by(|&a, &b| fit[a].total_cmp(&fit[b]));
+            order.windows(2).map(|w| rewards[w[1]] - rewards[w[0]]).collect()
+        }
+    }
+}
+
+/// Columns scaled to zero mean and unit variance (constant columns to zero).
+fn standardised(x: &[f32], width: usize) -> Vec<f32> {
+    let rows = x.len() / width.max(1);
+    let mut z = x.to_vec();
+    for c in 0..width {
+        let col = || x.iter().skip(c).step_by(width).map(|&v| v as f64);
+        let mean = col().sum::<f64>() / rows as f64;
+        let sd = (col().map(|v| (v - mean).powi(2)).sum::<f64>() / rows as f64).sqrt();
+        let scale = if sd > 1e-12 { 1.0 / sd } else { 0.0 };
+        for v in z.iter_mut().skip(c).step_by(width) {
+            *v = ((*v as f64 - mean) * scale) as f32;
+        }
+    }
+    z
+}
+
+/// For each row, the index of its nearest other row (squared Euclidean).
+fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
+    let rows = z.len() / width.max(1);
+    (0..rows)
+        .map(|i| {
+            let a = &z[i * width..(i + 1) * width];
+            let mut best = (f32::INFINITY, if i == 0 { 1.min(rows - 1) } else { 0 });
+            for (j, b) in z.chunks_exact(width).enumerate() {
+                if j == i {
+                    continue;
+                }
+                let d: f32 = a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum();
+                if d < best.0 {
+                    best = (d, j);
+                }
+            }
+            best.1
+        })
+        .collect()
+}
+
+/// Least-squares linear prediction of `y` from `x` and a constant (ridge 1e-6).
+fn linear_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
+    let k = width + 1;
+    let mut ata = vec![0.0f64; k * k];
+    let mut aty = vec![0.0f64; k];
+    let row = |r: usize, c: usize| if c == width { 1.0 } else { x[r * width + c] as f64 };
+    for r in 0..y.len() {
+        for a in 0..k {
+            let va = row(r, a);
+            aty[a] += va * y[r] as f64;
+            for b in a..k {
+                ata[a * k + b] += va * row(r, b);
+            }
+        }
+    }
+    for a in 0..k {
+        for b in 0..a {
+            ata[a * k + b] = ata[b * k + a];
+        }
+        ata[a * k + a] += 1e-6 * y.len() as f64;
+    }
+    let coef = solve(ata, aty, k);
+    (0..y.len()).map(|r| (0..k).map(|c| row(r, c) * coef[c]).sum()).collect()
+}
+
+/// Gaussian elimination with partial pivoting; a singular system gives zeros.
+fn solve(mut a: Vec<f64>, mut b: Vec<f64>, k: usize) -> Vec<f64> {
+    for col in 0..k {
+        let pivot = (col..k).max_by(|&p, &q| a[p * k + col].abs().total_cmp(&a[q * k + col].abs())).unwrap();
+        if a[pivot * k + col].abs() < 1e-300 {
+            return vec![0.0; k];
+        }
+        for c in 0..k {
+            a.swap(col * k + c, pivot * k + c);
+        }
+        b.swap(col, pivot);
+        for r in col + 1..k {
+            let f = a[r * k + col] / a[col * k + col];
+            for c in col..k {
+                a[r * k + c] -= f * a[col * k + c];
+            }
+            b[r] -= f * b[col];
+        }
+    }
+    let mut out = vec![0.0; k];
+    for r in (0..k).rev() {
+        let s: f64 = (r + 1..k).map(|c| a[r * k + c] * out[c]).sum();
+        out[r] = (b[r] - s) / a[r * k + r];
+    }
+    out
+}
+
+/// Mean `cos(2 pi d / l)` over the pairs with `|d| >= l / 2`, and their count.
+fn score(diffs: &[f32], l: f64) -> (f64, usize) {
+    let (mut sum, mut n) = (0.0, 0);
+    for &d in diffs {
+        let d = d as f64;
+        if d.abs() >= 0.5 * l {
+            sum += (TAU * d / l).cos();
+            n += 1;
+        }
+    }
+    (if n > 0 { sum / n as f64 } else { f64::NAN }, n)
+}
+
+/// The best-scoring spacing near `l` (within a factor `1 +- width`), on a fine grid.
+fn best_near(diffs: &[f32], l: f64, width: f64, min_jumps: usize) -> Option<(f64, f64)> {
+    (0..=40)
+        .map(|i| l * (1.0 - width + 2.0 * width * i as f64 / 40.0))
+        .filter_map(|c| {
+            let (s, n) = score(diffs, c);
+            (n >= min_jumps && s.is_finite()).then_some((c, s))
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+/// Least-squares spacing over the pairs' lattice steps `j = round(d / l)`,
+/// iterated from `l` (pairs within a quarter step of the lattice only).
+fn refine(diffs: &[f32], mut l: f64) -> f64 {
+    for _ in 0..5 {
+        let (mut dj, mut jj) = (0.0, 0.0);
+        for &d in diffs {
+            let d = d as f64;
+            let j = (d / l).round();
+            if j != 0.0 && (d - j * l).abs() < 0.25 * l {
+                dj += d * j;
+                jj += j * j;
+            }
+        }
+        if jj == 0.0 {
+            break;
+        }
+        l = dj / jj;
+    }
+    l
+}
+
+/// The lattice in `diffs` (most recent last), if any, for rewards spanning `span`.
+pub fn estimate(diffs: &[f32], span: f64, source: PairSource) -> Option<Lattice> {
+    if !(span.is_finite() && span > 0.0) || diffs.is_empty() {
+        return None;
+    }
+    let scored = &diffs[diffs.len().saturating_sub(SCORED)..];
+    let min_jumps = MIN_JUMPS.max(scored.len() / 100);
+    let ratio = MAX_STEPS.powf(1.0 / (GRID - 1) as f64);
+    let (coarse, _) = (0..GRID)
+        .map(|i| span / ratio.powi(i as i32))
+        .filter_map(|l| {
+            let (s, n) = score(scored, l);
+            (n >= min_jumps && s.is_finite()).then_some((l, s))
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let (mut l, s) = best_near(scored, coarse, ratio - 1.0, min_jumps)?;
+    // With tiny `delta` every `l_r / m` scores as well as `l_r`: prefer the
+    // coarsest multiple that scores nearly as well (fewer bins, same correction).
+    for m in [4.0, 3.0, 2.0] {
+        if let Some((lm, sm)) = best_near(scored, m * l, 0.02, min_jumps) {
+            if lm <= span && sm >= 0.9 * s {
+                l = lm;
+                break;
+            }
+        }
+    }
+    let l = refine(diffs, l);
+    let (confidence, jumps) = score(diffs, l);
+    let coarse_ok = l <= COARSE_SHARE * span || confidence >= EXACT_CONFIDENCE;
+    (jumps >= MIN_JUMPS && confidence >= MIN_CONFIDENCE && coarse_ok && l.is_finite() && l > 0.0)
+        .then_some(Lattice { spacing: l, confidence, pairs: source })
+}
+
+/// Pair differences of recent rounds, per source, and the best lattice they show.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct PairWindows {
+    capacity: usize,
+    pub(crate) diffs: Vec<VecDeque<f32>>,
+}
+
+impl PairWindows {
+    pub fn new(capacity: usize) -> Self {
+        PairWindows { capacity, diffs: vec![VecDeque::new(); PAIR_SOURCES.len()] }
+    }
+
+    /// Adds one round's pairs of every source.
+    pub fn push_round(&mut self, x: &[f32], width: usize, rewards: &[f32]) {
+        for (window, &source) in self.diffs.iter_mut().zip(&PAIR_SOURCES) {
+            window.extend(pair_differences(source, x, width, rewards));
+            let overflow = window.len().saturating_sub(self.capacity);
+            window.drain(..overflow);
+        }
+    }
+
+    /// Restores one source's window.
+    pub fn set(&mut self, source: usize, diffs: &[f32]) {
+        self.diffs[source] = diffs.iter().copied().collect();
+    }
+
+    pub fn len(&self) -> usize {
+        self.diffs.iter().map(VecDeque::len).sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The most confident lattice over all sources.
+    pub fn lattice(&self, span: f64) -> Option<Lattice> {
+        self.diffs
+            .iter()
+            .zip(&PAIR_SOURCES)
+            .filter_map(|(w, &source)| estimate(&w.iter().copied().collect::<Vec<f32>>(), span, source))
+            .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A slowly drifting true reward, moved by whole steps of `l` with probability `omega`.
+    fn walk(l: f64, omega: f64, rows: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut r = 0.0f64;
+        let mut truth = Vec::new();
+        let mut observed = Vec::new();
+        for _ in 0..rows {
+            r = (r + rng.random_range(-0.05..0.05) * l).clamp(-3.0 * l, 3.0 * l);
+            let k = if rng.random::<f64>() < omega { rng.random_range(-3i32..=3) } else { 0 };
+            truth.push(r as f32);
+            observed.push((r + l * k as f64) as f32);
+        }
+        (truth, observed)
+    }
+
+    fn span(v: &[f32]) -> f64 {
+        let (lo, hi) = v.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &r| (a.min(r), b.max(r)));
+        (hi - lo) as f64
+    }
+
+    #[test]
+    fn finds_the_spacing_of_whole_step_noise() {
+        for (l, omega) in [(0.6, 0.3), (0.6, 0.7), (1.7, 0.1)] {
+            let (_, observed) = walk(l, omega, 8000, 1);
+            let d = pair_differences(PairSource::Consecutive, &[], 0, &observed);
+            let est = estimate(&d, span(&observed), PairSource::Consecutive).expect("a lattice");
+            assert!((est.spacing / l - 1.0).abs() < 0.003, "l {l} omega {omega}: {est:?}");
+            assert!(est.confidence > 0.5, "{est:?}");
+        }
+    }
+
+    #[test]
+    fn continuous_noise_and_clean_rewards_show_no_lattice() {
+        let (truth, _) = walk(1.0, 0.0, 8000, 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let gaussian: Vec<f32> = truth.iter().map(|&r| r + rng.random_range(-0.5f32..0.5) + rng.random_range(-0.5f32..0.5)).collect();
+        for rewards in [&truth, &gaussian] {
+            let d = pair_differences(PairSource::Consecutive, &[], 0, rewards);
+            assert_eq!(estimate(&d, span(rewards), PairSource::Consecutive), None);
+        }
+    }
+
+    #[test]
+    fn exact_coarse_lattice_is_kept_and_harmonics_lose() {
+        // CartPole flipped: {-1, +1}, one step of 2 spans everything.
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let r: Vec<f32> = (0..4000).map(|_| if rng.random::<f64>() < 0.3 { -1.0 } else { 1.0 }).collect();
+        let d = pair_differences(PairSource::Consecutive, &[], 0, &r);
+        let est = estimate(&d, 2.0, PairSource::Consecutive).unwrap();
+        assert!((est.spacing - 2.0).abs() < 1e-6 && est.confidence > 0.99, "{est:?}");
+    }
+
+    #[test]
+    fn neighbours_and_linear_order_pair_equal_rewards() {
+        // Repeated states: the nearest neighbour is a copy, so d is exactly l k.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let keys: Vec<[f32; 2]> = (0..50).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]).collect();
+        let (mut x, mut r) = (Vec::new(), Vec::new());
+        for _ in 0..3000 {
+            let key = keys[rng.random_range(0..keys.len())];
+            let k = if rng.random::<f64>() < 0.4 { rng.random_range(-2i32..=2) } else { 0 };
+            x.extend_from_slice(&key);
+            r.push(key[0] + 2.0 * key[1] + 0.75 * k as f32);
+        }
+        for source in [PairSource::Neighbour, PairSource::LinearOrder] {
+            let d = pair_differences(source, &x, 2, &r);
+            let est = estimate(&d, span(&r), source).unwrap_or_else(|| panic!("{source:?}"));
+            assert!((est.spacing / 0.75 - 1.0).abs() < 0.002, "{source:?} {est:?}");
+        }
+    }
+
+    #[test]
+    fn linear_fit_recovers_a_plane() {
+        let x = [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+        let y = [1.0, 3.0, 0.0, 2.0];
+        let fit = linear_fit(&x, 2, &y);
+        for (f, t) in fit.iter().zip(y) {
+            assert!((f - t as f64).abs() < 1e-3, "{fit:?}");
+        }
+    }
+}
