@@ -97,6 +97,7 @@ async fn drc_recovers_through_unary_and_gdrc_matches_the_core_through_a_stream()
     let gdrc = SessionConfig {
         hidden: vec![32, 32],
         candidates: vec![2, 4, 6, 8, 10, 12],
+        bins: "candidates".into(),
         seed: 5,
         ..config("gdrc", OBS as u32, ACT as u32)
     };

@@ -2,14 +2,16 @@
 //! selector and range estimate compared against DRC with the true
 //! discretization (the ceiling) and the perturbed reward (the floor).
 //!
-//! `cargo run --release --example selector_suite -- [full|fast] [out.csv]`
+//! `cargo run --release --example selector_suite -- [full|fast|lattice] [out.csv]`
+//!
+//! `lattice`: default GDRC (bins on the lattice) on the full suite's settings instead.
 //!
 //! Selection does not change training (every candidate trains on every round),
 //! so each setting trains one GDRC ensemble per range estimate, records each
 //! round's per-candidate cross-entropies and each candidate's final
 //! corrections, and replays every selector's votes on those records.
 
-use reward_critic::synthetic::suite::{run, settings, Noise, Setting, Size, ESTIMATES};
+use reward_critic::synthetic::suite::{run, run_lattice, settings, Noise, Setting, Size, ESTIMATES};
 
 /// Sizes from SUITE_ROUNDS, SUITE_ROWS, SUITE_HIDDEN (defaults 12 x 3000, 96 wide).
 fn size() -> Size {
@@ -29,6 +31,9 @@ fn kind(n: u32, setting: &Setting) -> &'static str {
 fn main() {
     let mode = std::env::args().nth(1).unwrap_or_else(|| "full".into());
     let out = std::env::args().nth(2);
+    if mode == "lattice" {
+        return lattice(out);
+    }
     let settings = settings(mode == "full");
     let mut csv = String::from("noise,n_r,omega,lo,hi,dim,keys,seed,range_estimate,selector,chosen,kind,settled_round,share,mae,ceiling_share,ceiling_mae,observed_share,observed_mae\n");
     let started = std::time::Instant::now();
@@ -61,6 +66,48 @@ fn main() {
                 );
             }
         }
+        eprintln!("{}/{} settings, {:.0} s", i + 1, settings.len(), started.elapsed().as_secs_f64());
+    }
+    match out {
+        Some(path) => std::fs::write(path, csv).expect("write csv"),
+        None => print!("{csv}"),
+    }
+}
+
+fn noise_of(s: &Setting) -> (&'static str, String, f64) {
+    match s.noise {
+        Noise::Gcm { n_r, omega } => ("gcm", n_r.to_string(), omega),
+        Noise::Gaussian { sigma } => ("gaussian", String::new(), sigma as f64),
+        Noise::Uniform { omega } => ("uniform", String::new(), omega),
+        Noise::RangeUniform { omega } => ("range_uniform", String::new(), omega),
+    }
+}
+
+/// Default GDRC on every setting of the full suite.
+fn lattice(out: Option<String>) {
+    let settings = settings(true);
+    let mut csv = String::from(
+        "noise,n_r,omega,lo,hi,dim,keys,seed,found,spacing,share,mae,ceiling_share,ceiling_mae,observed_share,observed_mae\n",
+    );
+    let started = std::time::Instant::now();
+    for (i, s) in settings.iter().enumerate() {
+        let r = run_lattice(s, size());
+        let (noise, n_r, omega) = noise_of(s);
+        let (cs, cm) = r.ceiling.map_or((String::new(), String::new()), |(a, b)| (format!("{a:.4}"), format!("{b:.4}")));
+        csv += &format!(
+            "{noise},{n_r},{omega},{},{},{},{},{},{},{},{:.4},{:.4},{cs},{cm},{:.4},{:.4}\n",
+            s.lo,
+            s.hi,
+            s.dim,
+            s.keys.map_or(String::new(), |k| k.to_string()),
+            s.seed,
+            r.found,
+            r.spacing.map_or(String::new(), |l| format!("{l:.5}")),
+            r.outcome.0,
+            r.outcome.1,
+            r.observed.0,
+            r.observed.1
+        );
         eprintln!("{}/{} settings, {:.0} s", i + 1, settings.len(), started.elapsed().as_secs_f64());
     }
     match out {

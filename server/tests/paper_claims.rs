@@ -3,7 +3,7 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Critic, CriticConfig, Method};
+use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method};
 use reward_critic::synthetic::{mean_abs_error, share_within, Gcm, KeyedGcmTask, Samples};
 
 const OBS: usize = 5;
@@ -99,6 +99,7 @@ fn theorem_2_cross_entropy_rises_steeply_to_n_r_then_slowly_and_gdrc_bookkeeping
     let (n_r, lo, hi) = (6, -1.0, 2.0);
     let mut task = Task::new(80, n_r, 0.3, lo, hi, 23);
     let mut c = small(Method::Gdrc);
+    c.bins = Bins::Candidates;
     c.candidates = (2..=14).step_by(2).collect(); // 2, 4, 6 (= n_r), 8, ..., 14
     let mut critic = Critic::new(c).unwrap();
     let rounds = 10;

@@ -2,8 +2,8 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Critic, CriticConfig, Feature, Method, StateError};
-use reward_critic::synthetic::{draw, Gcm, Samples, SmoothReward};
+use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Feature, Method, Regime, StateError};
+use reward_critic::synthetic::{draw, Gcm, KeyedGcmTask, Samples, SmoothReward};
 
 fn samples(rows: usize, seed: u64) -> Samples {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -38,7 +38,9 @@ fn every_config() -> Vec<CriticConfig> {
     let mut drc_w = config(Method::Drc);
     // At omega 0.9 rows peak off the diagonal, so likelihood and mode decoding differ.
     drc_w.confusion_matrix = Some(Gcm::new(4, 0.9, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
-    ALL.into_iter().map(config).chain([drc_w]).collect()
+    let mut candidates = config(Method::Gdrc);
+    candidates.bins = Bins::Candidates;
+    ALL.into_iter().map(config).chain([drc_w, candidates]).collect()
 }
 
 #[test]
@@ -66,6 +68,30 @@ fn save_load_gives_bit_identical_corrections_and_next_round() {
 
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn lattice_gdrc_round_trips_with_its_grid_and_windows() {
+    // Repeated keys: nearest neighbours are copies, so the lattice (width 0.5) shows at once.
+    let mut task = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9);
+    let mut critic = Critic::new(config(Method::Gdrc)).unwrap();
+    for _ in 0..2 {
+        critic.train_round(&batch(&task.round(600))).unwrap();
+    }
+    let stats = critic.stats();
+    assert_eq!(stats.regime, Some(Regime::Lattice), "{stats:?}");
+    assert!((stats.lattice.unwrap().spacing - 0.5).abs() < 1e-3, "{stats:?}");
+    let mut restored = Critic::from_bytes(&critic.to_bytes()).unwrap();
+    assert_eq!(restored.stats(), stats);
+    let probe = task.round(300);
+    assert_eq!(
+        bits(&critic.correct(&batch(&probe)).unwrap().rewards),
+        bits(&restored.correct(&batch(&probe)).unwrap().rewards)
+    );
+    let next = task.round(600);
+    let (a, b) = (critic.train_round(&batch(&next)).unwrap(), restored.train_round(&batch(&next)).unwrap());
+    assert_eq!(bits(&a.rewards), bits(&b.rewards), "next round");
+    assert_eq!(critic.to_bytes(), restored.to_bytes(), "state after next round");
 }
 
 #[test]
@@ -163,7 +189,10 @@ fn bad_configs_name_their_field() {
     // Serde: unknown fields are refused, defaults fill the rest.
     assert!(serde_json::from_str::<CriticConfig>(r#"{"method":"gdrc","obs_dim":3,"act_dim":1,"typo":1}"#).is_err());
     let parsed: CriticConfig = serde_json::from_str(r#"{"method":"gdrc","obs_dim":3,"act_dim":1}"#).unwrap();
-    assert_eq!(parsed, CriticConfig::new(Method::Gdrc, 3, 1));
+    // A stored config without `bins` predates the lattice and keeps the paper's candidates.
+    let mut legacy = CriticConfig::new(Method::Gdrc, 3, 1);
+    legacy.bins = Bins::Candidates;
+    assert_eq!(parsed, legacy);
     assert_eq!(parsed.candidates, vec![2, 4, 6, 8, 10, 12, 14, 16, 18]);
 }
 

@@ -42,14 +42,26 @@ def test_session_lifecycle_and_recovery(client):
 
 
 def test_gdrc_defaults_and_stats(client):
-    s = client.create_session(obs_dim=3, act_dim=1, hidden=(16,), train_steps=3)
-    assert s.method == "gdrc" and list(s.config.candidates) == list(range(2, 19, 2))
     rng = np.random.default_rng(1)
-    s.correct(rng.normal(size=(300, 3)), rng.normal(size=(300, 1)), rng.normal(size=300))
+    obs, act, rewards = rng.normal(size=(300, 3)), rng.normal(size=(300, 1)), rng.normal(size=300)
+    # The default lays bins on a lattice; Gaussian rewards have none, so they pass through.
+    s = client.create_session(obs_dim=3, act_dim=1, hidden=(16,), train_steps=3)
+    assert s.method == "gdrc" and s.config.bins == "lattice" and s.stats().regime is None
+    out = s.correct(obs, act, rewards)
     st = s.stats()
-    assert st.rounds == 1 and len(st.votes) == 9 and sum(st.votes) == pytest.approx(1.0)
+    assert st.rounds == 1 and st.regime == "no_lattice" and st.lattice_spacing is None and st.chosen_bins is None
+    assert np.array_equal(out, rewards.astype(np.float32))
+    s.delete()
+    # The paper's ensemble of candidates, by setting.
+    s = client.create_session(obs_dim=3, act_dim=1, hidden=(16,), train_steps=3, bins="candidates")
+    assert s.config.bins == "candidates" and list(s.config.candidates) == list(range(2, 19, 2))
+    s.correct(obs, act, rewards)
+    st = s.stats()
+    assert st.rounds == 1 and len(st.votes) == 9 and sum(st.votes) == pytest.approx(1.0) and st.regime is None
     assert st.chosen_bins in st.candidates and st.reward_range is not None and st.memory_bytes > 0
     s.delete()
+    with pytest.raises(rc.InvalidArgument, match="bins"):
+        client.create_session(obs_dim=3, act_dim=1, bins="grid")
 
 
 def test_streams_answer_in_order(client):

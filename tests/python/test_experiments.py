@@ -43,8 +43,9 @@ def test_quick_preset_records_every_run_with_its_curves(quick_results):
             assert len(r["session_config"]["confusion_matrix"]) == r["session_config"]["n_bins"] ** 2
         if spec["method"] == "none":  # pass-through: the corrected rewards are the observed ones
             assert all(w["mae_corrected"] == pytest.approx(w["mae_observed"]) for w in r["windows"])
-        if spec["method"] == "gdrc":
-            assert all(w["chosen_bins"] in r["final_stats"]["candidates"] for w in r["windows"])
+        if spec["method"] == "gdrc":  # bins on the lattice: one critic once a lattice shows, none before
+            assert r["session_config"]["bins"] == "lattice"
+            assert all(w["chosen_bins"] is None or w["chosen_bins"] >= 2 for w in r["windows"])
     flips = [w["observed_true"] for r in records if r["spec"]["perturbation"]["kind"] == "flip" for w in r["windows"]]
     assert 0.6 < sum(flips) / len(flips) < 0.8, "flip 0.3 keeps ~70% of the observed rewards true"
 

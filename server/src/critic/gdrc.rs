@@ -75,7 +75,7 @@ impl Grid {
         let first = ((lo - offset) / spacing).floor() as i64 - HEADROOM;
         let last = ((hi - offset) / spacing).floor() as i64 + HEADROOM;
         let n = last - first + 1;
-        (n <= MAX_BINS).then(|| Grid { lo: offset + first as f64 * spacing, n: n as u32, spacing })
+        (n <= MAX_BINS).then_some(Grid { lo: offset + first as f64 * spacing, n: n as u32, spacing })
     }
 }
 

@@ -124,10 +124,10 @@ fn linear_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
     let mut ata = vec![0.0f64; k * k];
     let mut aty = vec![0.0f64; k];
     let row = |r: usize, c: usize| if c == width { 1.0 } else { x[r * width + c] as f64 };
-    for r in 0..y.len() {
+    for (r, &yr) in y.iter().enumerate() {
         for a in 0..k {
             let va = row(r, a);
-            aty[a] += va * y[r] as f64;
+            aty[a] += va * yr as f64;
             for b in a..k {
                 ata[a * k + b] += va * row(r, b);
             }
@@ -223,13 +223,16 @@ pub fn estimate(diffs: &[f32], span: f64, source: PairSource) -> Option<Lattice>
     let scored = &diffs[diffs.len().saturating_sub(SCORED)..];
     let min_jumps = MIN_JUMPS.max(scored.len() / 100);
     let ratio = MAX_STEPS.powf(1.0 / (GRID - 1) as f64);
-    let (coarse, _) = (0..GRID)
+    let grid: Vec<(f64, f64)> = (0..GRID)
         .map(|i| span / ratio.powi(i as i32))
         .filter_map(|l| {
             let (s, n) = score(scored, l);
             (n >= min_jumps && s.is_finite()).then_some((l, s))
         })
-        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        .collect();
+    let best = grid.iter().map(|g| g.1).fold(f64::NEG_INFINITY, f64::max);
+    // The coarsest of the (near-)best: an exact lattice scores 1 at every `l_r / m`.
+    let (coarse, _) = *grid.iter().find(|g| g.1 >= best - 0.02)?;
     let (mut l, s) = best_near(scored, coarse, ratio - 1.0, min_jumps)?;
     // With tiny `delta` every `l_r / m` scores as well as `l_r`: prefer the
     // coarsest multiple that scores nearly as well (fewer bins, same correction).
@@ -243,9 +246,30 @@ pub fn estimate(diffs: &[f32], span: f64, source: PairSource) -> Option<Lattice>
     }
     let l = refine(diffs, l);
     let (confidence, jumps) = score(diffs, l);
-    let coarse_ok = l <= COARSE_SHARE * span || confidence >= EXACT_CONFIDENCE;
-    (jumps >= MIN_JUMPS && confidence >= MIN_CONFIDENCE && coarse_ok && l.is_finite() && l > 0.0)
-        .then_some(Lattice { spacing: l, confidence, pairs: source })
+    // Unless exact, the lattice must show in jumps of two steps or more as well:
+    // a single step scoring well can be the edge of a bounded change distribution.
+    let exact = confidence >= EXACT_CONFIDENCE;
+    let steps_ok = exact || multi_at(diffs, l).is_some_and(|m| m >= MIN_CONFIDENCE);
+    let coarse_ok = l <= COARSE_SHARE * span || exact;
+    (jumps >= MIN_JUMPS && confidence >= MIN_CONFIDENCE && steps_ok && coarse_ok && l.is_finite() && l > 0.0).then_some(Lattice {
+        spacing: l,
+        confidence,
+        pairs: source,
+    })
+}
+
+/// Mean `cos(2 pi d / l)` over the pairs that jumped two steps or more, if
+/// there are enough of them.
+fn multi_at(diffs: &[f32], l: f64) -> Option<f64> {
+    let (mut sum, mut n) = (0.0, 0);
+    for &d in diffs {
+        let d = d as f64;
+        if d.abs() >= 1.5 * l {
+            sum += (TAU * d / l).cos();
+            n += 1;
+        }
+    }
+    (n >= MIN_JUMPS).then(|| sum / n as f64)
 }
 
 /// Pair differences of recent rounds, per source, and the best lattice they show.
@@ -333,7 +357,8 @@ mod tests {
     fn continuous_noise_and_clean_rewards_show_no_lattice() {
         let (truth, _) = walk(1.0, 0.0, 8000, 2);
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let gaussian: Vec<f32> = truth.iter().map(|&r| r + rng.random_range(-0.5f32..0.5) + rng.random_range(-0.5f32..0.5)).collect();
+        let gaussian: Vec<f32> =
+            truth.iter().map(|&r| r + rng.random_range(-0.5f32..0.5) + rng.random_range(-0.5f32..0.5)).collect();
         for rewards in [&truth, &gaussian] {
             let d = pair_differences(PairSource::Consecutive, &[], 0, rewards);
             assert_eq!(estimate(&d, span(rewards), PairSource::Consecutive), None);

@@ -10,8 +10,8 @@ mod config;
 mod confusion;
 mod error;
 mod gdrc;
-pub mod lattice;
 mod labels;
+pub mod lattice;
 mod range;
 mod regression;
 mod rounds;
@@ -74,7 +74,7 @@ pub(crate) enum Model {
     Re(Regressor),
     Confusion(ConfusionCorrector),
     Classifier(Classifier),
-    Lattice(LatticeGdrc),
+    Lattice(Box<LatticeGdrc>),
 }
 
 /// One session's critic.
@@ -129,13 +129,13 @@ impl Critic {
                     decode,
                 ))
             }
-            Method::Gdrc if config.bins == Bins::Lattice => Model::Lattice(LatticeGdrc::new(
+            Method::Gdrc if config.bins == Bins::Lattice => Model::Lattice(Box::new(LatticeGdrc::new(
                 input,
                 config.hidden_widths(),
                 settings,
                 config.range_window,
                 config.reward_range,
-            )),
+            ))),
             Method::Gdrc => {
                 let range = match config.reward_range {
                     Some((lo, hi)) => RangeSource::Known(lo, hi),

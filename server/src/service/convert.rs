@@ -2,7 +2,9 @@
 //! an `InvalidArgument` naming the field.
 
 use super::pb;
-use crate::critic::{BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, Selector, Stats};
+use crate::critic::{
+    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, Selector, Stats,
+};
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
     InvalidArgument::new(field, reason)

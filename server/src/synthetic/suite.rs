@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
 use crate::critic::select::{select, Votes};
-use crate::critic::{Batch, Critic, CriticConfig, Method, RangeEstimate, Selector};
+use crate::critic::{Batch, Bins, Critic, CriticConfig, Method, RangeEstimate, Selector};
 
 #[derive(Clone, Debug)]
 pub struct Setting {
@@ -156,6 +156,7 @@ pub fn run(setting: &Setting, size: Size, estimates: &[Estimate]) -> Vec<Setting
         .iter()
         .map(|&(estimate, how, percentiles)| {
             let mut c = CriticConfig::new(Method::Gdrc, setting.dim - 1, 1);
+            c.bins = Bins::Candidates;
             c.hidden = Some(vec![size.hidden; 2]);
             c.range_estimate = how;
             c.range_percentiles = percentiles;
@@ -190,6 +191,61 @@ pub fn run(setting: &Setting, size: Size, estimates: &[Estimate]) -> Vec<Setting
             SettingResult { setting: setting.clone(), estimate, by_selector, ceiling, observed }
         })
         .collect()
+}
+
+/// Default GDRC (bins on the lattice) on one setting: `(share, mae)` on the
+/// held-out samples, the ceiling, the observed, and whether a lattice was found.
+pub struct LatticeResult {
+    pub setting: Setting,
+    pub outcome: (f64, f64),
+    pub ceiling: Option<(f64, f64)>,
+    pub observed: (f64, f64),
+    pub found: bool,
+    pub spacing: Option<f64>,
+}
+
+/// Runs default GDRC (`bins = lattice`) on `setting`, on the same rounds and
+/// held-out samples as [`run`] draws.
+pub fn run_lattice(setting: &Setting, size: Size) -> LatticeResult {
+    let mut rng = ChaCha8Rng::seed_from_u64(setting.seed);
+    let reward = SmoothReward::new(setting.dim, setting.lo, setting.hi, &mut rng);
+    let keyset = setting.keys.map(|k| keys(k, setting.dim, &mut rng));
+    let gcm = match setting.noise {
+        Noise::Gcm { n_r, omega } => Some(Gcm::new(n_r, omega, setting.lo, setting.hi, &mut rng)),
+        _ => None,
+    };
+    let rounds: Vec<Samples> = (0..size.rounds).map(|_| sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng)).collect();
+    let eval = sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng);
+    let bin = match setting.noise {
+        Noise::Gcm { n_r, .. } => (setting.hi - setting.lo) / n_r as f32,
+        _ => (setting.hi - setting.lo) / 10.0,
+    };
+    let score = |c: &[f32]| (share_within(c, &eval.true_rewards, 0.05 * bin), mean_abs_error(c, &eval.true_rewards));
+    let train = |mut c: CriticConfig| {
+        c.hidden = Some(vec![size.hidden; 2]);
+        c.seed = setting.seed;
+        let mut critic = Critic::new(c).unwrap();
+        for s in &rounds {
+            critic.train_round(&batch(s)).unwrap();
+        }
+        critic
+    };
+    let ceiling = gcm.as_ref().map(|g| {
+        let mut c = CriticConfig::new(Method::Drc, setting.dim - 1, 1);
+        c.n_bins = Some(g.disc.n);
+        c.reward_range = Some((setting.lo, setting.hi));
+        score(&train(c).correct(&batch(&eval)).unwrap().rewards)
+    });
+    let critic = train(CriticConfig::new(Method::Gdrc, setting.dim - 1, 1));
+    let stats = critic.stats();
+    LatticeResult {
+        setting: setting.clone(),
+        outcome: score(&critic.correct(&batch(&eval)).unwrap().rewards),
+        ceiling,
+        observed: score(&eval.observed),
+        found: stats.regime == Some(crate::critic::Regime::Lattice),
+        spacing: stats.lattice.map(|l| l.spacing),
+    }
 }
 
 pub fn settings(full: bool) -> Vec<Setting> {

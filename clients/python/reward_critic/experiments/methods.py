@@ -53,6 +53,10 @@ def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
         kw["n_bins"], kw["reward_range"] = known
         if spec.method in KNOWN_MATRIX:
             kw["confusion_matrix"] = confusion_matrix(spec)
+    if spec.method == "gdrc":
+        # Named, so that runs recorded before the lattice default (the paper's candidates)
+        # and after it never share a run key.
+        kw["bins"] = "lattice"
     if off_policy:
         kw.update(OFF_POLICY_STREAM)
     if spec.method != "none":

@@ -66,7 +66,7 @@ def sweep(client: Client, n_r: int, omega: float, candidates: Sequence[int], rou
     task = Task(n_r, omega, dim, seed)
     no_actions = np.zeros((samples, 0), dtype=np.float32)
     drc = {n: client.create_session(obs_dim=dim, act_dim=0, method="drc", n_bins=n, reward_range=(LO, HI), seed=seed) for n in candidates}
-    gdrc = client.create_session(obs_dim=dim, act_dim=0, method="gdrc", candidates=list(candidates), seed=seed)
+    gdrc = client.create_session(obs_dim=dim, act_dim=0, method="gdrc", bins="candidates", candidates=list(candidates), seed=seed)
     sessions = [*drc.values(), gdrc]
     try:
         for _ in range(rounds):
