@@ -50,6 +50,7 @@ fn core_config(c: &SessionConfig) -> CriticConfig {
         n_bins: c.n_bins,
         reward_range: c.reward_range.map(|r| reward_critic::service::pb::Range { lo: r.lo, hi: r.hi }),
         candidates: c.candidates.clone(),
+        bins: c.bins.clone(),
         hidden: c.hidden.clone(),
         lr: c.lr,
         train_steps: c.train_steps,

@@ -84,10 +84,7 @@ fn lattice_gdrc_round_trips_with_its_grid_and_windows() {
     let mut restored = Critic::from_bytes(&critic.to_bytes()).unwrap();
     assert_eq!(restored.stats(), stats);
     let probe = task.round(300);
-    assert_eq!(
-        bits(&critic.correct(&batch(&probe)).unwrap().rewards),
-        bits(&restored.correct(&batch(&probe)).unwrap().rewards)
-    );
+    assert_eq!(bits(&critic.correct(&batch(&probe)).unwrap().rewards), bits(&restored.correct(&batch(&probe)).unwrap().rewards));
     let next = task.round(600);
     let (a, b) = (critic.train_round(&batch(&next)).unwrap(), restored.train_round(&batch(&next)).unwrap());
     assert_eq!(bits(&a.rewards), bits(&b.rewards), "next round");
