@@ -47,6 +47,12 @@ struct Args {
     /// Width of a session's critic input (features).
     #[arg(long, env = "REWARD_CRITIC_MAX_FEATURE_DIM", default_value_t = Limits::default().max_feature_dim)]
     max_feature_dim: usize,
+    /// Parameters of one session's networks (all its critics), checked at create.
+    #[arg(long, env = "REWARD_CRITIC_MAX_SESSION_PARAMS", default_value_t = Limits::default().max_session_params)]
+    max_session_params: u64,
+    /// Parameters x train steps of one session's round (work per sample), checked at create.
+    #[arg(long, env = "REWARD_CRITIC_MAX_ROUND_WORK", default_value_t = Limits::default().max_round_work)]
+    max_round_work: u64,
     /// Largest gRPC message, in bytes.
     #[arg(long, env = "REWARD_CRITIC_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
     max_message_bytes: usize,
@@ -191,6 +197,8 @@ async fn main() -> ExitCode {
             tracing::error!(error = %e, %addr, "cannot start the metrics listener");
             return ExitCode::FAILURE;
         }
+        // Exported from the start, so that an alert on it needs no first failure.
+        metrics::counter!(metric::PERSIST_FAILURES).absolute(0);
         tracing::info!(%addr, "metrics on http://{addr}/metrics");
     }
 
@@ -214,6 +222,8 @@ async fn main() -> ExitCode {
             max_sessions: args.max_sessions,
             max_batch_samples: args.max_batch_samples,
             max_feature_dim: args.max_feature_dim,
+            max_session_params: args.max_session_params,
+            max_round_work: args.max_round_work,
         },
         max_message_bytes: args.max_message_bytes,
         shutdown_timeout: Duration::from_secs_f64(args.shutdown_timeout),

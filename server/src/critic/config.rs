@@ -259,6 +259,25 @@ impl CriticConfig {
         self.train_steps.unwrap_or(if self.method == Method::Re { 80 } else { 40 })
     }
 
+    /// Parameters of every network this config builds (weights and biases), in
+    /// u64 so absurd widths do not wrap; the lattice critic counted at its most
+    /// bins. For admission limits, before anything is allocated.
+    pub fn param_count(&self) -> u64 {
+        let mlp = |outputs: u64| -> u64 {
+            let mut widths: Vec<u64> = vec![self.feature_dim() as u64];
+            widths.extend(self.hidden_widths().iter().map(|&h| h as u64));
+            widths.push(outputs);
+            widths.windows(2).fold(0u64, |acc, w| acc.saturating_add(w[0].saturating_mul(w[1]).saturating_add(w[1])))
+        };
+        match self.method {
+            Method::None | Method::Sr | Method::SrW => 0,
+            Method::Re => mlp(1),
+            Method::Drc => mlp(self.n_bins.unwrap_or(2) as u64),
+            Method::Gdrc if self.bins == Bins::Lattice => mlp(super::gdrc::MAX_BINS as u64),
+            Method::Gdrc => self.candidates.iter().fold(0u64, |acc, &n| acc.saturating_add(mlp(n as u64))),
+        }
+    }
+
     /// Width of the critic's input vector.
     pub fn feature_dim(&self) -> usize {
         self.features

@@ -32,7 +32,7 @@ const RESPACE: f64 = 0.02;
 /// Bins kept free at each end of a new grid, for rewards beyond those seen.
 const HEADROOM: i64 = 1;
 /// At most this many bins (a finer lattice is treated as none).
-const MAX_BINS: i64 = 256;
+pub(crate) const MAX_BINS: i64 = 256;
 /// Phase concentration above which bins are centred on the rewards.
 const DISCRETE_PHASE: f64 = 0.9;
 /// Pair differences kept per source (20 rounds of 4000).

@@ -8,7 +8,7 @@
 //!
 //! How: take pairs of samples whose true rewards are likely close (consecutive
 //! samples, nearest neighbours in feature space, neighbours in the order of a
-//! linear fit of the reward). Their observed differences are `d = delta + l_r j`
+//! robust quadratic fit of the reward). Their observed differences are `d = delta + l_r j`
 //! with `delta` small. For a spacing `l`, score the pairs with `|d| >= l / 2`
 //! (the ones that jumped at least one lattice step) by `mean cos(2 pi d / l)`:
 //! near 1 at `l = l_r` when `delta << l_r`, near 0 for continuous noise. The
@@ -39,11 +39,14 @@ pub enum PairSource {
     Consecutive,
     /// Each sample and its nearest neighbour in standardised feature space.
     Neighbour,
-    /// Neighbours in the order of a least-squares linear fit of the reward.
-    LinearOrder,
+    /// Neighbours in the order of a robust (Tukey biweight) least-squares fit of
+    /// the reward on the features and their squares: with the perturbation's
+    /// jumps down-weighted, the fit tracks the clean reward, so neighbours in its
+    /// order have nearly equal true rewards.
+    FitOrder,
 }
 
-pub const PAIR_SOURCES: [PairSource; 3] = [PairSource::Consecutive, PairSource::Neighbour, PairSource::LinearOrder];
+pub const PAIR_SOURCES: [PairSource; 3] = [PairSource::Consecutive, PairSource::Neighbour, PairSource::FitOrder];
 
 /// A lattice is accepted at this confidence or above.
 pub const MIN_CONFIDENCE: f64 = 0.15;
@@ -72,8 +75,8 @@ pub fn pair_differences(source: PairSource, x: &[f32], width: usize, rewards: &[
             let z = standardised(&x[from * width..], width);
             nearest_neighbours(&z, width).into_iter().enumerate().map(|(i, j)| rewards[from + i] - rewards[from + j]).collect()
         }
-        PairSource::LinearOrder => {
-            let fit = linear_fit(x, width, rewards);
+        PairSource::FitOrder => {
+            let fit = robust_fit(&standardised(x, width), width, rewards);
             let mut order: Vec<usize> = (0..rows).collect();
             order.sort_by(|&a, &b| fit[a].total_cmp(&fit[b]));
             order.windows(2).map(|w| rewards[w[1]] - rewards[w[0]]).collect()
@@ -118,29 +121,83 @@ fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
         .collect()
 }
 
-/// Least-squares linear prediction of `y` from `x` and a constant (ridge 1e-6).
-fn linear_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
-    let k = width + 1;
-    let mut ata = vec![0.0f64; k * k];
-    let mut aty = vec![0.0f64; k];
-    let row = |r: usize, c: usize| if c == width { 1.0 } else { x[r * width + c] as f64 };
-    for (r, &yr) in y.iter().enumerate() {
-        for a in 0..k {
-            let va = row(r, a);
-            aty[a] += va * yr as f64;
-            for b in a..k {
-                ata[a * k + b] += va * row(r, b);
+/// Most terms a fit may have; wider features fall back to a linear fit, then to none.
+const MAX_FIT_TERMS: usize = 161;
+/// Reweighting passes of the robust fit.
+const FIT_PASSES: usize = 10;
+/// Tukey's biweight constant (95% efficiency under Gaussian noise).
+const TUKEY: f64 = 4.685;
+
+/// The prediction of `y` by an iteratively reweighted least-squares fit on
+/// `[x, x^2, 1]` with Tukey's biweight (scale: the residuals' MAD). A
+/// perturbation that moves a minority of rewards far gets weight 0 there, so the
+/// fit follows the unperturbed majority. `x` should be standardised.
+fn robust_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
+    let k = if 2 * width < MAX_FIT_TERMS {
+        2 * width + 1
+    } else if width < MAX_FIT_TERMS {
+        width + 1
+    } else {
+        return y.iter().map(|&v| v as f64).collect();
+    };
+    let terms = |r: usize, out: &mut [f64]| {
+        let row = &x[r * width..(r + 1) * width];
+        for (c, o) in out.iter_mut().enumerate() {
+            *o = if c == k - 1 {
+                1.0
+            } else if c < width {
+                row[c] as f64
+            } else {
+                (row[c - width] as f64).powi(2)
+            };
+        }
+    };
+    let mut weights = vec![1.0f64; y.len()];
+    let mut fit = vec![0.0f64; y.len()];
+    let mut t = vec![0.0f64; k];
+    for _ in 0..FIT_PASSES {
+        let mut ata = vec![0.0f64; k * k];
+        let mut aty = vec![0.0f64; k];
+        let mut total = 0.0;
+        for (r, (&yr, &w)) in y.iter().zip(&weights).enumerate() {
+            if w == 0.0 {
+                continue;
+            }
+            terms(r, &mut t);
+            total += w;
+            for a in 0..k {
+                let wa = w * t[a];
+                aty[a] += wa * yr as f64;
+                for b in a..k {
+                    ata[a * k + b] += wa * t[b];
+                }
             }
         }
-    }
-    for a in 0..k {
-        for b in 0..a {
-            ata[a * k + b] = ata[b * k + a];
+        for a in 0..k {
+            for b in 0..a {
+                ata[a * k + b] = ata[b * k + a];
+            }
+            ata[a * k + a] += 1e-6 * total.max(1.0);
         }
-        ata[a * k + a] += 1e-6 * y.len() as f64;
+        let coef = solve(ata, aty, k);
+        for (r, f) in fit.iter_mut().enumerate() {
+            terms(r, &mut t);
+            *f = t.iter().zip(&coef).map(|(a, b)| a * b).sum();
+        }
+        let mut abs: Vec<f64> =
+            y.iter().zip(&fit).zip(&weights).filter(|(_, &w)| w > 0.0).map(|((&v, f), _)| (v as f64 - f).abs()).collect();
+        if abs.is_empty() {
+            break;
+        }
+        let mid = abs.len() / 2;
+        let mad = *abs.select_nth_unstable_by(mid, f64::total_cmp).1;
+        let scale = TUKEY * (mad / 0.6745).max(1e-9);
+        for ((w, &v), f) in weights.iter_mut().zip(y).zip(&fit) {
+            let u = (v as f64 - f) / scale;
+            *w = if u.abs() < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
+        }
     }
-    let coef = solve(ata, aty, k);
-    (0..y.len()).map(|r| (0..k).map(|c| row(r, c) * coef[c]).sum()).collect()
+    fit
 }
 
 /// Gaussian elimination with partial pivoting; a singular system gives zeros.
@@ -376,7 +433,7 @@ mod tests {
     }
 
     #[test]
-    fn neighbours_and_linear_order_pair_equal_rewards() {
+    fn neighbours_and_fit_order_pair_equal_rewards() {
         // Repeated states: the nearest neighbour is a copy, so d is exactly l k.
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let keys: Vec<[f32; 2]> = (0..50).map(|_| [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]).collect();
@@ -387,7 +444,7 @@ mod tests {
             x.extend_from_slice(&key);
             r.push(key[0] + 2.0 * key[1] + 0.75 * k as f32);
         }
-        for source in [PairSource::Neighbour, PairSource::LinearOrder] {
+        for source in [PairSource::Neighbour, PairSource::FitOrder] {
             let d = pair_differences(source, &x, 2, &r);
             let est = estimate(&d, span(&r), source).unwrap_or_else(|| panic!("{source:?}"));
             assert!((est.spacing / 0.75 - 1.0).abs() < 0.002, "{source:?} {est:?}");
@@ -395,12 +452,19 @@ mod tests {
     }
 
     #[test]
-    fn linear_fit_recovers_a_plane() {
-        let x = [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
-        let y = [1.0, 3.0, 0.0, 2.0];
-        let fit = linear_fit(&x, 2, &y);
-        for (f, t) in fit.iter().zip(y) {
-            assert!((f - t as f64).abs() < 1e-3, "{fit:?}");
+    fn robust_fit_follows_the_unperturbed_majority() {
+        // y = 1 + 2 x0 - x1^2, with 30% of the samples moved far: the fit ignores them.
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let (mut x, mut clean, mut y) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..2000 {
+            let (a, b): (f32, f32) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let r = 1.0 + 2.0 * a - b * b;
+            x.extend_from_slice(&[a, b]);
+            clean.push(r);
+            y.push(if rng.random::<f64>() < 0.3 { r + 5.0 * rng.random_range(1i32..4) as f32 } else { r });
         }
+        let fit = robust_fit(&x, 2, &y);
+        let worst = fit.iter().zip(&clean).map(|(f, &c)| (f - c as f64).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-3, "{worst}");
     }
 }

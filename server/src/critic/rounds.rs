@@ -129,6 +129,11 @@ impl Rounds {
             + self.buffer.next_obs.as_ref().map_or(0, Vec::len))
     }
 
+    /// Whether a `train = true` call with `rows` samples runs a round.
+    pub fn trains_on(&self, rows: usize) -> bool {
+        self.critic.config().round_size.is_none_or(|size| self.pending + rows >= size)
+    }
+
     /// Inference only (`train = false`), through a shared reference.
     ///
     /// # Errors

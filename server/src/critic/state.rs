@@ -52,7 +52,7 @@ struct Meta {
 }
 
 /// Tensor names of the lattice pair windows, by source.
-const PAIR_TENSORS: [&str; 3] = ["pairs.consecutive", "pairs.neighbour", "pairs.linear_order"];
+const PAIR_TENSORS: [&str; 3] = ["pairs.consecutive", "pairs.neighbour", "pairs.fit_order"];
 
 fn to_le(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()

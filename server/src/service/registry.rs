@@ -26,11 +26,23 @@ pub struct Limits {
     pub max_batch_samples: usize,
     /// Width of a session's critic input.
     pub max_feature_dim: usize,
+    /// Parameters of a session's networks (all critics; Adam keeps two more copies).
+    pub max_session_params: u64,
+    /// Parameter updates of one training round per sample: parameters x train steps.
+    pub max_round_work: u64,
 }
 
 impl Default for Limits {
     fn default() -> Self {
-        Limits { max_sessions: 1000, max_batch_samples: 100_000, max_feature_dim: 4096 }
+        Limits {
+            max_sessions: 1000,
+            max_batch_samples: 100_000,
+            max_feature_dim: 4096,
+            // 16M parameters: 192 MB with Adam's moments; the default GDRC ensemble has 0.7M.
+            max_session_params: 16_000_000,
+            // 40 steps of 16M parameters.
+            max_round_work: 640_000_000,
+        }
     }
 }
 
@@ -97,6 +109,9 @@ pub struct Registry {
     limits: Limits,
     /// False until stored sessions are loaded.
     ready: AtomicBool,
+    /// False since a store failed, until a store or probe succeeds (health
+    /// reports NOT_SERVING meanwhile).
+    store_ok: AtomicBool,
 }
 
 fn now_unix() -> u64 {
@@ -133,7 +148,38 @@ impl Session {
 
 impl Registry {
     pub fn new(store: Store, limits: Limits) -> Self {
-        Registry { sessions: RwLock::new(HashMap::new()), store, limits, ready: AtomicBool::new(false) }
+        Registry {
+            sessions: RwLock::new(HashMap::new()),
+            store,
+            limits,
+            ready: AtomicBool::new(false),
+            store_ok: AtomicBool::new(true),
+        }
+    }
+
+    /// Whether the latest store (or probe) succeeded.
+    pub fn store_healthy(&self) -> bool {
+        self.store_ok.load(Ordering::SeqCst)
+    }
+
+    /// After a failed store: probes the disk and marks the store healthy again
+    /// when it takes a write (blocking I/O).
+    pub fn recheck_store(&self) -> bool {
+        if !self.store_healthy() && self.store.probe().is_ok() {
+            self.store_ok.store(true, Ordering::SeqCst);
+        }
+        self.store_healthy()
+    }
+
+    /// Stores a session's state, recording the outcome for health and metrics.
+    fn store(&self, meta: &SessionMeta, state: &Rounds) -> std::io::Result<()> {
+        let saved = self.store.save(meta, state);
+        if let Err(e) = &saved {
+            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+            tracing::error!(session = %meta.id, error = %e, "cannot store session state");
+        }
+        self.store_ok.store(saved.is_ok(), Ordering::SeqCst);
+        saved
     }
 
     pub fn limits(&self) -> &Limits {
@@ -184,6 +230,7 @@ impl Registry {
                 self.limits.max_feature_dim
             )));
         }
+        self.check_cost(&config)?;
         let rounds = Rounds::new(config)?;
         let meta = SessionMeta { id: uuid::Uuid::new_v4().to_string(), owner: owner.to_string(), created_unix: now_unix() };
         let session = Arc::new(Session::new(meta, rounds));
@@ -196,11 +243,36 @@ impl Registry {
             metrics::gauge!(metric::SESSIONS).set(map.len() as f64);
         }
         // Stored at once, so that a session survives a restart before its first round.
-        if let Err(e) = self.store.save(&session.meta, &read(&session.state)) {
-            write(&self.sessions).remove(&session.meta.id);
-            return Err(ServiceError::Internal(format!("cannot store the session: {e}")));
+        if let Err(e) = self.store(&session.meta, &read(&session.state)) {
+            let len = {
+                let mut map = write(&self.sessions);
+                map.remove(&session.meta.id);
+                map.len()
+            };
+            metrics::gauge!(metric::SESSIONS).set(len as f64);
+            return Err(ServiceError::Unavailable(format!("cannot store the session, so it was not created: {e}")));
         }
         Ok(session)
+    }
+
+    /// RESOURCE_EXHAUSTED when the config's networks or rounds cost more than the
+    /// limits allow, checked before anything is allocated.
+    fn check_cost(&self, config: &CriticConfig) -> Result<(), ServiceError> {
+        let params = config.param_count();
+        if params > self.limits.max_session_params {
+            return Err(ServiceError::Exhausted(format!(
+                "hidden: {params} parameters above the server's max session params ({})",
+                self.limits.max_session_params
+            )));
+        }
+        let work = params.saturating_mul(config.steps_per_round() as u64);
+        if work > self.limits.max_round_work {
+            return Err(ServiceError::Exhausted(format!(
+                "train_steps: {work} parameter updates per sample and round above the server's max round work ({})",
+                self.limits.max_round_work
+            )));
+        }
+        Ok(())
     }
 
     /// The caller's session.
@@ -227,13 +299,18 @@ impl Registry {
         Ok(v)
     }
 
-    /// Deletes a session and its file (blocking: waits for a running round).
+    /// Deletes a session: its file first, then the session in memory, so a
+    /// delete that fails leaves the session as it was (blocking: waits for a
+    /// running round).
     ///
     /// # Errors
-    /// As [`Registry::get`].
+    /// As [`Registry::get`]; UNAVAILABLE when the file cannot be removed.
     pub fn delete(&self, owner: &str, id: &str) -> Result<(), ServiceError> {
         let session = self.get(owner, id)?;
         let _guard = write(&session.state); // no round in flight past this point
+        self.store
+            .remove(id)
+            .map_err(|e| ServiceError::Unavailable(format!("cannot remove the session's file, so it was not deleted: {e}")))?;
         session.deleted.store(true, Ordering::SeqCst);
         let len = {
             let mut map = write(&self.sessions);
@@ -241,13 +318,16 @@ impl Registry {
             map.len()
         };
         metrics::gauge!(metric::SESSIONS).set(len as f64);
-        self.store.remove(id).map_err(|e| ServiceError::Internal(format!("session deleted, but its file remains: {e}")))
+        Ok(())
     }
 
-    /// Corrects a batch (blocking: may train). After a round the session is stored.
+    /// Corrects a batch (blocking: may train). A call that trains is answered
+    /// only once the new state is stored; when the store fails the session is
+    /// put back as it was before the call and the call fails (UNAVAILABLE).
     ///
     /// # Errors
-    /// INVALID_ARGUMENT for a bad batch, RESOURCE_EXHAUSTED over the batch limit.
+    /// INVALID_ARGUMENT for a bad batch, RESOURCE_EXHAUSTED over the batch limit,
+    /// UNAVAILABLE when the trained state cannot be stored.
     pub fn correct(&self, session: &Session, batch: &Batch, train: bool) -> Result<Outcome, ServiceError> {
         self.check_batch(batch)?;
         if !train || session.deleted.load(Ordering::SeqCst) {
@@ -255,13 +335,22 @@ impl Registry {
         }
         let mut state = write(&session.state);
         let started = Instant::now();
+        // Only a call that runs a round needs the copy to roll back to.
+        let before = state.trains_on(batch.len()).then(|| state.clone());
         let outcome = state.submit(batch, true)?;
-        *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
         if outcome.trained {
             metrics::counter!(metric::ROUNDS).increment(1);
             metrics::histogram!(metric::ROUND_SECONDS).record(started.elapsed().as_secs_f64());
-            self.persist(session, &state);
+            if !session.deleted.load(Ordering::SeqCst) {
+                if let Err(e) = self.store(&session.meta, &state) {
+                    *state = before.expect("a round ran, so it was copied");
+                    return Err(ServiceError::Unavailable(format!(
+                        "cannot store the trained session, so the round was not applied: {e}"
+                    )));
+                }
+            }
         }
+        *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
         Ok(outcome)
     }
 
@@ -290,22 +379,17 @@ impl Registry {
         Ok(())
     }
 
-    fn persist(&self, session: &Session, state: &Rounds) {
-        if session.deleted.load(Ordering::SeqCst) {
-            return;
-        }
-        if let Err(e) = self.store.save(&session.meta, state) {
-            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
-            tracing::error!(session = %session.meta.id, error = %e, "cannot store session state");
-        }
-    }
-
-    /// Stores every session (at shutdown; waits for rounds in flight).
-    pub fn persist_all(&self) {
+    /// Stores every session (at shutdown; waits for rounds in flight). Returns
+    /// how many could not be stored.
+    pub fn persist_all(&self) -> usize {
         let sessions: Vec<_> = read(&self.sessions).values().cloned().collect();
+        let mut failed = 0;
         for s in sessions {
             let state = write(&s.state);
-            self.persist(&s, &state);
+            if !s.deleted.load(Ordering::SeqCst) && self.store(&s.meta, &state).is_err() {
+                failed += 1;
+            }
         }
+        failed
     }
 }

@@ -65,6 +65,8 @@ pub enum RunError {
     Reflection(#[from] tonic_reflection::server::Error),
     #[error("server task failed: {0}")]
     Join(#[from] tokio::task::JoinError),
+    #[error("{0} sessions could not be stored at shutdown")]
+    Unstored(usize),
 }
 
 /// Serves on `listener` until `shutdown` resolves, then drains (at most
@@ -100,15 +102,14 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     let loader = {
         let (registry, health) = (registry.clone(), health.clone());
         tokio::spawn(async move {
-            match tokio::task::spawn_blocking(move || registry.load()).await {
+            let loading = registry.clone();
+            match tokio::task::spawn_blocking(move || loading.load()).await {
                 Ok(Ok(failed)) => {
                     for (path, reason) in failed {
                         tracing::error!(file = %path.display(), %reason, "skipped a session file that cannot be loaded");
                     }
-                    for name in ["", SERVICE_NAME] {
-                        health.set_service_status(name, ServingStatus::Serving).await;
-                    }
                     tracing::info!("sessions loaded; serving");
+                    watch_store(&registry, &health).await;
                 }
                 Ok(Err(e)) => tracing::error!(error = %e, "cannot read the session store; not serving"),
                 Err(e) => tracing::error!(error = %e, "session loader failed"),
@@ -133,6 +134,7 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     }
 
     tracing::info!("shutting down: draining calls");
+    loader.abort(); // the store watcher must not turn health back on
     for name in ["", SERVICE_NAME] {
         health.set_service_status(name, ServingStatus::NotServing).await;
     }
@@ -147,7 +149,32 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
         }
     }
     loader.abort();
-    tokio::task::spawn_blocking(move || registry.persist_all()).await?;
+    let unstored = tokio::task::spawn_blocking(move || registry.persist_all()).await?;
+    if unstored > 0 {
+        return Err(RunError::Unstored(unstored));
+    }
     tracing::info!("sessions stored; stopped");
     Ok(())
+}
+
+/// Health follows the store: SERVING while stores succeed, NOT_SERVING from a
+/// failed store until a probe write succeeds again (checked every second), so
+/// that a trainer's probe and a load balancer see a full or read-only disk.
+async fn watch_store(registry: &Arc<Registry>, health: &tonic_health::server::HealthReporter) {
+    let mut serving = None;
+    loop {
+        let registry = registry.clone();
+        let ok = tokio::task::spawn_blocking(move || registry.recheck_store()).await.unwrap_or(false);
+        if serving != Some(ok) {
+            let status = if ok { ServingStatus::Serving } else { ServingStatus::NotServing };
+            for name in ["", SERVICE_NAME] {
+                health.set_service_status(name, status).await;
+            }
+            if serving.is_some() {
+                tracing::warn!(store_ok = ok, "session store health changed");
+            }
+            serving = Some(ok);
+        }
+        tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+    }
 }

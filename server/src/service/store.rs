@@ -131,16 +131,35 @@ impl Store {
     /// # Errors
     /// I/O errors; the previous file, if any, is left intact.
     pub fn save(&self, meta: &SessionMeta, rounds: &Rounds) -> std::io::Result<()> {
-        let bytes = Store::encode(meta, rounds);
-        let path = self.path(&meta.id);
+        self.write_atomically(&self.path(&meta.id), &Store::encode(meta, rounds))
+    }
+
+    /// Temp file, fsync, rename, fsync of the directory. A failed write removes
+    /// its temp file, so a full disk is not kept full by the attempt.
+    fn write_atomically(&self, path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let tmp = path.with_extension(format!("{EXT}.tmp"));
-        {
+        let written = (|| {
             let mut f = File::create(&tmp)?;
-            f.write_all(&bytes)?;
+            f.write_all(bytes)?;
             f.sync_all()?;
+            fs::rename(&tmp, path)
+        })();
+        if written.is_err() {
+            let _ = fs::remove_file(&tmp);
         }
-        fs::rename(&tmp, &path)?;
+        written?;
         File::open(&self.dir)?.sync_all()
+    }
+
+    /// Whether the store can take a write now: writes, syncs and removes a small
+    /// probe file (`.probe`, never loaded as a session).
+    ///
+    /// # Errors
+    /// The write's I/O error.
+    pub fn probe(&self) -> std::io::Result<()> {
+        let path = self.dir.join(".probe");
+        self.write_atomically(&path, &[0u8; 4096])?;
+        fs::remove_file(path)
     }
 
     /// Removes a session's file (absent is fine).

@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", nargs="+", default=["gcm", "continuous"], choices=["gcm", "continuous"])
     p.add_argument("--omegas", type=float, nargs="+", help="only these strengths")
     p.add_argument("--n-r", type=int, nargs="+", help="only GCM settings with these n_r")
-    p.add_argument("--methods", nargs="+", default=["none", "drc", "gdrc", "gdrc_candidates"])
+    p.add_argument("--methods", nargs="+", default=["none", "drc", "gdrc", "gdrc_next", "gdrc_candidates"])
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("replay-report", help="tables and plots from replay results")

@@ -7,8 +7,9 @@ bin of the true reward (GCM: the perturbation's bin; otherwise a tenth of the pa
 range) and the mean absolute error, per round and over the last third of the rounds.
 
 Methods: ``none`` (the observed rewards), ``drc`` (told ``n_r`` and the range; GCM only),
-``gdrc`` (the server's default, ``bins="lattice"``) and ``gdrc_candidates`` (the paper's
-ensemble, ``bins="candidates"``).
+``gdrc`` (the server's default, ``bins="lattice"``), ``gdrc_next`` (the same with
+``next_obs`` among the critic's features, which the SB3 hooks send when a session asks for
+them) and ``gdrc_candidates`` (the paper's ensemble, ``bins="candidates"``).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from ..client import Client
 from . import rollouts
 from .spec import Perturbation
 
-METHODS = ("none", "drc", "gdrc", "gdrc_candidates")
+METHODS = ("none", "drc", "gdrc", "gdrc_next", "gdrc_candidates")
+WITH_NEXT_OBS = ("obs", "action", "next_obs")
 GCM_GRID = tuple(Perturbation("gcm", omega=w, n_bins=n) for n in (6, 10, 16) for w in (0.1, 0.3, 0.5, 0.7))
 CONTINUOUS = (
     Perturbation("gaussian", omega=0.4),
@@ -70,6 +72,8 @@ def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_di
     p = setting.perturbation
     if method == "drc":
         return client.create_session(obs_dim, act_dim, method="drc", n_bins=p.n_bins, reward_range=p.range_for(setting.env_id), seed=setting.seed)
+    if method == "gdrc_next":
+        return client.create_session(obs_dim, act_dim, method="gdrc", features=WITH_NEXT_OBS, seed=setting.seed)
     bins = {"gdrc": None, "gdrc_candidates": "candidates"}[method]
     return client.create_session(obs_dim, act_dim, method="gdrc", bins=bins, seed=setting.seed)
 
@@ -89,7 +93,8 @@ def run_one(client: Client, setting: Setting, method: str, ro: rollouts.Rollout,
             if session is None:
                 out = observed[sl]
             else:
-                out = session.correct(ro.obs[sl], ro.actions[sl], observed[sl], train=True)
+                nxt = ro.next_obs[sl] if method == "gdrc_next" else None
+                out = session.correct(ro.obs[sl], ro.actions[sl], observed[sl], next_obs=nxt, train=True)
                 st = session.stats()
                 stats.append(dict(chosen_bins=st.chosen_bins, regime=st.regime, lattice_spacing=st.lattice_spacing, lattice_confidence=st.lattice_confidence))
             corrected.append(out)

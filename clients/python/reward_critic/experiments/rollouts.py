@@ -1,7 +1,8 @@
 """Recorded rollouts for the GDRC replay suite: what a PPO agent that keeps learning saw.
 
 A rollout file holds, per env step in the order the agent took them, the observation the
-action was taken in, the action, the clean reward, and whether the episode ended there. The
+action was taken in, the action, the observation it led to (the terminal one at an
+episode's end), the clean reward, and whether the episode ended there. The
 suite perturbs the clean rewards offline, so one recording serves every perturbation.
 
 Files live outside git (default ``~/.cache/reward-critic/rollouts``, or
@@ -35,6 +36,7 @@ class Rollout:
     seed: int
     obs: np.ndarray  # [T, obs_dim] float32
     actions: np.ndarray  # [T, act_dim] float32
+    next_obs: np.ndarray  # [T, obs_dim] float32
     rewards: np.ndarray  # [T] float32, clean
     dones: np.ndarray  # [T] bool: the episode ended at this step
 
@@ -47,7 +49,7 @@ class _Recorder(gym.Wrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        self.rows: list[tuple[np.ndarray, np.ndarray, float, bool]] = []
+        self.rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]] = []
         self._obs: np.ndarray | None = None
 
     def reset(self, **kw):
@@ -57,7 +59,8 @@ class _Recorder(gym.Wrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.rows.append((np.asarray(self._obs, np.float32), np.asarray(action, np.float32).ravel(), float(reward), bool(terminated or truncated)))
+        row = (np.asarray(self._obs, np.float32), np.asarray(action, np.float32).ravel(), np.asarray(obs, np.float32), float(reward), bool(terminated or truncated))
+        self.rows.append(row)
         self._obs = obs
         return obs, reward, terminated, truncated, info
 
@@ -78,25 +81,27 @@ def record(env_id: str, seed: int, steps: int) -> Rollout:
         seed,
         np.stack([r[0] for r in rows]),
         np.stack([r[1] for r in rows]),
-        np.array([r[2] for r in rows], np.float32),
-        np.array([r[3] for r in rows], bool),
+        np.stack([r[2] for r in rows]),
+        np.array([r[3] for r in rows], np.float32),
+        np.array([r[4] for r in rows], bool),
     )
 
 
 def path_for(env_id: str, seed: int, steps: int) -> pathlib.Path:
-    return cache_dir() / f"{env_id}-seed{seed}-{steps}.npz"
+    # v2: with next_obs.
+    return cache_dir() / f"{env_id}-seed{seed}-{steps}-v2.npz"
 
 
 def save(r: Rollout, path: pathlib.Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, obs=r.obs, actions=r.actions, rewards=r.rewards, dones=r.dones, env_id=r.env_id, seed=r.seed)
+    np.savez_compressed(tmp, obs=r.obs, actions=r.actions, next_obs=r.next_obs, rewards=r.rewards, dones=r.dones, env_id=r.env_id, seed=r.seed)
     os.replace(tmp, path)
 
 
 def load(path: pathlib.Path) -> Rollout:
     with np.load(path) as z:
-        return Rollout(str(z["env_id"]), int(z["seed"]), z["obs"], z["actions"], z["rewards"], z["dones"])
+        return Rollout(str(z["env_id"]), int(z["seed"]), z["obs"], z["actions"], z["next_obs"], z["rewards"], z["dones"])
 
 
 def load_or_record(env_id: str, seed: int, steps: int) -> Rollout:

@@ -1,0 +1,131 @@
+"""Faults against the real binary: a full or read-only data dir (a small tmpfs, mounted
+for the test: needs root, which CI has), and requests that cost too much. The rule: an OK
+means stored, a failure leaves the session as it was, and no request takes the server down."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+
+import reward_critic as rc
+
+from conftest import Server, server_bin
+
+pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="mounting a tmpfs needs root")
+
+
+@pytest.fixture
+def tmpfs(tmp_path):
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], check=True)
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def healthy(server: Server) -> bool:
+    return subprocess.run([server_bin(), "--health-check", "--listen", server.address], capture_output=True).returncode == 0
+
+
+def wait_health(server: Server, want: bool, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while healthy(server) != want:
+        assert time.monotonic() < deadline, f"health never became {'SERVING' if want else 'NOT_SERVING'}"
+        time.sleep(0.1)
+
+
+def batch(rng: np.random.Generator, n: int = 200):
+    return rng.normal(size=(n, 3)), rng.normal(size=(n, 1)), rng.choice([-1.0, 1.0], size=n)
+
+
+def fill(mnt) -> None:
+    """Fills the tmpfs to the last byte."""
+    try:
+        with open(mnt / "filler", "wb", buffering=0) as f:
+            while True:
+                f.write(b"\0" * 4096)
+    except OSError:
+        pass
+
+
+def test_full_disk_fails_the_round_instead_of_losing_it_and_health_follows(tmpfs):
+    server = Server(tmpfs / "data")
+    try:
+        rng = np.random.default_rng(0)
+        with rc.Client(server.address) as client:
+            s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,), train_steps=2)
+            s.correct(*batch(rng))
+            fill(tmpfs)
+            with pytest.raises(rc.Unavailable, match="not applied"):
+                s.correct(*batch(rng))
+            assert s.stats().rounds == 1, "the failed round left the session as it was"
+            wait_health(server, False)
+            assert not list((tmpfs / "data" / "sessions").glob("*.tmp")), "no temp file left behind"
+            with pytest.raises(rc.Unavailable, match="not created"):
+                client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,))
+            assert [x.id for x in client.list_sessions()] == [s.id]
+            (tmpfs / "filler").unlink()
+            wait_health(server, True)
+            s.correct(*batch(rng))
+            assert s.stats().rounds == 2
+        server.restart()
+        with rc.Client(server.address) as client:
+            assert client.get_session(s.id).stats().rounds == 2, "every acknowledged round survived the restart"
+    finally:
+        server.stop()
+
+
+def test_delete_on_a_read_only_disk_fails_and_keeps_the_session(tmpfs):
+    server = Server(tmpfs / "data")
+    try:
+        with rc.Client(server.address) as client:
+            s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,))
+            subprocess.run(["mount", "-o", "remount,ro", str(tmpfs)], check=True)
+            with pytest.raises(rc.Unavailable, match="not deleted"):
+                s.delete()
+            assert client.get_session(s.id).id == s.id, "still there, as its file is"
+            subprocess.run(["mount", "-o", "remount,rw", str(tmpfs)], check=True)
+            s.delete()
+            with pytest.raises(rc.NotFound):
+                client.get_session(s.id)
+        server.restart()
+        with rc.Client(server.address) as client:
+            assert client.list_sessions() == [], "a deleted session does not come back"
+    finally:
+        server.stop()
+
+
+def test_costly_sessions_are_refused_before_allocation_and_the_server_lives(server):
+    with rc.Client(server.address) as client:
+        with pytest.raises(rc.ResourceExhausted, match="max session params"):
+            client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(65536, 65536))
+        with pytest.raises(rc.ResourceExhausted, match="max session params"):
+            client.create_session(3, 1, method="gdrc", hidden=(4096, 4096))
+        with pytest.raises(rc.ResourceExhausted, match="max round work"):
+            client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), train_steps=4_000_000_000)
+        s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,))
+        s.delete()
+    assert healthy(server)
+
+
+def test_persist_failure_metric_exists_from_start(tmp_path):
+    port = _free_port()
+    server = Server(tmp_path / "data", "--metrics-listen", f"127.0.0.1:{port}")
+    try:
+        text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+        assert "reward_critic_persist_failures_total 0" in text, text
+    finally:
+        server.stop()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
