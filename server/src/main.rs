@@ -53,6 +53,9 @@ struct Args {
     /// Parameters x train steps of one session's round (work per sample), checked at create.
     #[arg(long, env = "REWARD_CRITIC_MAX_ROUND_WORK", default_value_t = Limits::default().max_round_work)]
     max_round_work: u64,
+    /// Training rounds running at once, server-wide (further ones wait).
+    #[arg(long, env = "REWARD_CRITIC_MAX_CONCURRENT_ROUNDS", default_value_t = Limits::default().max_concurrent_rounds)]
+    max_concurrent_rounds: usize,
     /// Largest gRPC message, in bytes.
     #[arg(long, env = "REWARD_CRITIC_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
     max_message_bytes: usize,
@@ -224,6 +227,7 @@ async fn main() -> ExitCode {
             max_feature_dim: args.max_feature_dim,
             max_session_params: args.max_session_params,
             max_round_work: args.max_round_work,
+            max_concurrent_rounds: args.max_concurrent_rounds,
         },
         max_message_bytes: args.max_message_bytes,
         shutdown_timeout: Duration::from_secs_f64(args.shutdown_timeout),

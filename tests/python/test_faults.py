@@ -129,3 +129,42 @@ def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+def test_inference_answers_while_a_round_trains_and_a_cancelled_round_frees_the_session(server):
+    """A round trains a copy: inference reads the committed critic meanwhile. A call whose
+    deadline passes stops its round at the next step and leaves the session unchanged."""
+    import threading
+
+    rng = np.random.default_rng(3)
+    with rc.Client(server.address) as client:
+        s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), train_steps=3000)
+        s.correct(*batch(rng, 10))  # a short first round: inference now corrects
+        big = batch(rng, 20_000)
+        failed: list[BaseException] = []
+
+        def long_round() -> None:
+            with rc.Client(server.address, timeout=1.5) as impatient:
+                try:
+                    impatient.get_session(s.id).correct(*big)
+                except rc.RewardCriticError as e:
+                    failed.append(e)
+
+        t = threading.Thread(target=long_round)
+        t.start()
+        time.sleep(0.3)
+        answered = 0
+        while t.is_alive() and answered < 20:
+            out = s.correct(*batch(rng, 1), train=False)
+            assert len(out) == 1
+            answered += 1
+        assert answered == 20 and t.is_alive(), "inference answered while the round was still training"
+        t.join(timeout=30)
+        assert failed and failed[0].code is not None and failed[0].code.name == "DEADLINE_EXCEEDED", [(e.code, str(e)) for e in failed]
+        cancelled_at = time.monotonic()
+        assert s.stats().rounds == 1, "the cancelled round left the session as it was"
+        # The next round waits for the cancelled one to stop: at its next step, not its end (minutes).
+        s.correct(*batch(rng, 10))
+        assert time.monotonic() - cancelled_at < 10, "the cancelled round kept the session"
+        assert s.stats().rounds == 2
+        s.delete()

@@ -11,6 +11,8 @@
 //! Rewards whose positions inside a step are concentrated (discrete rewards)
 //! get bins centred on them, so a reward never sits on an edge.
 
+use std::sync::atomic::AtomicBool;
+
 use serde::{Deserialize, Serialize};
 
 use super::classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
@@ -131,15 +133,16 @@ impl LatticeGdrc {
     }
 
     /// One round: update the estimate, then train and correct on the lattice,
-    /// or pass the rewards through where there is none.
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32]) -> Vec<f32> {
+    /// or pass the rewards through where there is none. `None` when `stop` was
+    /// set during training.
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &AtomicBool) -> Option<Vec<f32>> {
         self.rewards.push(rewards);
         self.pairs.push_round(x, self.input, rewards);
         let (lo, hi) = self.range();
         self.lattice = self.pairs.lattice(hi - lo);
         let Some(lattice) = self.lattice else {
             self.regime = Some(Regime::NoLattice);
-            return rewards.to_vec();
+            return Some(rewards.to_vec());
         };
         let keep = self.grid.filter(|g| {
             let moved = (lattice.spacing / g.spacing - 1.0).abs();
@@ -153,7 +156,7 @@ impl LatticeGdrc {
         let Some(grid) = grid else {
             self.regime = Some(Regime::NoLattice);
             self.lattice = None;
-            return rewards.to_vec();
+            return Some(rewards.to_vec());
         };
         if keep.is_none() || self.critic.is_none() {
             self.critic = Some(self.critic_for(&grid));
@@ -162,7 +165,7 @@ impl LatticeGdrc {
         self.regime = Some(Regime::Lattice);
         let critic = self.critic.as_mut().expect("set above");
         critic.range_source = range_of(&grid);
-        critic.fit_round(x, rewards)
+        critic.fit_round(x, rewards, stop)
     }
 
     /// Corrects with the lattice critic, or passes through in the no-lattice regime.

@@ -31,6 +31,8 @@ use classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
 use confusion::ConfusionCorrector;
 use gdrc::LatticeGdrc;
 use regression::Regressor;
+use std::sync::atomic::AtomicBool;
+
 use serde::Serialize;
 
 /// The result of a correction.
@@ -168,21 +170,32 @@ impl Critic {
     /// # Errors
     /// When the batch does not fit the config (shapes, NaN/Inf, empty).
     pub fn train_round(&mut self, batch: &Batch) -> Result<Correction, InvalidArgument> {
+        Ok(self.train_round_until(batch, &AtomicBool::new(false))?.expect("never stopped"))
+    }
+
+    /// [`Critic::train_round`] that gives up between two training steps once
+    /// `stop` is set, returning `Ok(None)`. A stopped round leaves the critic
+    /// partly trained: train a copy and drop it (the service does).
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    pub fn train_round_until(&mut self, batch: &Batch, stop: &AtomicBool) -> Result<Option<Correction>, InvalidArgument> {
         batch.validate(&self.config)?;
         let x = batch.features(&self.config);
         let rewards = match &mut self.model {
-            Model::None => batch.rewards.to_vec(),
-            Model::Re(re) => re.fit_round(&x, batch.rewards),
+            Model::None => Some(batch.rewards.to_vec()),
+            Model::Re(re) => re.fit_round(&x, batch.rewards, stop),
             Model::Confusion(c) => {
                 c.fit(&x, batch.rewards);
-                c.correct(batch.rewards)
+                Some(c.correct(batch.rewards))
             }
-            Model::Classifier(c) => c.fit_round(&x, batch.rewards),
-            Model::Lattice(g) => g.fit_round(&x, batch.rewards),
+            Model::Classifier(c) => c.fit_round(&x, batch.rewards, stop),
+            Model::Lattice(g) => g.fit_round(&x, batch.rewards, stop),
         };
+        let Some(rewards) = rewards else { return Ok(None) };
         self.samples_seen += batch.len() as u64;
         self.rounds += 1;
-        Ok(Correction { rewards, corrected: true })
+        Ok(Some(Correction { rewards, corrected: true }))
     }
 
     /// Inference only with the current critic; nothing is stored. Before the

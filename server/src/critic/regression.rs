@@ -1,6 +1,8 @@
 //! RE (Romoff et al. 2018): a regression critic fitted to the observed reward by
 //! MSE; the corrected reward is its prediction.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
 
 #[derive(Clone, Debug)]
@@ -19,13 +21,17 @@ impl Regressor {
         Regressor { net, adam, steps, loss: None }
     }
 
-    /// Trains on the round, returns the predictions for its samples.
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32]) -> Vec<f32> {
+    /// Trains on the round, returns the predictions for its samples; `None` when
+    /// `stop` was set between two steps (the regressor is then partly trained).
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &AtomicBool) -> Option<Vec<f32>> {
         let rows = rewards.len();
         let mut ws = Workspace::default();
         let mut grads = vec![0.0f32; self.net.params().len()];
         let scale = 2.0 / rows as f32;
         for _ in 0..self.steps {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
             self.net.forward_backward(x, rows, &mut ws, &mut grads, |_, pred, d_out| {
                 for ((g, p), r) in d_out.iter_mut().zip(pred).zip(rewards) {
                     *g = scale * (p - r);
@@ -35,7 +41,7 @@ impl Regressor {
         }
         let pred = self.predict(x, rows);
         self.loss = Some(pred.iter().zip(rewards).map(|(p, r)| ((p - r) as f64).powi(2)).sum::<f64>() / rows as f64);
-        pred
+        Some(pred)
     }
 
     pub fn predict(&self, x: &[f32], rows: usize) -> Vec<f32> {

@@ -9,6 +9,8 @@
 //!   corrected by the current critic.
 //! - `train = false`: inference only; nothing is stored.
 
+use std::sync::atomic::AtomicBool;
+
 use super::{Batch, Correction, Critic, CriticConfig, Feature, InvalidArgument};
 
 /// Owned samples, row-major, oldest first.
@@ -148,13 +150,23 @@ impl Rounds {
     /// # Errors
     /// When the batch does not fit the config.
     pub fn submit(&mut self, batch: &Batch, train: bool) -> Result<Outcome, InvalidArgument> {
+        Ok(self.submit_until(batch, train, &AtomicBool::new(false))?.expect("never stopped"))
+    }
+
+    /// [`Rounds::submit`] whose round gives up once `stop` is set (`Ok(None)`);
+    /// the state is then partly updated: submit to a copy and drop it.
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    pub fn submit_until(&mut self, batch: &Batch, train: bool, stop: &AtomicBool) -> Result<Option<Outcome>, InvalidArgument> {
         let config = self.critic.config();
         batch.validate(config)?;
         if !train {
-            return self.submit_readonly(batch);
+            return self.submit_readonly(batch).map(Some);
         }
         let Some(round_size) = config.round_size else {
-            return Ok(Outcome { correction: self.critic.train_round(batch)?, trained: true });
+            let correction = self.critic.train_round_until(batch, stop)?;
+            return Ok(correction.map(|correction| Outcome { correction, trained: true }));
         };
         let replay = config.replay;
         self.buffer.push(batch);
@@ -162,12 +174,14 @@ impl Rounds {
         let mut trained = false;
         if self.pending >= round_size {
             let window = replay.unwrap_or(self.pending);
-            self.critic.train_round(&self.buffer.tail(window))?;
+            if self.critic.train_round_until(&self.buffer.tail(window), stop)?.is_none() {
+                return Ok(None);
+            }
             self.pending = 0;
             trained = true;
         }
         self.buffer.keep_last(replay.unwrap_or(0).max(self.pending));
-        Ok(Outcome { correction: self.critic.correct(batch)?, trained })
+        Ok(Some(Outcome { correction: self.critic.correct(batch)?, trained }))
     }
 }
 

@@ -3,6 +3,7 @@
 //! and counts itself in the request metrics.
 
 use std::future::Future;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use tokio::sync::mpsc;
@@ -73,7 +74,20 @@ fn flags(field: &str, v: &[bool], rows: usize) -> Result<(), InvalidArgument> {
 const INLINE_VALUES: usize = 16 * 1024;
 
 /// One Correct request, unary or from a stream.
+/// Sets its flag when dropped: when tonic drops a call's future (the client
+/// cancelled, its deadline passed, or shutdown's drain deadline aborted it), the
+/// round the call started stops at its next training step.
+struct StopOnDrop(Arc<AtomicBool>);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+}
+
 async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectRequest) -> Result<pb::CorrectResponse, Status> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let _stop_on_drop = StopOnDrop(stop.clone());
     let session = registry.get(&tenant, &req.session_id)?;
     let rows = batch_rows(req.rewards.as_ref()).map_err(ServiceError::from)?;
     let train = req.train;
@@ -83,11 +97,11 @@ async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectReques
             return Ok(respond(&session, rows, outcome?));
         }
         // A round holds the session: wait for it off the runtime, with the batch already decoded.
-        return blocking(move || Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), false)?))).await;
+        return blocking(move || Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), false, &stop)?))).await;
     }
     blocking(move || {
         let decoded = Decoded::new(&session, &req, rows)?;
-        Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), train)?))
+        Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), train, &stop)?))
     })
     .await
 }

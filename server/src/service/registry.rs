@@ -9,7 +9,8 @@
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Condvar, Mutex, RwLock};
+use std::time::Duration;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use tonic::Status;
@@ -30,6 +31,8 @@ pub struct Limits {
     pub max_session_params: u64,
     /// Parameter updates of one training round per sample: parameters x train steps.
     pub max_round_work: u64,
+    /// Training rounds running at once, server-wide (each trains a copy of its session).
+    pub max_concurrent_rounds: usize,
 }
 
 impl Default for Limits {
@@ -42,6 +45,7 @@ impl Default for Limits {
             max_session_params: 16_000_000,
             // 40 steps of 16M parameters.
             max_round_work: 640_000_000,
+            max_concurrent_rounds: 4,
         }
     }
 }
@@ -60,6 +64,8 @@ pub enum ServiceError {
     #[error("{0}")]
     Unavailable(String),
     #[error("{0}")]
+    Cancelled(String),
+    #[error("{0}")]
     Internal(String),
 }
 
@@ -72,6 +78,7 @@ impl From<ServiceError> for Status {
             ServiceError::PermissionDenied(_) => Status::permission_denied(msg),
             ServiceError::Exhausted(_) => Status::resource_exhausted(msg),
             ServiceError::Unavailable(_) => Status::unavailable(msg),
+            ServiceError::Cancelled(_) => Status::cancelled(msg),
             ServiceError::Internal(_) => Status::internal(msg),
         }
     }
@@ -97,8 +104,12 @@ pub struct Session {
     pub meta: SessionMeta,
     /// The session's config (immutable; also inside `state`).
     pub config: CriticConfig,
+    /// The committed state: what inference reads. A round trains a copy and
+    /// swaps it in only once stored, so inference never waits out a round.
     pub state: RwLock<Rounds>,
-    snapshot: std::sync::Mutex<Snapshot>,
+    /// Held by the one training call of this session in progress.
+    training: Mutex<()>,
+    snapshot: Mutex<Snapshot>,
     /// Set by delete, so that a round finishing afterwards does not write the file back.
     deleted: AtomicBool,
 }
@@ -112,6 +123,19 @@ pub struct Registry {
     /// False since a store failed, until a store or probe succeeds (health
     /// reports NOT_SERVING meanwhile).
     store_ok: AtomicBool,
+    /// Rounds running now, against `limits.max_concurrent_rounds`.
+    rounds_running: Mutex<usize>,
+    round_done: Condvar,
+}
+
+/// A slot among the concurrent rounds, given back on drop.
+struct RoundSlot<'a>(&'a Registry);
+
+impl Drop for RoundSlot<'_> {
+    fn drop(&mut self) {
+        *self.0.rounds_running.lock().unwrap_or_else(|p| p.into_inner()) -= 1;
+        self.0.round_done.notify_one();
+    }
 }
 
 fn now_unix() -> u64 {
@@ -119,9 +143,10 @@ fn now_unix() -> u64 {
 }
 
 fn read<T>(l: &RwLock<T>) -> std::sync::RwLockReadGuard<'_, T> {
-    // A panic while holding the lock cannot leave a session half-updated (a
-    // rejected batch changes nothing; training replaces state at the end), so
-    // a poisoned lock is still usable.
+    // A panic while holding the lock cannot leave a session half-updated: a
+    // round trains a copy and the write lock is held only to append streamed
+    // samples (after validation) or to swap in a stored copy. So a poisoned
+    // lock is still usable.
     l.read().unwrap_or_else(|p| p.into_inner())
 }
 
@@ -134,7 +159,8 @@ impl Session {
         Session {
             meta,
             config: rounds.critic().config().clone(),
-            snapshot: std::sync::Mutex::new(Snapshot::of(&rounds)),
+            snapshot: Mutex::new(Snapshot::of(&rounds)),
+            training: Mutex::new(()),
             state: RwLock::new(rounds),
             deleted: AtomicBool::new(false),
         }
@@ -154,7 +180,22 @@ impl Registry {
             limits,
             ready: AtomicBool::new(false),
             store_ok: AtomicBool::new(true),
+            rounds_running: Mutex::new(0),
+            round_done: Condvar::new(),
         }
+    }
+
+    /// Waits for a free round slot; `None` once `stop` is set while waiting.
+    fn round_slot(&self, stop: &AtomicBool) -> Option<RoundSlot<'_>> {
+        let mut running = self.rounds_running.lock().unwrap_or_else(|p| p.into_inner());
+        while *running >= self.limits.max_concurrent_rounds.max(1) {
+            if stop.load(Ordering::SeqCst) {
+                return None;
+            }
+            running = self.round_done.wait_timeout(running, Duration::from_millis(50)).unwrap_or_else(|p| p.into_inner()).0;
+        }
+        *running += 1;
+        Some(RoundSlot(self))
     }
 
     /// Whether the latest store (or probe) succeeded.
@@ -321,36 +362,44 @@ impl Registry {
         Ok(())
     }
 
-    /// Corrects a batch (blocking: may train). A call that trains is answered
-    /// only once the new state is stored; when the store fails the session is
-    /// put back as it was before the call and the call fails (UNAVAILABLE).
+    /// Corrects a batch (blocking: may train).
+    ///
+    /// A call that runs a round trains a copy of the session while inference
+    /// keeps reading the committed state, stores the copy, and only then swaps
+    /// it in: an answer means stored, and a failure (store, `stop`) leaves the
+    /// session as it was. `stop` is the caller's cancellation (checked between
+    /// training steps and while waiting for a round slot).
     ///
     /// # Errors
     /// INVALID_ARGUMENT for a bad batch, RESOURCE_EXHAUSTED over the batch limit,
-    /// UNAVAILABLE when the trained state cannot be stored.
-    pub fn correct(&self, session: &Session, batch: &Batch, train: bool) -> Result<Outcome, ServiceError> {
+    /// UNAVAILABLE when the trained state cannot be stored, CANCELLED on `stop`.
+    pub fn correct(&self, session: &Session, batch: &Batch, train: bool, stop: &AtomicBool) -> Result<Outcome, ServiceError> {
         self.check_batch(batch)?;
         if !train || session.deleted.load(Ordering::SeqCst) {
             return Ok(read(&session.state).submit_readonly(batch)?);
         }
-        let mut state = write(&session.state);
-        let started = Instant::now();
-        // Only a call that runs a round needs the copy to roll back to.
-        let before = state.trains_on(batch.len()).then(|| state.clone());
-        let outcome = state.submit(batch, true)?;
-        if outcome.trained {
-            metrics::counter!(metric::ROUNDS).increment(1);
-            metrics::histogram!(metric::ROUND_SECONDS).record(started.elapsed().as_secs_f64());
-            if !session.deleted.load(Ordering::SeqCst) {
-                if let Err(e) = self.store(&session.meta, &state) {
-                    *state = before.expect("a round ran, so it was copied");
-                    return Err(ServiceError::Unavailable(format!(
-                        "cannot store the trained session, so the round was not applied: {e}"
-                    )));
-                }
-            }
+        let _training = session.training.lock().unwrap_or_else(|p| p.into_inner());
+        if !read(&session.state).trains_on(batch.len()) {
+            // Streaming samples short of a round: appended in place, no copy.
+            let mut state = write(&session.state);
+            let outcome = state.submit(batch, true)?;
+            *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
+            return Ok(outcome);
         }
-        *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
+        let cancelled = || ServiceError::Cancelled("the call was cancelled, so its round was not applied".into());
+        let _slot = self.round_slot(stop).ok_or_else(cancelled)?;
+        let mut next = read(&session.state).clone();
+        let started = Instant::now();
+        let outcome = next.submit_until(batch, true, stop)?.ok_or_else(cancelled)?;
+        metrics::counter!(metric::ROUNDS).increment(1);
+        metrics::histogram!(metric::ROUND_SECONDS).record(started.elapsed().as_secs_f64());
+        if !session.deleted.load(Ordering::SeqCst) {
+            self.store(&session.meta, &next).map_err(|e| {
+                ServiceError::Unavailable(format!("cannot store the trained session, so the round was not applied: {e}"))
+            })?;
+        }
+        *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&next);
+        *write(&session.state) = next;
         Ok(outcome)
     }
 
