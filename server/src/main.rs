@@ -56,6 +56,11 @@ struct Args {
     /// Training rounds running at once, server-wide (further ones wait).
     #[arg(long, env = "REWARD_CRITIC_MAX_CONCURRENT_ROUNDS", default_value_t = Limits::default().max_concurrent_rounds)]
     max_concurrent_rounds: usize,
+    /// Keep streamed train=true samples short of a round in memory only, instead
+    /// of logging them (fsync) before answering: faster per-step calls, but a
+    /// crash loses the samples since the last round.
+    #[arg(long, env = "REWARD_CRITIC_NO_SAMPLE_LOG")]
+    no_sample_log: bool,
     /// Largest gRPC message, in bytes.
     #[arg(long, env = "REWARD_CRITIC_MAX_MESSAGE_BYTES", default_value_t = 64 << 20)]
     max_message_bytes: usize,
@@ -231,6 +236,7 @@ async fn main() -> ExitCode {
         },
         max_message_bytes: args.max_message_bytes,
         shutdown_timeout: Duration::from_secs_f64(args.shutdown_timeout),
+        sample_log: !args.no_sample_log,
     };
     match run(listener, config, shutdown_signal()).await {
         Ok(()) => ExitCode::SUCCESS,

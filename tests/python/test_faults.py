@@ -16,7 +16,7 @@ import reward_critic as rc
 
 from conftest import Server, server_bin
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="mounting a tmpfs needs root")
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="mounting a tmpfs needs root")
 
 
 @pytest.fixture
@@ -53,6 +53,7 @@ def fill(mnt) -> None:
         pass
 
 
+@needs_root
 def test_full_disk_fails_the_round_instead_of_losing_it_and_health_follows(tmpfs):
     server = Server(tmpfs / "data")
     try:
@@ -80,6 +81,7 @@ def test_full_disk_fails_the_round_instead_of_losing_it_and_health_follows(tmpfs
         server.stop()
 
 
+@needs_root
 def test_delete_on_a_read_only_disk_fails_and_keeps_the_session(tmpfs):
     server = Server(tmpfs / "data")
     try:
@@ -168,3 +170,58 @@ def test_inference_answers_while_a_round_trains_and_a_cancelled_round_frees_the_
         assert time.monotonic() - cancelled_at < 10, "the cancelled round kept the session"
         assert s.stats().rounds == 2
         s.delete()
+
+
+def _stream(session, rng: np.random.Generator, calls: int, rows: int = 10) -> list:
+    return [session.correct(*batch(rng, rows)) for _ in range(calls)]
+
+
+def test_sigkill_loses_no_acknowledged_streamed_sample(tmp_path):
+    """Streamed train=true samples are logged before their answer: after kill -9 the
+    session holds every one, and trains exactly as a server that never died."""
+    kw = dict(method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,), train_steps=2, round_size=1000, replay=4000)
+    killed = Server(tmp_path / "killed")
+    steady = Server(tmp_path / "steady")
+    try:
+        with rc.Client(killed.address) as a, rc.Client(steady.address) as b:
+            sa, sb = a.create_session(3, 1, **kw), b.create_session(3, 1, **kw)
+            _stream(sa, np.random.default_rng(5), 250)
+            _stream(sb, np.random.default_rng(5), 250)
+            assert sa.stats().pending_samples == 500 and sa.stats().rounds == 2
+        killed.proc.kill()
+        killed.proc.wait()
+        killed.proc = None
+        killed.start()
+        with rc.Client(killed.address) as a, rc.Client(steady.address) as b:
+            sa, sb = a.get_session(sa.id), b.get_session(sb.id)
+            assert sa.stats().pending_samples == 500, "the 500 acknowledged samples since the last round are back"
+            rng_a, rng_b = np.random.default_rng(6), np.random.default_rng(6)
+            out_a, out_b = _stream(sa, rng_a, 50), _stream(sb, rng_b, 50)
+            assert sa.stats().rounds == 3 == sb.stats().rounds
+            probe = batch(np.random.default_rng(7), 100)
+            assert np.array_equal(sa.correct(*probe, train=False), sb.correct(*probe, train=False)), "same round as the steady server"
+            assert all(np.array_equal(x, y) for x, y in zip(out_a, out_b))
+        assert not list((tmp_path / "killed" / "sessions").glob("*.wal")), "the log is cleared once a round is stored"
+    finally:
+        killed.stop()
+        steady.stop()
+
+
+def test_a_session_file_that_fails_its_checksum_is_set_aside_not_loaded(tmp_path):
+    server = Server(tmp_path / "data")
+    try:
+        with rc.Client(server.address) as client:
+            s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,), train_steps=2)
+            s.correct(*batch(np.random.default_rng(8)))
+            keep = client.create_session(3, 1, method="none")
+        server.stop()
+        path = tmp_path / "data" / "sessions" / f"{s.id}.rcs"
+        data = bytearray(path.read_bytes())
+        data[-200] ^= 0x01  # one bit in the weights
+        path.write_bytes(bytes(data))
+        server.start()
+        with rc.Client(server.address) as client:
+            assert [x.id for x in client.list_sessions()] == [keep.id], "the corrupt session is not served"
+        assert not path.exists() and path.with_suffix(".rcs.corrupt").exists(), "set aside under another name, not deleted"
+    finally:
+        server.stop()

@@ -94,6 +94,9 @@ pub struct Rounds {
     buffer: Samples,
     /// Streaming: train samples since the last round.
     pending: usize,
+    /// Streaming: train samples taken since the session began (the sample
+    /// log's sequence: a logged batch at or past this count is not in the state).
+    received: u64,
 }
 
 impl Rounds {
@@ -102,12 +105,17 @@ impl Rounds {
     pub fn new(config: CriticConfig) -> Result<Self, InvalidArgument> {
         let critic = Critic::new(config)?;
         let buffer = Samples::empty(critic.config());
-        Ok(Rounds { critic, buffer, pending: 0 })
+        Ok(Rounds { critic, buffer, pending: 0, received: 0 })
     }
 
-    /// Rebuilds from saved parts (see [`Rounds::parts`]).
-    pub fn from_parts(critic: Critic, buffer: Samples, pending: usize) -> Self {
-        Rounds { critic, buffer, pending }
+    /// Rebuilds from saved parts (see [`Rounds::parts`] and [`Rounds::received`]).
+    pub fn from_parts(critic: Critic, buffer: Samples, pending: usize, received: u64) -> Self {
+        Rounds { critic, buffer, pending, received }
+    }
+
+    /// Streaming: train samples taken so far.
+    pub fn received(&self) -> u64 {
+        self.received
     }
 
     /// The critic, its streaming buffer and the pending count, for persistence.
@@ -171,6 +179,7 @@ impl Rounds {
         let replay = config.replay;
         self.buffer.push(batch);
         self.pending += batch.len();
+        self.received += batch.len() as u64;
         let mut trained = false;
         if self.pending >= round_size {
             let window = replay.unwrap_or(self.pending);

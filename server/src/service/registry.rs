@@ -212,6 +212,14 @@ impl Registry {
         self.store_healthy()
     }
 
+    /// Removes a session's sample log once its state is stored; a log that
+    /// stays is harmless (its records are older than the state).
+    fn clear_log(&self, id: &str) {
+        if let Err(e) = self.store.clear_log(id) {
+            tracing::warn!(session = %id, error = %e, "cannot remove the sample log (its records are stale)");
+        }
+    }
+
     /// Stores a session's state, recording the outcome for health and metrics.
     fn store(&self, meta: &SessionMeta, state: &Rounds) -> std::io::Result<()> {
         let saved = self.store.save(meta, state);
@@ -235,13 +243,40 @@ impl Registry {
     pub fn load(&self) -> std::io::Result<Skipped> {
         let (loaded, failed) = self.store.load_all()?;
         let mut map = write(&self.sessions);
-        for l in loaded {
+        for mut l in loaded {
+            self.replay_log(&l.meta, &mut l.rounds);
             map.insert(l.meta.id.clone(), Arc::new(Session::new(l.meta, l.rounds)));
         }
         metrics::gauge!(metric::SESSIONS).set(map.len() as f64);
         drop(map);
         self.ready.store(true, Ordering::SeqCst);
         Ok(failed)
+    }
+
+    /// Applies the logged streamed batches that the stored state does not hold
+    /// yet, stores the result and clears the log.
+    fn replay_log(&self, meta: &SessionMeta, rounds: &mut Rounds) {
+        let mut applied = 0;
+        for (seq, s) in self.store.read_log(&meta.id) {
+            if seq < rounds.received() {
+                continue; // already in the stored state
+            }
+            let batch = Batch { obs: &s.obs, actions: &s.actions, rewards: &s.rewards, next_obs: s.next_obs.as_deref() };
+            if let Err(e) = rounds.submit(&batch, true) {
+                tracing::error!(session = %meta.id, error = %e, "a logged batch does not fit its session; replay stops there");
+                break;
+            }
+            applied += 1;
+        }
+        if applied > 0 {
+            tracing::info!(session = %meta.id, batches = applied, "replayed streamed samples from the sample log");
+            if self.store(meta, rounds).is_err() {
+                return; // the log stays: it is replayed again next start
+            }
+        }
+        if let Err(e) = self.store.clear_log(&meta.id) {
+            tracing::warn!(session = %meta.id, error = %e, "cannot remove the sample log (its records are stale)");
+        }
     }
 
     fn check_ready(&self) -> Result<(), ServiceError> {
@@ -380,8 +415,15 @@ impl Registry {
         }
         let _training = session.training.lock().unwrap_or_else(|p| p.into_inner());
         if !read(&session.state).trains_on(batch.len()) {
-            // Streaming samples short of a round: appended in place, no copy.
+            // Streaming samples short of a round: logged (fsynced) first, then
+            // appended in place, so an answer means they survive a crash.
+            batch.validate(&session.config)?;
             let mut state = write(&session.state);
+            self.store.append_log(&session.meta.id, state.received(), batch).map_err(|e| {
+                self.store_ok.store(false, Ordering::SeqCst);
+                metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+                ServiceError::Unavailable(format!("cannot log the samples, so they were not taken: {e}"))
+            })?;
             let outcome = state.submit(batch, true)?;
             *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
             return Ok(outcome);
@@ -397,6 +439,7 @@ impl Registry {
             self.store(&session.meta, &next).map_err(|e| {
                 ServiceError::Unavailable(format!("cannot store the trained session, so the round was not applied: {e}"))
             })?;
+            self.clear_log(&session.meta.id);
         }
         *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&next);
         *write(&session.state) = next;
@@ -435,8 +478,13 @@ impl Registry {
         let mut failed = 0;
         for s in sessions {
             let state = write(&s.state);
-            if !s.deleted.load(Ordering::SeqCst) && self.store(&s.meta, &state).is_err() {
+            if s.deleted.load(Ordering::SeqCst) {
+                continue;
+            }
+            if self.store(&s.meta, &state).is_err() {
                 failed += 1;
+            } else {
+                self.clear_log(&s.meta.id);
             }
         }
         failed

@@ -40,6 +40,8 @@ pub struct ServerConfig {
     pub max_message_bytes: usize,
     /// How long shutdown waits for in-flight calls and open streams.
     pub shutdown_timeout: Duration,
+    /// Log streamed samples before answering (durable across a crash).
+    pub sample_log: bool,
 }
 
 impl Default for ServerConfig {
@@ -51,6 +53,7 @@ impl Default for ServerConfig {
             limits: Limits::default(),
             max_message_bytes: 64 << 20,
             shutdown_timeout: Duration::from_secs(10),
+            sample_log: true,
         }
     }
 }
@@ -76,6 +79,7 @@ pub enum RunError {
 /// When the data dir cannot be opened, TLS is misconfigured, or the transport fails.
 pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Future<Output = ()>) -> Result<(), RunError> {
     let store = Store::open(&config.data_dir).map_err(RunError::Store)?;
+    let store = if config.sample_log { store } else { store.without_sample_log() };
     let registry = Arc::new(Registry::new(store, config.limits.clone()));
 
     let (health, health_service) = tonic_health::server::health_reporter();

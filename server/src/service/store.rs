@@ -3,10 +3,20 @@
 //! crash leaves either the old state or the new one, never a torn file.
 //!
 //! A file is a safetensors buffer: tensor `critic` (the critic's own state,
-//! `Critic::to_bytes`, as U8), the streaming buffer's arrays, and metadata
-//! `reward_critic.session` with the id, owner, creation time and pending count.
+//! `Critic::to_bytes`, as U8), the streaming buffer's arrays, metadata
+//! `reward_critic.session` with the id, owner, creation time and counters, and
+//! `reward_critic.sha256`: a SHA-256 over that metadata and every tensor (name
+//! and bytes, in name order). A file whose checksum does not match is renamed
+//! `<id>.rcs.corrupt` (kept for inspection, never loaded). Files written before
+//! the checksum have none and load as they are.
+//!
+//! Beside it, `<id>.wal` logs streamed `train=true` samples that are not yet in
+//! the file (see [`Store::append_log`]): each record is fsynced before its call
+//! is answered, replayed at start, and the log is removed once the session's
+//! state is stored.
 
 use std::collections::HashMap;
+use std::fs::OpenOptions;
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -14,9 +24,30 @@ use std::path::{Path, PathBuf};
 use safetensors::{tensor::TensorView, Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
-use crate::critic::{Critic, Rounds, Samples};
+use sha2::{Digest, Sha256};
+
+use crate::critic::{Batch, Critic, Rounds, Samples};
+
+/// SHA-256 (hex) over the session metadata and each `(name, bytes)` tensor, in name order.
+fn checksum<'a>(meta_json: &str, tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> String {
+    let mut sorted: Vec<_> = tensors.collect();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    let mut h = Sha256::new();
+    h.update((meta_json.len() as u64).to_le_bytes());
+    h.update(meta_json.as_bytes());
+    for (name, bytes) in sorted {
+        h.update((name.len() as u64).to_le_bytes());
+        h.update(name.as_bytes());
+        h.update((bytes.len() as u64).to_le_bytes());
+        h.update(bytes);
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
 
 const META_KEY: &str = "reward_critic.session";
+const CHECKSUM_KEY: &str = "reward_critic.sha256";
+/// The sample log's record marker.
+const LOG_MAGIC: &[u8; 4] = b"RCW1";
 const VERSION: u32 = 1;
 const EXT: &str = "rcs";
 
@@ -34,7 +65,13 @@ struct FileMeta {
     version: u32,
     session: SessionMeta,
     pending: usize,
+    /// Streamed train samples taken (the sample log's sequence).
+    #[serde(default)]
+    received: u64,
 }
+
+/// How a decode error says the file's checksum did not match.
+const CORRUPT: &str = "corrupt";
 
 /// Files that could not be loaded, with the reason.
 pub type Skipped = Vec<(PathBuf, String)>;
@@ -48,10 +85,19 @@ pub struct Loaded {
 #[derive(Clone, Debug)]
 pub struct Store {
     dir: PathBuf,
+    /// Whether streamed samples are logged before their call is answered.
+    sample_log: bool,
 }
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn remove_if_present(path: &Path) -> std::io::Result<()> {
+    match fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+        _ => Ok(()),
+    }
 }
 
 impl Store {
@@ -62,7 +108,14 @@ impl Store {
     pub fn open(data_dir: &Path) -> std::io::Result<Store> {
         let dir = data_dir.join("sessions");
         fs::create_dir_all(&dir)?;
-        Ok(Store { dir })
+        Ok(Store { dir, sample_log: true })
+    }
+
+    /// Turns the sample log off: streamed samples short of a round are then
+    /// kept in memory only, and lost on a crash (faster per-step calls).
+    pub fn without_sample_log(mut self) -> Self {
+        self.sample_log = false;
+        self
     }
 
     fn path(&self, id: &str) -> PathBuf {
@@ -72,6 +125,7 @@ impl Store {
     /// Encodes a session.
     pub fn encode(meta: &SessionMeta, rounds: &Rounds) -> Vec<u8> {
         let (critic, buffer, pending) = rounds.parts();
+        let received = rounds.received();
         let mut tensors: Vec<(&str, Vec<u8>, Dtype, usize)> = vec![
             ("critic", critic.to_bytes(), Dtype::U8, 0),
             ("buffer.obs", f32_bytes(&buffer.obs), Dtype::F32, 0),
@@ -86,8 +140,10 @@ impl Store {
         }
         let views: Vec<(&str, TensorView)> =
             tensors.iter().map(|(n, b, d, len)| (*n, TensorView::new(*d, vec![*len], b).expect("sizes match"))).collect();
-        let file_meta = FileMeta { version: VERSION, session: meta.clone(), pending };
-        let info = HashMap::from([(META_KEY.to_string(), serde_json::to_string(&file_meta).expect("serialises"))]);
+        let file_meta = FileMeta { version: VERSION, session: meta.clone(), pending, received };
+        let json = serde_json::to_string(&file_meta).expect("serialises");
+        let sum = checksum(&json, tensors.iter().map(|(n, b, _, _)| (*n, b.as_slice())));
+        let info = HashMap::from([(META_KEY.to_string(), json), (CHECKSUM_KEY.to_string(), sum)]);
         safetensors::serialize(views, Some(info)).expect("serialises")
     }
 
@@ -99,6 +155,13 @@ impl Store {
         let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
         let json = header.metadata().as_ref().and_then(|m| m.get(META_KEY)).ok_or("session metadata missing")?;
+        if let Some(want) = header.metadata().as_ref().and_then(|m| m.get(CHECKSUM_KEY)) {
+            let tensors = st.tensors();
+            let got = checksum(json, tensors.iter().map(|(n, v)| (n.as_str(), v.data())));
+            if &got != want {
+                return Err(format!("{CORRUPT}: checksum {got} does not match the stored {want}"));
+            }
+        }
         let meta: FileMeta = serde_json::from_str(json).map_err(|e| format!("session metadata: {e}"))?;
         if meta.version != VERSION {
             return Err(format!("unsupported session file version {}", meta.version));
@@ -123,7 +186,7 @@ impl Store {
         if buffer.obs.len() != rows * c.obs_dim || buffer.actions.len() != rows * c.act_dim || meta.pending > rows {
             return Err("streaming buffer does not match the config".into());
         }
-        Ok(Loaded { meta: meta.session, rounds: Rounds::from_parts(critic, buffer, meta.pending) })
+        Ok(Loaded { meta: meta.session, rounds: Rounds::from_parts(critic, buffer, meta.pending, meta.received) })
     }
 
     /// Writes a session atomically.
@@ -167,10 +230,75 @@ impl Store {
     /// # Errors
     /// I/O errors other than a missing file.
     pub fn remove(&self, id: &str) -> std::io::Result<()> {
-        match fs::remove_file(self.path(id)) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
-            _ => Ok(()),
+        remove_if_present(&self.path(id))?;
+        remove_if_present(&self.log_path(id))
+    }
+
+    fn log_path(&self, id: &str) -> PathBuf {
+        self.dir.join(format!("{id}.wal"))
+    }
+
+    /// Appends a streamed batch to the session's sample log and fsyncs it.
+    /// `seq` is the session's received count before the batch.
+    ///
+    /// # Errors
+    /// I/O errors; a torn record at the log's end is ignored at replay.
+    pub fn append_log(&self, id: &str, seq: u64, batch: &Batch) -> std::io::Result<()> {
+        if !self.sample_log {
+            return Ok(());
         }
+        let floats = [batch.obs, batch.actions, batch.rewards, batch.next_obs.unwrap_or(&[])];
+        let mut rec = Vec::with_capacity(40 + 4 * floats.iter().map(|f| f.len()).sum::<usize>());
+        rec.extend_from_slice(LOG_MAGIC);
+        rec.extend_from_slice(&seq.to_le_bytes());
+        for f in floats {
+            rec.extend_from_slice(&(f.len() as u64).to_le_bytes());
+        }
+        for f in floats {
+            rec.extend(f.iter().flat_map(|v| v.to_le_bytes()));
+        }
+        let sum = Sha256::digest(&rec);
+        rec.extend_from_slice(&sum[..8]);
+        let mut f = OpenOptions::new().create(true).append(true).open(self.log_path(id))?;
+        f.write_all(&rec)?;
+        f.sync_data()
+    }
+
+    /// The logged batches `(seq, samples)`, in order, up to the first torn or
+    /// corrupt record.
+    pub fn read_log(&self, id: &str) -> Vec<(u64, Samples)> {
+        let Ok(bytes) = fs::read(self.log_path(id)) else { return Vec::new() };
+        let mut out = Vec::new();
+        let mut at = 0;
+        let u64_at = |b: &[u8], i: usize| b.get(i..i + 8).map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes")));
+        while at + 44 <= bytes.len() && &bytes[at..at + 4] == LOG_MAGIC {
+            let seq = u64_at(&bytes, at + 4).expect("in bounds");
+            let lens: Vec<usize> = (0..4).map(|k| u64_at(&bytes, at + 12 + 8 * k).expect("in bounds") as usize).collect();
+            let Some(body) = lens.iter().try_fold(0usize, |acc, &l| acc.checked_add(l.checked_mul(4)?)) else { break };
+            let end = at + 44 + body;
+            if end + 8 > bytes.len() || Sha256::digest(&bytes[at..end])[..8] != bytes[end..end + 8] {
+                break;
+            }
+            let mut cursor = at + 44;
+            let mut take = |n: usize| {
+                let v: Vec<f32> =
+                    bytes[cursor..cursor + 4 * n].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                cursor += 4 * n;
+                v
+            };
+            let (obs, actions, rewards, next) = (take(lens[0]), take(lens[1]), take(lens[2]), take(lens[3]));
+            out.push((seq, Samples { obs, actions, rewards, next_obs: (!next.is_empty()).then_some(next) }));
+            at = end + 8;
+        }
+        out
+    }
+
+    /// Removes the sample log (after the state that holds its samples was stored).
+    ///
+    /// # Errors
+    /// I/O errors other than a missing log.
+    pub fn clear_log(&self, id: &str) -> std::io::Result<()> {
+        remove_if_present(&self.log_path(id))
     }
 
     /// Loads every session file. A file that cannot be read or decoded is
@@ -196,6 +324,13 @@ impl Store {
             match result {
                 Ok(l) if path.file_stem().and_then(|s| s.to_str()) == Some(l.meta.id.as_str()) => loaded.push(l),
                 Ok(l) => failed.push((path, format!("file holds session {}, not its file name", l.meta.id))),
+                Err(e) if e.starts_with(CORRUPT) => {
+                    // Kept for inspection under another name, so it is neither loaded nor lost.
+                    let aside = path.with_extension(format!("{EXT}.corrupt"));
+                    let moved = fs::rename(&path, &aside)
+                        .map_or_else(|r| format!("; not moved aside: {r}"), |()| format!("; moved to {}", aside.display()));
+                    failed.push((path, format!("{e}{moved}")));
+                }
                 Err(e) => failed.push((path, e)),
             }
         }
