@@ -120,36 +120,62 @@ fn batch(s: &Samples) -> Batch<'_> {
     Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
 }
 
+/// One setting's data: its training rounds, held-out samples and the GCM (if any).
+struct Drawn {
+    rounds: Vec<Samples>,
+    eval: Samples,
+    gcm: Option<Gcm>,
+    /// "Recovered" means within 5% of this: a true bin (GCM) or a tenth of the range.
+    bin: f32,
+}
+
+impl Drawn {
+    fn new(setting: &Setting, size: Size) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(setting.seed);
+        let reward = SmoothReward::new(setting.dim, setting.lo, setting.hi, &mut rng);
+        let keyset = setting.keys.map(|k| keys(k, setting.dim, &mut rng));
+        let gcm = match setting.noise {
+            Noise::Gcm { n_r, omega } => Some(Gcm::new(n_r, omega, setting.lo, setting.hi, &mut rng)),
+            _ => None,
+        };
+        let rounds = (0..size.rounds).map(|_| sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng)).collect();
+        let eval = sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng);
+        let bin = match setting.noise {
+            Noise::Gcm { n_r, .. } => (setting.hi - setting.lo) / n_r as f32,
+            _ => (setting.hi - setting.lo) / 10.0,
+        };
+        Drawn { rounds, eval, gcm, bin }
+    }
+
+    /// (share recovered, MAE) of corrections of the held-out samples.
+    fn score(&self, corrected: &[f32]) -> (f64, f64) {
+        (share_within(corrected, &self.eval.true_rewards, 0.05 * self.bin), mean_abs_error(corrected, &self.eval.true_rewards))
+    }
+
+    /// DRC told the true discretization, trained on the rounds: the ceiling.
+    fn ceiling(&self, setting: &Setting, size: Size) -> Option<(f64, f64)> {
+        self.gcm.as_ref().map(|g| {
+            let mut c = CriticConfig::new(Method::Drc, setting.dim - 1, 1);
+            c.hidden = Some(vec![size.hidden; 2]);
+            c.n_bins = Some(g.disc.n);
+            c.reward_range = Some((setting.lo, setting.hi));
+            c.seed = setting.seed;
+            let mut critic = Critic::new(c).unwrap();
+            for s in &self.rounds {
+                critic.train_round(&batch(s)).unwrap();
+            }
+            self.score(&critic.correct(&batch(&self.eval)).unwrap().rewards)
+        })
+    }
+}
+
 /// Runs one setting for every estimate in `estimates`.
 pub fn run(setting: &Setting, size: Size, estimates: &[Estimate]) -> Vec<SettingResult> {
-    let mut rng = ChaCha8Rng::seed_from_u64(setting.seed);
-    let reward = SmoothReward::new(setting.dim, setting.lo, setting.hi, &mut rng);
-    let keyset = setting.keys.map(|k| keys(k, setting.dim, &mut rng));
-    let gcm = match setting.noise {
-        Noise::Gcm { n_r, omega } => Some(Gcm::new(n_r, omega, setting.lo, setting.hi, &mut rng)),
-        _ => None,
-    };
-    let rounds: Vec<Samples> = (0..size.rounds).map(|_| sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng)).collect();
-    let eval = sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng);
-    // "Recovered": within 5% of a true bin (of the bin width when GCM, of 1/10 of the range otherwise).
-    let bin = match setting.noise {
-        Noise::Gcm { n_r, .. } => (setting.hi - setting.lo) / n_r as f32,
-        _ => (setting.hi - setting.lo) / 10.0,
-    };
-    let score = |c: &[f32]| (share_within(c, &eval.true_rewards, 0.05 * bin), mean_abs_error(c, &eval.true_rewards));
+    let drawn = Drawn::new(setting, size);
+    let (rounds, eval) = (&drawn.rounds, &drawn.eval);
+    let score = |c: &[f32]| drawn.score(c);
 
-    let ceiling = gcm.as_ref().map(|g| {
-        let mut c = CriticConfig::new(Method::Drc, setting.dim - 1, 1);
-        c.hidden = Some(vec![size.hidden; 2]);
-        c.n_bins = Some(g.disc.n);
-        c.reward_range = Some((setting.lo, setting.hi));
-        c.seed = setting.seed;
-        let mut critic = Critic::new(c).unwrap();
-        for s in &rounds {
-            critic.train_round(&batch(s)).unwrap();
-        }
-        score(&critic.correct(&batch(&eval)).unwrap().rewards)
-    });
+    let ceiling = drawn.ceiling(setting, size);
     let observed = score(&eval.observed);
 
     estimates
@@ -163,7 +189,7 @@ pub fn run(setting: &Setting, size: Size, estimates: &[Estimate]) -> Vec<Setting
             c.seed = setting.seed;
             let mut critic = Critic::new(c).unwrap();
             let mut curves = Vec::new();
-            for s in &rounds {
+            for s in rounds {
                 critic.train_round(&batch(s)).unwrap();
                 curves.push(critic.stats().cross_entropy);
             }
@@ -172,7 +198,7 @@ pub fn run(setting: &Setting, size: Size, estimates: &[Estimate]) -> Vec<Setting
                 let f = |v: &[f64]| v.iter().map(|x| format!("{x:.3}")).collect::<Vec<_>>().join(" ");
                 eprintln!("{:?} {} final CE: {}", setting.noise, estimate, f(curves.last().unwrap()));
             }
-            let each = critic.correct_by_each_candidate(&batch(&eval)).unwrap().unwrap();
+            let each = critic.correct_by_each_candidate(&batch(eval)).unwrap().unwrap();
             let by_selector = SELECTORS
                 .iter()
                 .map(|&sel| {
@@ -207,42 +233,20 @@ pub struct LatticeResult {
 /// Runs default GDRC (`bins = lattice`) on `setting`, on the same rounds and
 /// held-out samples as [`run`] draws.
 pub fn run_lattice(setting: &Setting, size: Size) -> LatticeResult {
-    let mut rng = ChaCha8Rng::seed_from_u64(setting.seed);
-    let reward = SmoothReward::new(setting.dim, setting.lo, setting.hi, &mut rng);
-    let keyset = setting.keys.map(|k| keys(k, setting.dim, &mut rng));
-    let gcm = match setting.noise {
-        Noise::Gcm { n_r, omega } => Some(Gcm::new(n_r, omega, setting.lo, setting.hi, &mut rng)),
-        _ => None,
-    };
-    let rounds: Vec<Samples> = (0..size.rounds).map(|_| sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng)).collect();
-    let eval = sample(setting, &reward, &keyset, &gcm, size.rows, &mut rng);
-    let bin = match setting.noise {
-        Noise::Gcm { n_r, .. } => (setting.hi - setting.lo) / n_r as f32,
-        _ => (setting.hi - setting.lo) / 10.0,
-    };
-    let score = |c: &[f32]| (share_within(c, &eval.true_rewards, 0.05 * bin), mean_abs_error(c, &eval.true_rewards));
-    let train = |mut c: CriticConfig| {
-        c.hidden = Some(vec![size.hidden; 2]);
-        c.seed = setting.seed;
-        let mut critic = Critic::new(c).unwrap();
-        for s in &rounds {
-            critic.train_round(&batch(s)).unwrap();
-        }
-        critic
-    };
-    let ceiling = gcm.as_ref().map(|g| {
-        let mut c = CriticConfig::new(Method::Drc, setting.dim - 1, 1);
-        c.n_bins = Some(g.disc.n);
-        c.reward_range = Some((setting.lo, setting.hi));
-        score(&train(c).correct(&batch(&eval)).unwrap().rewards)
-    });
-    let critic = train(CriticConfig::new(Method::Gdrc, setting.dim - 1, 1));
+    let drawn = Drawn::new(setting, size);
+    let mut c = CriticConfig::new(Method::Gdrc, setting.dim - 1, 1);
+    c.hidden = Some(vec![size.hidden; 2]);
+    c.seed = setting.seed;
+    let mut critic = Critic::new(c).unwrap();
+    for s in &drawn.rounds {
+        critic.train_round(&batch(s)).unwrap();
+    }
     let stats = critic.stats();
     LatticeResult {
         setting: setting.clone(),
-        outcome: score(&critic.correct(&batch(&eval)).unwrap().rewards),
-        ceiling,
-        observed: score(&eval.observed),
+        outcome: drawn.score(&critic.correct(&batch(&drawn.eval)).unwrap().rewards),
+        ceiling: drawn.ceiling(setting, size),
+        observed: drawn.score(&drawn.eval.observed),
         found: stats.regime == Some(crate::critic::Regime::Lattice),
         spacing: stats.lattice.map(|l| l.spacing),
     }
