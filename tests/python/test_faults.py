@@ -225,3 +225,28 @@ def test_a_session_file_that_fails_its_checksum_is_set_aside_not_loaded(tmp_path
         assert not path.exists() and path.with_suffix(".rcs.corrupt").exists(), "set aside under another name, not deleted"
     finally:
         server.stop()
+
+
+def test_refused_calls_are_counted_tokens_match_exactly_and_both_reflection_versions_answer(tmp_path):
+    import grpc
+
+    (tmp_path / "tokens").write_text("alpha-token\n")
+    port = _free_port()
+    server = Server(tmp_path / "data", "--auth-token-file", str(tmp_path / "tokens"), "--metrics-listen", f"127.0.0.1:{port}")
+    try:
+        with rc.Client(server.address, token=" alpha-token ") as spaced:
+            with pytest.raises(rc.Unauthenticated):
+                spaced.list_sessions()
+        with rc.Client(server.address, token="alpha-token") as ok:
+            assert ok.list_sessions() == []
+        text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+        refused = [line for line in text.splitlines() if line.startswith("reward_critic_requests_total") and 'method="(auth)"' in line]
+        assert refused and refused[0].endswith(" 1"), refused
+        with grpc.insecure_channel(server.address) as channel:
+            for version in ("v1", "v1alpha"):
+                call = channel.stream_stream(f"/grpc.reflection.{version}.ServerReflection/ServerReflectionInfo")
+                # ServerReflectionRequest { list_services: "" } (field 7), hand-encoded.
+                answer = next(iter(call(iter([b"\x3a\x00"]), timeout=5)))
+                assert b"reward_critic.v1.RewardCritic" in answer, version
+    finally:
+        server.stop()

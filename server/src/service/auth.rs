@@ -48,7 +48,17 @@ impl Auth {
     /// # Errors
     /// UNAUTHENTICATED for a missing, malformed or unknown token.
     #[allow(clippy::result_large_err)] // tonic's interceptor signature
-    pub fn check(&self, mut req: Request<()>) -> Result<Request<()>, Status> {
+    pub fn check(&self, req: Request<()>) -> Result<Request<()>, Status> {
+        self.admit(req).inspect_err(|refused| {
+            // Refused calls never reach a handler: counted and logged here.
+            metrics::counter!(super::metric::REQUESTS, "method" => "(auth)", "code" => format!("{:?}", refused.code()))
+                .increment(1);
+            tracing::warn!(reason = refused.message(), "refused a call without a valid token");
+        })
+    }
+
+    #[allow(clippy::result_large_err)] // tonic's interceptor signature
+    fn admit(&self, mut req: Request<()>) -> Result<Request<()>, Status> {
         let tenant = match &self.tokens {
             None => String::new(),
             Some(tokens) => {
@@ -61,7 +71,8 @@ impl Auth {
                     .ok()
                     .and_then(|h| h.strip_prefix("Bearer "))
                     .ok_or_else(|| Status::unauthenticated("authorization must be 'Bearer <token>'"))?;
-                let id = token_id(token.trim());
+                // Exactly the token: no trimming, so " tok " is not "tok".
+                let id = token_id(token);
                 if !tokens.contains(&id) {
                     return Err(Status::unauthenticated("unknown token"));
                 }

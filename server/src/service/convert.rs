@@ -17,8 +17,14 @@ pub fn tensor(field: &str, t: Option<&pb::Tensor>, rows: usize, width: Option<us
         None => vec![rows as u64],
         Some(w) => vec![rows as u64, w as u64],
     };
+    // Checked: a shape like [2^62] must not wrap to an empty tensor.
+    let count = expected
+        .iter()
+        .try_fold(1u64, |a, &b| a.checked_mul(b))
+        .filter(|c| c.checked_mul(4).is_some_and(|bytes| usize::try_from(bytes).is_ok()))
+        .ok_or_else(|| invalid(field, format!("shape {expected:?} is too large")))? as usize;
     let Some(t) = t else {
-        if expected.iter().product::<u64>() == 0 {
+        if count == 0 {
             return Ok(Vec::new());
         }
         return Err(invalid(field, format!("missing; expected shape {expected:?}")));
@@ -26,7 +32,6 @@ pub fn tensor(field: &str, t: Option<&pb::Tensor>, rows: usize, width: Option<us
     if t.shape != expected {
         return Err(invalid(field, format!("shape {:?}, expected {expected:?} (one row per reward)", t.shape)));
     }
-    let count = expected.iter().product::<u64>() as usize;
     if t.data.len() != 4 * count {
         return Err(invalid(field, format!("{} data bytes, expected {} (float32 x {count})", t.data.len(), 4 * count)));
     }
@@ -273,5 +278,9 @@ mod tests {
         assert_eq!(tensor("next_obs", None, 2, Some(0)).unwrap(), Vec::<f32>::new());
         assert_eq!(tensor("obs", None, 2, Some(1)).unwrap_err().field, "obs");
         assert_eq!(batch_rows(Some(&pb::Tensor { shape: vec![0], data: vec![] })).unwrap_err().reason, "empty batch");
+        // A huge shape with no data is too large, not empty: the size product must not wrap.
+        let huge = pb::Tensor { shape: vec![1 << 62], data: vec![] };
+        assert!(tensor("rewards", Some(&huge), 1 << 62, None).unwrap_err().reason.contains("too large"));
+        assert!(tensor("obs", None, 1 << 62, Some(4)).unwrap_err().reason.contains("too large"));
     }
 }

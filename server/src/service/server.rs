@@ -86,21 +86,29 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     for name in ["", SERVICE_NAME] {
         health.set_service_status(name, ServingStatus::NotServing).await;
     }
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    // Both versions: grpcio-reflection and older tools still speak v1alpha.
+    let (reflection_v1, reflection_v1alpha) = (reflection().build_v1()?, reflection().build_v1alpha()?);
     let critic = RewardCriticServer::new(Handlers::new(registry.clone()))
         .max_decoding_message_size(config.max_message_bytes)
         .max_encoding_message_size(config.max_message_bytes);
     let auth = config.auth.clone();
     let critic = InterceptedService::new(critic, move |req| auth.check(req));
 
-    let mut builder = Server::builder();
+    // HTTP/2 pings close connections whose peer went away (half-open ones too).
+    let mut builder = Server::builder()
+        .http2_keepalive_interval(Some(Duration::from_secs(30)))
+        .http2_keepalive_timeout(Some(Duration::from_secs(10)))
+        .tcp_keepalive(Some(Duration::from_secs(60)));
     if let Some(tls) = &config.tls {
         builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem)))?;
     }
-    let router = builder.add_service(health_service).add_service(reflection).add_service(critic);
+    let router =
+        builder.add_service(health_service).add_service(reflection_v1).add_service(reflection_v1alpha).add_service(critic);
 
     // Stored sessions load while the listener already answers health (NOT_SERVING).
     let loader = {
