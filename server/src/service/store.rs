@@ -48,7 +48,8 @@ const META_KEY: &str = "reward_critic.session";
 const CHECKSUM_KEY: &str = "reward_critic.sha256";
 /// The sample log's record marker.
 const LOG_MAGIC: &[u8; 4] = b"RCW1";
-const VERSION: u32 = 1;
+/// 2: files carry the checksum and must; version 1 files (before checksums) load unchecked.
+const VERSION: u32 = 2;
 const EXT: &str = "rcs";
 
 /// Everything about a session that is not its critic.
@@ -155,16 +156,18 @@ impl Store {
         let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
         let json = header.metadata().as_ref().and_then(|m| m.get(META_KEY)).ok_or("session metadata missing")?;
-        if let Some(want) = header.metadata().as_ref().and_then(|m| m.get(CHECKSUM_KEY)) {
-            let tensors = st.tensors();
-            let got = checksum(json, tensors.iter().map(|(n, v)| (n.as_str(), v.data())));
-            if &got != want {
-                return Err(format!("{CORRUPT}: checksum {got} does not match the stored {want}"));
-            }
-        }
         let meta: FileMeta = serde_json::from_str(json).map_err(|e| format!("session metadata: {e}"))?;
-        if meta.version != VERSION {
-            return Err(format!("unsupported session file version {}", meta.version));
+        match (meta.version, header.metadata().as_ref().and_then(|m| m.get(CHECKSUM_KEY))) {
+            (VERSION, Some(want)) => {
+                let tensors = st.tensors();
+                let got = checksum(json, tensors.iter().map(|(n, v)| (n.as_str(), v.data())));
+                if &got != want {
+                    return Err(format!("{CORRUPT}: checksum {got} does not match the stored {want}"));
+                }
+            }
+            (VERSION, None) => return Err(format!("{CORRUPT}: the checksum is missing")),
+            (1, _) => {} // written before checksums
+            (v, _) => return Err(format!("unsupported session file version {v}")),
         }
         let critic = Critic::from_bytes(st.tensor("critic").map_err(|e| e.to_string())?.data()).map_err(|e| e.to_string())?;
         let floats = |name: &str| -> Result<Vec<f32>, String> {
