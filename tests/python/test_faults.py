@@ -250,3 +250,88 @@ def test_refused_calls_are_counted_tokens_match_exactly_and_both_reflection_vers
                 assert b"reward_critic.v1.RewardCritic" in answer, version
     finally:
         server.stop()
+
+
+def _long_round_in_background(server: Server, session_id: str, rng: np.random.Generator, timeout: float | None = None, stream: bool = False):
+    """Starts a training call whose round takes minutes; returns (thread, errors, results)."""
+    import threading
+
+    big = batch(rng, 20_000)
+    errors: list[BaseException] = []
+    results: list = []
+    c = rc.Client(server.address, timeout=timeout)
+
+    def run() -> None:
+        try:
+            s = c.get_session(session_id)
+            if stream:
+                results.extend(s.correct_stream([dict(obs=big[0], actions=big[1], rewards=big[2])]))
+            else:
+                results.append(s.correct(*big))
+        except Exception as e:  # a closed channel may surface as grpc's own error
+            errors.append(e)
+        finally:
+            if not stream:
+                c.close()
+
+    t = threading.Thread(target=run)
+    t.start()
+    time.sleep(0.5)
+    if stream:
+        time.sleep(1.0)
+        c.close()  # the client goes away mid-stream: its round must stop
+    return t, errors, results
+
+
+LONG = dict(method="drc", n_bins=2, reward_range=(-2, 2), train_steps=3000)
+
+
+def test_a_cancelled_stream_stops_its_round(server):
+    rng = np.random.default_rng(9)
+    with rc.Client(server.address) as client:
+        s = client.create_session(3, 1, **LONG)
+        t, errors, results = _long_round_in_background(server, s.id, rng, stream=True)
+        t.join(timeout=30)
+        assert errors and not results, (errors, results)
+        started = time.monotonic()
+        s.correct(*batch(rng, 10))  # waits for the stream's round to stop, not to finish
+        assert time.monotonic() - started < 10 and s.stats().rounds == 1
+        s.delete()
+
+
+def test_delete_stops_a_running_round_and_the_round_never_writes_the_file_back(tmp_path):
+    server = Server(tmp_path / "data")
+    try:
+        rng = np.random.default_rng(10)
+        with rc.Client(server.address) as client:
+            s = client.create_session(3, 1, **LONG)
+            t, errors, results = _long_round_in_background(server, s.id, rng)
+            started = time.monotonic()
+            s.delete()
+            assert time.monotonic() - started < 10, "delete stopped the round instead of waiting it out"
+            t.join(timeout=30)
+            assert errors and not results, "the stopped round's call did not answer OK"
+            assert client.list_sessions() == []
+        assert not list((tmp_path / "data" / "sessions").iterdir()), "no file came back"
+    finally:
+        server.stop()
+
+
+def test_shutdown_during_a_round_answers_no_ok_and_keeps_the_last_stored_state(tmp_path):
+    server = Server(tmp_path / "data", "--shutdown-timeout", "1")
+    try:
+        rng = np.random.default_rng(11)
+        with rc.Client(server.address) as client:
+            s = client.create_session(3, 1, **LONG)
+            s.correct(*batch(rng, 10))
+            t, errors, results = _long_round_in_background(server, s.id, rng)
+            started = time.monotonic()
+            server.stop()  # SIGTERM: drain for 1 s, then the round stops and the sessions are stored
+            assert time.monotonic() - started < 15, "shutdown waited out the round"
+            t.join(timeout=30)
+            assert errors and not results, "the interrupted round did not answer OK"
+        server.start()
+        with rc.Client(server.address) as client:
+            assert client.get_session(s.id).stats().rounds == 1
+    finally:
+        server.stop()

@@ -11,8 +11,6 @@
 //! an invertible `C`, as for SR_W). The paper's own GCM breaks the first at
 //! omega 0.9 with 17 bins (most rows peak off the diagonal).
 
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use super::config::{Loss, RangeEstimate, Selector};
 use super::labels::Discretization;
 use super::range::RangeWindow;
@@ -137,7 +135,7 @@ impl Classifier {
     /// the same rewards corrected by the freshly trained, most-voted critic, or
     /// `None` when `stop` was set between two steps (the classifier is then
     /// partly trained: the service trains a copy and drops it).
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &AtomicBool) -> Option<Vec<f32>> {
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Vec<f32>> {
         let rows = rewards.len();
         self.range = Some(match &mut self.range_source {
             RangeSource::Known(lo, hi) => (*lo, *hi),
@@ -153,7 +151,7 @@ impl Classifier {
         let mut ws = Workspace::default();
         let mut grads = vec![0.0f32; self.ensemble.params().len()];
         for _ in 0..self.steps {
-            if stop.load(Ordering::Relaxed) {
+            if stop() {
                 return None;
             }
             self.ensemble.forward_backward(x, rows, &mut ws, &mut grads, |k, out, d_out| {

@@ -11,8 +11,6 @@
 //! Rewards whose positions inside a step are concentrated (discrete rewards)
 //! get bins centred on them, so a reward never sits on an edge.
 
-use std::sync::atomic::AtomicBool;
-
 use serde::{Deserialize, Serialize};
 
 use super::classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
@@ -135,7 +133,7 @@ impl LatticeGdrc {
     /// One round: update the estimate, then train and correct on the lattice,
     /// or pass the rewards through where there is none. `None` when `stop` was
     /// set during training.
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &AtomicBool) -> Option<Vec<f32>> {
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Vec<f32>> {
         self.rewards.push(rewards);
         self.pairs.push_round(x, self.input, rewards);
         let (lo, hi) = self.range();

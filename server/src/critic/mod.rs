@@ -31,8 +31,6 @@ use classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
 use confusion::ConfusionCorrector;
 use gdrc::LatticeGdrc;
 use regression::Regressor;
-use std::sync::atomic::AtomicBool;
-
 use serde::Serialize;
 
 /// The result of a correction.
@@ -170,16 +168,16 @@ impl Critic {
     /// # Errors
     /// When the batch does not fit the config (shapes, NaN/Inf, empty).
     pub fn train_round(&mut self, batch: &Batch) -> Result<Correction, InvalidArgument> {
-        Ok(self.train_round_until(batch, &AtomicBool::new(false))?.expect("never stopped"))
+        Ok(self.train_round_until(batch, &|| false)?.expect("never stopped"))
     }
 
     /// [`Critic::train_round`] that gives up between two training steps once
-    /// `stop` is set, returning `Ok(None)`. A stopped round leaves the critic
+    /// `stop()` says so, returning `Ok(None)`. A stopped round leaves the critic
     /// partly trained: train a copy and drop it (the service does).
     ///
     /// # Errors
     /// When the batch does not fit the config.
-    pub fn train_round_until(&mut self, batch: &Batch, stop: &AtomicBool) -> Result<Option<Correction>, InvalidArgument> {
+    pub fn train_round_until(&mut self, batch: &Batch, stop: &dyn Fn() -> bool) -> Result<Option<Correction>, InvalidArgument> {
         batch.validate(&self.config)?;
         let x = batch.features(&self.config);
         let rewards = match &mut self.model {

@@ -1,8 +1,6 @@
 //! RE (Romoff et al. 2018): a regression critic fitted to the observed reward by
 //! MSE; the corrected reward is its prediction.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
 
 #[derive(Clone, Debug)]
@@ -23,13 +21,13 @@ impl Regressor {
 
     /// Trains on the round, returns the predictions for its samples; `None` when
     /// `stop` was set between two steps (the regressor is then partly trained).
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &AtomicBool) -> Option<Vec<f32>> {
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Vec<f32>> {
         let rows = rewards.len();
         let mut ws = Workspace::default();
         let mut grads = vec![0.0f32; self.net.params().len()];
         let scale = 2.0 / rows as f32;
         for _ in 0..self.steps {
-            if stop.load(Ordering::Relaxed) {
+            if stop() {
                 return None;
             }
             self.net.forward_backward(x, rows, &mut ws, &mut grads, |_, pred, d_out| {

@@ -9,8 +9,6 @@
 //!   corrected by the current critic.
 //! - `train = false`: inference only; nothing is stored.
 
-use std::sync::atomic::AtomicBool;
-
 use super::{Batch, Correction, Critic, CriticConfig, Feature, InvalidArgument};
 
 /// Owned samples, row-major, oldest first.
@@ -158,15 +156,20 @@ impl Rounds {
     /// # Errors
     /// When the batch does not fit the config.
     pub fn submit(&mut self, batch: &Batch, train: bool) -> Result<Outcome, InvalidArgument> {
-        Ok(self.submit_until(batch, train, &AtomicBool::new(false))?.expect("never stopped"))
+        Ok(self.submit_until(batch, train, &|| false)?.expect("never stopped"))
     }
 
-    /// [`Rounds::submit`] whose round gives up once `stop` is set (`Ok(None)`);
+    /// [`Rounds::submit`] whose round gives up once `stop()` says so (`Ok(None)`);
     /// the state is then partly updated: submit to a copy and drop it.
     ///
     /// # Errors
     /// When the batch does not fit the config.
-    pub fn submit_until(&mut self, batch: &Batch, train: bool, stop: &AtomicBool) -> Result<Option<Outcome>, InvalidArgument> {
+    pub fn submit_until(
+        &mut self,
+        batch: &Batch,
+        train: bool,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Option<Outcome>, InvalidArgument> {
         let config = self.critic.config();
         batch.validate(config)?;
         if !train {

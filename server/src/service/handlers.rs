@@ -208,10 +208,18 @@ impl RewardCritic for Handlers {
         let (tx, rx) = mpsc::channel(4);
         tokio::spawn(async move {
             loop {
-                let result = match inbound.message().await {
-                    Ok(Some(msg)) => observed("CorrectStream", correct(registry.clone(), owner.clone(), msg)).await,
-                    Ok(None) => break,
-                    Err(status) => Err(status),
+                // A client that goes away (cancel, deadline, dropped connection) closes
+                // `tx`: dropping the call in flight then stops its round.
+                let result = tokio::select! {
+                    message = inbound.message() => match message {
+                        Ok(Some(msg)) => tokio::select! {
+                            r = observed("CorrectStream", correct(registry.clone(), owner.clone(), msg)) => r,
+                            () = tx.closed() => break,
+                        },
+                        Ok(None) => break,
+                        Err(status) => Err(status),
+                    },
+                    () = tx.closed() => break,
                 };
                 let failed = result.is_err();
                 if tx.send(result).await.is_err() || failed {

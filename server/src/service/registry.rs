@@ -16,7 +16,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use tonic::Status;
 
 use super::metric;
-use super::store::{SessionMeta, Skipped, Store};
+use super::store::{SaveError, SessionMeta, Skipped, Store};
 use crate::critic::{Batch, CriticConfig, InvalidArgument, Outcome, Rounds, Stats};
 
 /// Server-side limits.
@@ -110,8 +110,15 @@ pub struct Session {
     /// Held by the one training call of this session in progress.
     training: Mutex<()>,
     snapshot: Mutex<Snapshot>,
-    /// Set by delete, so that a round finishing afterwards does not write the file back.
+    /// Set by delete before it waits for the training call in progress: that
+    /// call's round stops at its next step.
+    deleting: AtomicBool,
+    /// Set once delete removed the file: later calls find no session.
     deleted: AtomicBool,
+    /// Set when a log append failed: its log may end in a partial record, so
+    /// the next append first stores the state (which holds every sample taken)
+    /// and starts a fresh log.
+    log_suspect: AtomicBool,
 }
 
 pub struct Registry {
@@ -126,6 +133,8 @@ pub struct Registry {
     /// Rounds running now, against `limits.max_concurrent_rounds`.
     rounds_running: Mutex<usize>,
     round_done: Condvar,
+    /// Set at shutdown before the final stores: rounds stop, train calls are refused.
+    closing: AtomicBool,
 }
 
 /// A slot among the concurrent rounds, given back on drop.
@@ -162,7 +171,9 @@ impl Session {
             snapshot: Mutex::new(Snapshot::of(&rounds)),
             training: Mutex::new(()),
             state: RwLock::new(rounds),
+            deleting: AtomicBool::new(false),
             deleted: AtomicBool::new(false),
+            log_suspect: AtomicBool::new(false),
         }
     }
 
@@ -182,14 +193,22 @@ impl Registry {
             store_ok: AtomicBool::new(true),
             rounds_running: Mutex::new(0),
             round_done: Condvar::new(),
+            closing: AtomicBool::new(false),
         }
     }
 
-    /// Waits for a free round slot; `None` once `stop` is set while waiting.
-    fn round_slot(&self, stop: &AtomicBool) -> Option<RoundSlot<'_>> {
+    /// Shutdown: running rounds stop at their next step and further training
+    /// calls fail UNAVAILABLE, so that [`Registry::persist_all`] stores states
+    /// no round will replace.
+    pub fn close(&self) {
+        self.closing.store(true, Ordering::SeqCst);
+    }
+
+    /// Waits for a free round slot; `None` once `stop()` says so while waiting.
+    fn round_slot(&self, stop: &dyn Fn() -> bool) -> Option<RoundSlot<'_>> {
         let mut running = self.rounds_running.lock().unwrap_or_else(|p| p.into_inner());
         while *running >= self.limits.max_concurrent_rounds.max(1) {
-            if stop.load(Ordering::SeqCst) {
+            if stop() {
                 return None;
             }
             running = self.round_done.wait_timeout(running, Duration::from_millis(50)).unwrap_or_else(|p| p.into_inner()).0;
@@ -204,7 +223,8 @@ impl Registry {
     }
 
     /// After a failed store: probes the disk and marks the store healthy again
-    /// when it takes a write (blocking I/O).
+    /// when it takes a write (blocking I/O). Only this turns health back on, so
+    /// another session's successful store does not hide a failure.
     pub fn recheck_store(&self) -> bool {
         if !self.store_healthy() && self.store.probe().is_ok() {
             self.store_ok.store(true, Ordering::SeqCst);
@@ -220,15 +240,27 @@ impl Registry {
         }
     }
 
-    /// Stores a session's state, recording the outcome for health and metrics.
+    /// Stores a session's state. `Ok` means the new state is what the disk
+    /// holds; a failure before the new file replaced the old one is `Err` (the
+    /// disk holds the previous state). Any failure marks the store unhealthy
+    /// until a probe write succeeds ([`Registry::recheck_store`]).
     fn store(&self, meta: &SessionMeta, state: &Rounds) -> std::io::Result<()> {
-        let saved = self.store.save(meta, state);
-        if let Err(e) = &saved {
-            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
-            tracing::error!(session = %meta.id, error = %e, "cannot store session state");
+        match self.store.save(meta, state) {
+            Ok(()) => Ok(()),
+            Err(SaveError { replaced, error }) => {
+                metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+                self.store_ok.store(false, Ordering::SeqCst);
+                if replaced {
+                    // The new file is in place, so memory must follow it; only the
+                    // directory entry's durability is in doubt.
+                    tracing::error!(session = %meta.id, error = %error, "stored, but the directory could not be synced");
+                    Ok(())
+                } else {
+                    tracing::error!(session = %meta.id, error = %error, "cannot store session state");
+                    Err(error)
+                }
+            }
         }
-        self.store_ok.store(saved.is_ok(), Ordering::SeqCst);
-        saved
     }
 
     pub fn limits(&self) -> &Limits {
@@ -253,17 +285,25 @@ impl Registry {
         Ok(failed)
     }
 
-    /// Applies the logged streamed batches that the stored state does not hold
-    /// yet, stores the result and clears the log.
+    /// Applies the logged streamed batches that continue the stored state
+    /// (sequence == its received count; older ones are in it already), stores
+    /// the result and clears the log. A log that does not continue the state
+    /// (a gap, a batch that does not fit) is set aside as `.wal.corrupt`.
     fn replay_log(&self, meta: &SessionMeta, rounds: &mut Rounds) {
-        let mut applied = 0;
+        let (mut applied, mut whole) = (0, true);
         for (seq, s) in self.store.read_log(&meta.id) {
             if seq < rounds.received() {
-                continue; // already in the stored state
+                continue;
             }
             let batch = Batch { obs: &s.obs, actions: &s.actions, rewards: &s.rewards, next_obs: s.next_obs.as_deref() };
+            if seq > rounds.received() {
+                tracing::error!(session = %meta.id, seq, received = rounds.received(), "the sample log skips samples; replay stops there");
+                whole = false;
+                break;
+            }
             if let Err(e) = rounds.submit(&batch, true) {
                 tracing::error!(session = %meta.id, error = %e, "a logged batch does not fit its session; replay stops there");
+                whole = false;
                 break;
             }
             applied += 1;
@@ -274,7 +314,14 @@ impl Registry {
                 return; // the log stays: it is replayed again next start
             }
         }
-        if let Err(e) = self.store.clear_log(&meta.id) {
+        let cleared = if whole {
+            self.store.clear_log(&meta.id)
+        } else {
+            self.store
+                .set_log_aside(&meta.id)
+                .map(|p| tracing::error!(session = %meta.id, path = %p.display(), "sample log set aside"))
+        };
+        if let Err(e) = cleared {
             tracing::warn!(session = %meta.id, error = %e, "cannot remove the sample log (its records are stale)");
         }
     }
@@ -307,27 +354,24 @@ impl Registry {
             )));
         }
         self.check_cost(&config)?;
+        let limit_reached = || ServiceError::Exhausted(format!("session limit reached ({})", self.limits.max_sessions));
+        if read(&self.sessions).len() >= self.limits.max_sessions {
+            return Err(limit_reached());
+        }
         let rounds = Rounds::new(config)?;
         let meta = SessionMeta { id: uuid::Uuid::new_v4().to_string(), owner: owner.to_string(), created_unix: now_unix() };
+        // Stored before anyone can see it, so that it survives a restart before its first round.
+        self.store(&meta, &rounds)
+            .map_err(|e| ServiceError::Unavailable(format!("cannot store the session, so it was not created: {e}")))?;
         let session = Arc::new(Session::new(meta, rounds));
-        {
-            let mut map = write(&self.sessions);
-            if map.len() >= self.limits.max_sessions {
-                return Err(ServiceError::Exhausted(format!("session limit reached ({})", self.limits.max_sessions)));
-            }
-            map.insert(session.meta.id.clone(), session.clone());
-            metrics::gauge!(metric::SESSIONS).set(map.len() as f64);
+        let mut map = write(&self.sessions);
+        if map.len() >= self.limits.max_sessions {
+            drop(map);
+            let _ = self.store.remove(&session.meta.id);
+            return Err(limit_reached());
         }
-        // Stored at once, so that a session survives a restart before its first round.
-        if let Err(e) = self.store(&session.meta, &read(&session.state)) {
-            let len = {
-                let mut map = write(&self.sessions);
-                map.remove(&session.meta.id);
-                map.len()
-            };
-            metrics::gauge!(metric::SESSIONS).set(len as f64);
-            return Err(ServiceError::Unavailable(format!("cannot store the session, so it was not created: {e}")));
-        }
+        map.insert(session.meta.id.clone(), session.clone());
+        metrics::gauge!(metric::SESSIONS).set(map.len() as f64);
         Ok(session)
     }
 
@@ -383,11 +427,19 @@ impl Registry {
     /// As [`Registry::get`]; UNAVAILABLE when the file cannot be removed.
     pub fn delete(&self, owner: &str, id: &str) -> Result<(), ServiceError> {
         let session = self.get(owner, id)?;
-        let _guard = write(&session.state); // no round in flight past this point
-        self.store
-            .remove(id)
-            .map_err(|e| ServiceError::Unavailable(format!("cannot remove the session's file, so it was not deleted: {e}")))?;
+        // A round in progress stops at its next step; then no training call runs.
+        session.deleting.store(true, Ordering::SeqCst);
+        let _training = session.training.lock().unwrap_or_else(|p| p.into_inner());
+        if session.deleted.load(Ordering::SeqCst) {
+            return Err(ServiceError::NotFound(id.to_string()));
+        }
+        if let Err(e) = self.store.remove(id) {
+            session.deleting.store(false, Ordering::SeqCst);
+            return Err(ServiceError::Unavailable(format!("cannot remove the session's file, so it was not deleted: {e}")));
+        }
+        // Removing the file commits the delete; its sample log only holds samples of it.
         session.deleted.store(true, Ordering::SeqCst);
+        self.clear_log(id);
         let len = {
             let mut map = write(&self.sessions);
             map.remove(id);
@@ -410,39 +462,73 @@ impl Registry {
     /// UNAVAILABLE when the trained state cannot be stored, CANCELLED on `stop`.
     pub fn correct(&self, session: &Session, batch: &Batch, train: bool, stop: &AtomicBool) -> Result<Outcome, ServiceError> {
         self.check_batch(batch)?;
-        if !train || session.deleted.load(Ordering::SeqCst) {
+        if !train {
             return Ok(read(&session.state).submit_readonly(batch)?);
         }
-        let _training = session.training.lock().unwrap_or_else(|p| p.into_inner());
-        if !read(&session.state).trains_on(batch.len()) {
-            // Streaming samples short of a round: logged (fsynced) first, then
-            // appended in place, so an answer means they survive a crash.
-            batch.validate(&session.config)?;
-            let mut state = write(&session.state);
-            self.store.append_log(&session.meta.id, state.received(), batch).map_err(|e| {
-                self.store_ok.store(false, Ordering::SeqCst);
-                metrics::counter!(metric::PERSIST_FAILURES).increment(1);
-                ServiceError::Unavailable(format!("cannot log the samples, so they were not taken: {e}"))
-            })?;
-            let outcome = state.submit(batch, true)?;
-            *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
-            return Ok(outcome);
+        let closing = || ServiceError::Unavailable("the server is shutting down; train again after it restarts".into());
+        if self.closing.load(Ordering::SeqCst) {
+            return Err(closing());
         }
-        let cancelled = || ServiceError::Cancelled("the call was cancelled, so its round was not applied".into());
-        let _slot = self.round_slot(stop).ok_or_else(cancelled)?;
+        let _training = session.training.lock().unwrap_or_else(|p| p.into_inner());
+        // Training calls run one at a time: delete and shutdown wait for this lock.
+        if session.deleted.load(Ordering::SeqCst) {
+            return Err(ServiceError::NotFound(session.meta.id.clone()));
+        }
+        let halt =
+            || stop.load(Ordering::SeqCst) || session.deleting.load(Ordering::SeqCst) || self.closing.load(Ordering::SeqCst);
+        let cancelled = || {
+            if self.closing.load(Ordering::SeqCst) {
+                closing()
+            } else {
+                ServiceError::Cancelled("the call was cancelled, so its samples were not taken".into())
+            }
+        };
+        if halt() {
+            return Err(cancelled());
+        }
+        if !read(&session.state).trains_on(batch.len()) {
+            return self.append(session, batch);
+        }
+        let _slot = self.round_slot(&halt).ok_or_else(cancelled)?;
         let mut next = read(&session.state).clone();
         let started = Instant::now();
-        let outcome = next.submit_until(batch, true, stop)?.ok_or_else(cancelled)?;
+        let outcome = next.submit_until(batch, true, &halt)?.ok_or_else(cancelled)?;
         metrics::counter!(metric::ROUNDS).increment(1);
         metrics::histogram!(metric::ROUND_SECONDS).record(started.elapsed().as_secs_f64());
-        if !session.deleted.load(Ordering::SeqCst) {
-            self.store(&session.meta, &next).map_err(|e| {
-                ServiceError::Unavailable(format!("cannot store the trained session, so the round was not applied: {e}"))
-            })?;
-            self.clear_log(&session.meta.id);
+        if halt() {
+            return Err(cancelled()); // last chance before the round is committed
         }
+        self.store(&session.meta, &next).map_err(|e| {
+            ServiceError::Unavailable(format!("cannot store the trained session, so the round was not applied: {e}"))
+        })?;
+        self.clear_log(&session.meta.id);
         *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&next);
         *write(&session.state) = next;
+        Ok(outcome)
+    }
+
+    /// Streamed samples short of a round: logged (fsynced) under the read lock,
+    /// so inference goes on meanwhile, then appended in place. The caller holds
+    /// the session's training lock, so nothing else changes the state between.
+    fn append(&self, session: &Session, batch: &Batch) -> Result<Outcome, ServiceError> {
+        batch.validate(&session.config)?;
+        let refused =
+            |e: std::io::Error| ServiceError::Unavailable(format!("cannot log the samples, so they were not taken: {e}"));
+        if session.log_suspect.load(Ordering::SeqCst) {
+            self.store(&session.meta, &read(&session.state)).map_err(refused)?;
+            self.store.clear_log(&session.meta.id).map_err(refused)?;
+            session.log_suspect.store(false, Ordering::SeqCst);
+        }
+        let received = read(&session.state).received();
+        self.store.append_log(&session.meta.id, received, batch).map_err(|e| {
+            self.store_ok.store(false, Ordering::SeqCst);
+            session.log_suspect.store(true, Ordering::SeqCst);
+            metrics::counter!(metric::PERSIST_FAILURES).increment(1);
+            refused(e)
+        })?;
+        let mut state = write(&session.state);
+        let outcome = state.submit(batch, true)?;
+        *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
         Ok(outcome)
     }
 
@@ -471,13 +557,15 @@ impl Registry {
         Ok(())
     }
 
-    /// Stores every session (at shutdown; waits for rounds in flight). Returns
-    /// how many could not be stored.
+    /// Stores every session (at shutdown, after [`Registry::close`]: waits for
+    /// each session's training call, which stops at its next step). Returns how
+    /// many could not be stored.
     pub fn persist_all(&self) -> usize {
         let sessions: Vec<_> = read(&self.sessions).values().cloned().collect();
         let mut failed = 0;
         for s in sessions {
-            let state = write(&s.state);
+            let _training = s.training.lock().unwrap_or_else(|p| p.into_inner());
+            let state = read(&s.state);
             if s.deleted.load(Ordering::SeqCst) {
                 continue;
             }

@@ -111,7 +111,7 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
         builder.add_service(health_service).add_service(reflection_v1).add_service(reflection_v1alpha).add_service(critic);
 
     // Stored sessions load while the listener already answers health (NOT_SERVING).
-    let loader = {
+    let mut loader = {
         let (registry, health) = (registry.clone(), health.clone());
         tokio::spawn(async move {
             let loading = registry.clone();
@@ -147,6 +147,7 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
 
     tracing::info!("shutting down: draining calls");
     loader.abort(); // the store watcher must not turn health back on
+    let _ = (&mut loader).await;
     for name in ["", SERVICE_NAME] {
         health.set_service_status(name, ServingStatus::NotServing).await;
     }
@@ -160,7 +161,9 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
             server.abort();
         }
     }
-    loader.abort();
+    // Connections still open keep their tasks; closing stops their rounds and
+    // refuses new training, so the states stored now are final.
+    registry.close();
     let unstored = tokio::task::spawn_blocking(move || registry.persist_all()).await?;
     if unstored > 0 {
         return Err(RunError::Unstored(unstored));

@@ -48,6 +48,8 @@ const META_KEY: &str = "reward_critic.session";
 const CHECKSUM_KEY: &str = "reward_critic.sha256";
 /// The sample log's record marker.
 const LOG_MAGIC: &[u8; 4] = b"RCW1";
+/// The sample log's length field for an absent `next_obs`.
+const NO_NEXT_OBS: u64 = u64::MAX;
 /// 2: files carry the checksum and must; version 1 files (before checksums) load unchecked.
 const VERSION: u32 = 2;
 const EXT: &str = "rcs";
@@ -73,6 +75,16 @@ struct FileMeta {
 
 /// How a decode error says the file's checksum did not match.
 const CORRUPT: &str = "corrupt";
+
+/// A save that failed: before the new file replaced the old one (`replaced ==
+/// false`: the disk holds the previous state), or after (the new file is in
+/// place, but the directory entry may not be durable).
+#[derive(Debug, thiserror::Error)]
+#[error("{error}")]
+pub struct SaveError {
+    pub replaced: bool,
+    pub error: std::io::Error,
+}
 
 /// Files that could not be loaded, with the reason.
 pub type Skipped = Vec<(PathBuf, String)>;
@@ -196,13 +208,13 @@ impl Store {
     ///
     /// # Errors
     /// I/O errors; the previous file, if any, is left intact.
-    pub fn save(&self, meta: &SessionMeta, rounds: &Rounds) -> std::io::Result<()> {
+    pub fn save(&self, meta: &SessionMeta, rounds: &Rounds) -> Result<(), SaveError> {
         self.write_atomically(&self.path(&meta.id), &Store::encode(meta, rounds))
     }
 
     /// Temp file, fsync, rename, fsync of the directory. A failed write removes
     /// its temp file, so a full disk is not kept full by the attempt.
-    fn write_atomically(&self, path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    fn write_atomically(&self, path: &Path, bytes: &[u8]) -> Result<(), SaveError> {
         let tmp = path.with_extension(format!("{EXT}.tmp"));
         let written = (|| {
             let mut f = File::create(&tmp)?;
@@ -210,10 +222,14 @@ impl Store {
             f.sync_all()?;
             fs::rename(&tmp, path)
         })();
-        if written.is_err() {
+        if let Err(error) = written {
             let _ = fs::remove_file(&tmp);
+            return Err(SaveError { replaced: false, error });
         }
-        written?;
+        self.sync_dir().map_err(|error| SaveError { replaced: true, error })
+    }
+
+    fn sync_dir(&self) -> std::io::Result<()> {
         File::open(&self.dir)?.sync_all()
     }
 
@@ -224,7 +240,7 @@ impl Store {
     /// The write's I/O error.
     pub fn probe(&self) -> std::io::Result<()> {
         let path = self.dir.join(".probe");
-        self.write_atomically(&path, &[0u8; 4096])?;
+        self.write_atomically(&path, &[0u8; 4096]).map_err(|e| e.error)?;
         fs::remove_file(path)
     }
 
@@ -234,7 +250,7 @@ impl Store {
     /// I/O errors other than a missing file.
     pub fn remove(&self, id: &str) -> std::io::Result<()> {
         remove_if_present(&self.path(id))?;
-        remove_if_present(&self.log_path(id))
+        self.sync_dir()
     }
 
     fn log_path(&self, id: &str) -> PathBuf {
@@ -251,20 +267,33 @@ impl Store {
             return Ok(());
         }
         let floats = [batch.obs, batch.actions, batch.rewards, batch.next_obs.unwrap_or(&[])];
-        let mut rec = Vec::with_capacity(40 + 4 * floats.iter().map(|f| f.len()).sum::<usize>());
+        let mut rec = Vec::with_capacity(52 + 4 * floats.iter().map(|f| f.len()).sum::<usize>());
         rec.extend_from_slice(LOG_MAGIC);
         rec.extend_from_slice(&seq.to_le_bytes());
-        for f in floats {
+        for f in &floats[..3] {
             rec.extend_from_slice(&(f.len() as u64).to_le_bytes());
         }
+        // An absent next_obs is not an empty one (obs_dim 0).
+        rec.extend_from_slice(&batch.next_obs.map_or(NO_NEXT_OBS, |n| n.len() as u64).to_le_bytes());
         for f in floats {
             rec.extend(f.iter().flat_map(|v| v.to_le_bytes()));
         }
         let sum = Sha256::digest(&rec);
         rec.extend_from_slice(&sum[..8]);
         let mut f = OpenOptions::new().create(true).append(true).open(self.log_path(id))?;
-        f.write_all(&rec)?;
-        f.sync_data()
+        let before = f.metadata()?.len();
+        let written = f.write_all(&rec).and_then(|()| f.sync_data());
+        if let Err(e) = written {
+            // Take the partial record back, so that later records are not hidden behind it.
+            return Err(match f.set_len(before).and_then(|()| f.sync_data()) {
+                Ok(()) => e,
+                Err(t) => std::io::Error::new(e.kind(), format!("{e}; and the log could not be cut back ({t})")),
+            });
+        }
+        if before == 0 {
+            self.sync_dir()?; // a new log: make its directory entry durable too
+        }
+        Ok(())
     }
 
     /// The logged batches `(seq, samples)`, in order, up to the first torn or
@@ -276,10 +305,14 @@ impl Store {
         let u64_at = |b: &[u8], i: usize| b.get(i..i + 8).map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes")));
         while at + 44 <= bytes.len() && &bytes[at..at + 4] == LOG_MAGIC {
             let seq = u64_at(&bytes, at + 4).expect("in bounds");
-            let lens: Vec<usize> = (0..4).map(|k| u64_at(&bytes, at + 12 + 8 * k).expect("in bounds") as usize).collect();
+            let raw: Vec<u64> = (0..4).map(|k| u64_at(&bytes, at + 12 + 8 * k).expect("in bounds")).collect();
+            let has_next = raw[3] != NO_NEXT_OBS;
+            let lens: Vec<usize> = raw.iter().map(|&l| if l == NO_NEXT_OBS { 0 } else { l as usize }).collect();
             let Some(body) = lens.iter().try_fold(0usize, |acc, &l| acc.checked_add(l.checked_mul(4)?)) else { break };
-            let end = at + 44 + body;
-            if end + 8 > bytes.len() || Sha256::digest(&bytes[at..end])[..8] != bytes[end..end + 8] {
+            let Some(end) = (at + 44).checked_add(body).filter(|e| e.checked_add(8).is_some_and(|t| t <= bytes.len())) else {
+                break;
+            };
+            if Sha256::digest(&bytes[at..end])[..8] != bytes[end..end + 8] {
                 break;
             }
             let mut cursor = at + 44;
@@ -290,7 +323,7 @@ impl Store {
                 v
             };
             let (obs, actions, rewards, next) = (take(lens[0]), take(lens[1]), take(lens[2]), take(lens[3]));
-            out.push((seq, Samples { obs, actions, rewards, next_obs: (!next.is_empty()).then_some(next) }));
+            out.push((seq, Samples { obs, actions, rewards, next_obs: has_next.then_some(next) }));
             at = end + 8;
         }
         out
@@ -302,6 +335,13 @@ impl Store {
     /// I/O errors other than a missing log.
     pub fn clear_log(&self, id: &str) -> std::io::Result<()> {
         remove_if_present(&self.log_path(id))
+    }
+
+    /// Renames a log that cannot be replayed whole to `<id>.wal.corrupt`, kept for inspection.
+    pub fn set_log_aside(&self, id: &str) -> std::io::Result<PathBuf> {
+        let aside = self.dir.join(format!("{id}.wal.corrupt"));
+        fs::rename(self.log_path(id), &aside)?;
+        Ok(aside)
     }
 
     /// Loads every session file. A file that cannot be read or decoded is
