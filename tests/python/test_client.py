@@ -170,3 +170,19 @@ def test_reattach_after_restart(tmp_path):
             assert np.array_equal(again.correct(*probe, train=False), before)
     finally:
         server.stop()
+
+
+def test_gdrc_default_corrects_a_flipped_discrete_reward_to_the_value_itself(client):
+    """CartPole's +1 flipped to -1: GDRC finds the exact lattice (step 2) and centres its
+    bins on the values, so a corrected reward is +1 exactly, not a bin edge."""
+    rng = np.random.default_rng(4)
+    s = client.create_session(obs_dim=4, act_dim=2, hidden=(32,), train_steps=30)
+    for _ in range(3):
+        obs = rng.normal(size=(2000, 4))
+        act = np.eye(2)[rng.integers(0, 2, 2000)]
+        observed = np.where(rng.random(2000) < 0.3, -1.0, 1.0)
+        out = s.correct(obs, act, observed)
+    st = s.stats()
+    assert st.regime == "lattice" and st.lattice_spacing == pytest.approx(2.0, abs=1e-4) and st.lattice_confidence > 0.99
+    assert (out == 1.0).mean() > 0.95, np.unique(out, return_counts=True)
+    s.delete()
