@@ -1,7 +1,8 @@
 //! Latency and throughput of `correct` through gRPC (benchmark, not a test):
 //! inference-only batches of 4000 samples on a trained GDRC session
-//! (22 features, default 9 critics, 256x256), and one-sample round trips,
-//! unary and on a stream. Prints medians and p99s.
+//! (22 features, 256x256), one-sample round trips, unary and on a stream, and
+//! one-sample inference on a session while it trains a round (the paper's
+//! 9-critic ensemble, so the round is long). Prints medians and p99s.
 //!
 //! `benchmarks/grpc_bench.sh` starts a server and runs this against it.
 
@@ -82,6 +83,34 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         "one-sample stream round trip: p50 {:.3} ms, p99 {:.3} ms (3000 calls)",
         pct(&mut streamed, 0.5),
         pct(&mut streamed, 0.99)
+    );
+    client.delete_session(&session.id).await?;
+
+    // Inference on a session while it trains: a round trains a copy, so these do not wait.
+    let ensemble =
+        reward_critic_client::SessionConfig { bins: "candidates".into(), ..config("gdrc", obs_dim as u32, act_dim as u32) };
+    let session = client.create_session(ensemble).await?;
+    client.correct(&session.id, &batch, true).await?;
+    let mut trainer = Client::connect(&addr, ConnectOptions::default()).await?;
+    let (id, owned) = (session.id.clone(), (obs.clone(), actions.clone(), rewards.clone()));
+    let round = tokio::spawn(async move {
+        let b = Batch { obs: &owned.0, obs_dim, actions: &owned.1, act_dim, rewards: &owned.2, next_obs: None };
+        let t = Instant::now();
+        trainer.correct(&id, &b, true).await.map(|_| t.elapsed().as_secs_f64())
+    });
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    let mut during = Vec::new();
+    while !round.is_finished() && during.len() < 20_000 {
+        let t = Instant::now();
+        client.correct(&session.id, &one, false).await?;
+        during.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let round_seconds = round.await??;
+    println!(
+        "one-sample inference while the session trains a {round_seconds:.1} s round: p50 {:.3} ms, p99 {:.3} ms ({} calls)",
+        pct(&mut during, 0.5),
+        pct(&mut during, 0.99),
+        during.len()
     );
     client.delete_session(&session.id).await?;
     Ok(())
