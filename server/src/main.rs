@@ -53,6 +53,9 @@ struct Args {
     /// Parameters x train steps of one session's round (work per sample), checked at create.
     #[arg(long, env = "REWARD_CRITIC_MAX_ROUND_WORK", default_value_t = Limits::default().max_round_work)]
     max_round_work: u64,
+    /// Parameters of all sessions together, checked at create.
+    #[arg(long, env = "REWARD_CRITIC_MAX_TOTAL_PARAMS", default_value_t = Limits::default().max_total_params)]
+    max_total_params: u64,
     /// Training rounds running at once, server-wide (further ones wait).
     #[arg(long, env = "REWARD_CRITIC_MAX_CONCURRENT_ROUNDS", default_value_t = Limits::default().max_concurrent_rounds)]
     max_concurrent_rounds: usize,
@@ -233,6 +236,7 @@ async fn main() -> ExitCode {
             max_session_params: args.max_session_params,
             max_round_work: args.max_round_work,
             max_concurrent_rounds: args.max_concurrent_rounds,
+            max_total_params: args.max_total_params,
         },
         max_message_bytes: args.max_message_bytes,
         shutdown_timeout: Duration::from_secs_f64(args.shutdown_timeout),

@@ -115,6 +115,22 @@ def test_costly_sessions_are_refused_before_allocation_and_the_server_lives(serv
     assert healthy(server)
 
 
+def test_all_sessions_together_are_bounded(tmp_path):
+    # A 256x256 DRC critic on 4 features has ~68k parameters: two fit under 150k, three do not.
+    server = Server(tmp_path / "data", "--max-total-params", "150000")
+    try:
+        with rc.Client(server.address) as client:
+            kw = dict(method="drc", n_bins=2, reward_range=(-2, 2))
+            a, b = client.create_session(3, 1, **kw), client.create_session(3, 1, **kw)
+            with pytest.raises(rc.ResourceExhausted, match="max total params"):
+                client.create_session(3, 1, **kw)
+            a.delete()
+            client.create_session(3, 1, **kw)  # room again
+            assert len(client.list_sessions()) == 2 and b.id in [s.id for s in client.list_sessions()]
+    finally:
+        server.stop()
+
+
 def test_persist_failure_metric_exists_from_start(tmp_path):
     port = _free_port()
     server = Server(tmp_path / "data", "--metrics-listen", f"127.0.0.1:{port}")

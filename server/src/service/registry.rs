@@ -33,6 +33,8 @@ pub struct Limits {
     pub max_round_work: u64,
     /// Training rounds running at once, server-wide (each trains a copy of its session).
     pub max_concurrent_rounds: usize,
+    /// Parameters of all sessions together.
+    pub max_total_params: u64,
 }
 
 impl Default for Limits {
@@ -46,6 +48,8 @@ impl Default for Limits {
             // 40 steps of 16M parameters.
             max_round_work: 640_000_000,
             max_concurrent_rounds: 4,
+            // 2.4 GB with Adam's moments.
+            max_total_params: 200_000_000,
         }
     }
 }
@@ -358,6 +362,19 @@ impl Registry {
         if read(&self.sessions).len() >= self.limits.max_sessions {
             return Err(limit_reached());
         }
+        let params = config.param_count();
+        let total_reached = |total: u64| {
+            ServiceError::Exhausted(format!(
+                "hidden: {params} more parameters would bring all sessions to {} above the server's max total params ({})",
+                total.saturating_add(params),
+                self.limits.max_total_params
+            ))
+        };
+        let total = |map: &HashMap<String, Arc<Session>>| map.values().map(|s| s.config.param_count()).sum::<u64>();
+        let over = |map: &HashMap<String, Arc<Session>>| total(map).saturating_add(params) > self.limits.max_total_params;
+        if over(&read(&self.sessions)) {
+            return Err(total_reached(total(&read(&self.sessions))));
+        }
         let rounds = Rounds::new(config)?;
         let meta = SessionMeta { id: uuid::Uuid::new_v4().to_string(), owner: owner.to_string(), created_unix: now_unix() };
         // Stored before anyone can see it, so that it survives a restart before its first round.
@@ -365,10 +382,11 @@ impl Registry {
             .map_err(|e| ServiceError::Unavailable(format!("cannot store the session, so it was not created: {e}")))?;
         let session = Arc::new(Session::new(meta, rounds));
         let mut map = write(&self.sessions);
-        if map.len() >= self.limits.max_sessions {
+        if map.len() >= self.limits.max_sessions || over(&map) {
+            let err = if map.len() >= self.limits.max_sessions { limit_reached() } else { total_reached(total(&map)) };
             drop(map);
             let _ = self.store.remove(&session.meta.id);
-            return Err(limit_reached());
+            return Err(err);
         }
         map.insert(session.meta.id.clone(), session.clone());
         metrics::gauge!(metric::SESSIONS).set(map.len() as f64);
