@@ -72,10 +72,11 @@ impl Grid {
         } else {
             lo
         };
-        let first = ((lo - offset) / spacing).floor() as i64 - HEADROOM;
-        let last = ((hi - offset) / spacing).floor() as i64 + HEADROOM;
-        let n = last - first + 1;
-        (n <= MAX_BINS).then_some(Grid { lo: offset + first as f64 * spacing, n: n as u32, spacing })
+        // Saturating: rewards far from zero next to a fine spacing must not wrap.
+        let first = (((lo - offset) / spacing).floor() as i64).saturating_sub(HEADROOM);
+        let last = (((hi - offset) / spacing).floor() as i64).saturating_add(HEADROOM);
+        let n = last.saturating_sub(first).saturating_add(1);
+        (1..=MAX_BINS).contains(&n).then_some(Grid { lo: offset + first as f64 * spacing, n: n as u32, spacing })
     }
 }
 
@@ -206,5 +207,6 @@ mod tests {
         let g = Grid::new(0.6, 0.0, 3.67, rewards.iter().copied()).unwrap();
         assert!((g.lo - -0.6).abs() < 1e-9 && g.covers(0.0, 3.67), "{g:?}");
         assert!(Grid::new(1e-3, 0.0, 3.67, rewards.iter().copied()).is_none(), "too many bins");
+        assert!(Grid::new(1e-3, 1e30, 1e30, [1e30f32].into_iter()).is_none(), "far from zero: no wrap, no grid");
     }
 }
