@@ -76,7 +76,9 @@ impl Grid {
         let first = (((lo - offset) / spacing).floor() as i64).saturating_sub(HEADROOM);
         let last = (((hi - offset) / spacing).floor() as i64).saturating_add(HEADROOM);
         let n = last.saturating_sub(first).saturating_add(1);
-        (1..=MAX_BINS).contains(&n).then_some(Grid { lo: offset + first as f64 * spacing, n: n as u32, spacing })
+        let grid = Grid { lo: offset + first as f64 * spacing, n: n as u32, spacing };
+        // A grid that does not cover the rewards (precision lost far from zero) is none.
+        ((1..=MAX_BINS).contains(&n) && grid.covers(lo, hi)).then_some(grid)
     }
 }
 
