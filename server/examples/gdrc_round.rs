@@ -1,15 +1,17 @@
-//! Times GDRC training rounds on the reference workload (ARCHITECTURE.md):
-//! 4000 samples, 22 features, 9 critics n_o = 2..18, hidden 256x256, 40
-//! full-batch Adam steps. Prints one JSON line per round: `{"seconds": ...}`.
+//! Times training rounds on the reference workload (ARCHITECTURE.md): 4000
+//! samples, 22 features, hidden 256x256, 40 full-batch Adam steps, GCM n_r 10.
+//! `candidates` (default here, the paper's 9 critics n_o = 2..18, what
+//! `benchmarks/gdrc_round.py` compares with PyTorch), `lattice` (the service's
+//! default GDRC: the lattice estimate and one critic) or `drc` (one critic told
+//! the discretization). Prints one JSON line per round: `{"seconds": ...}`.
 //!
-//! `cargo run --release --example gdrc_round -- [rounds]`; driven by
-//! `benchmarks/gdrc_round.py`, which runs PyTorch beside it.
+//! `cargo run --release --example gdrc_round -- [rounds] [candidates|lattice|drc]`
 
 use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Critic, CriticConfig, Method};
+use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method};
 use reward_critic::synthetic::{draw, Gcm, SmoothReward};
 
 fn main() {
@@ -18,7 +20,18 @@ fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let reward = SmoothReward::new(obs_dim + act_dim, 0.0, 6.0, &mut rng);
     let gcm = Gcm::new(10, 0.3, 0.0, 6.0, &mut rng);
-    let mut critic = Critic::new(CriticConfig::new(Method::Gdrc, obs_dim, act_dim)).unwrap();
+    let mode = std::env::args().nth(2).unwrap_or_else(|| "candidates".into());
+    let mut config = CriticConfig::new(if mode == "drc" { Method::Drc } else { Method::Gdrc }, obs_dim, act_dim);
+    match mode.as_str() {
+        "candidates" => config.bins = Bins::Candidates,
+        "lattice" => {}
+        "drc" => {
+            config.n_bins = Some(10);
+            config.reward_range = Some((0.0, 6.0));
+        }
+        other => panic!("unknown mode {other:?}: candidates, lattice or drc"),
+    }
+    let mut critic = Critic::new(config).unwrap();
     for _ in 0..rounds {
         let gcm = gcm.clone();
         let s = draw(rows, obs_dim, act_dim, None, &reward, &move |r, rng| gcm.perturb(r, rng), &mut rng);
