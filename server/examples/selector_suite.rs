@@ -68,10 +68,7 @@ fn main() {
         }
         eprintln!("{}/{} settings, {:.0} s", i + 1, settings.len(), started.elapsed().as_secs_f64());
     }
-    match out {
-        Some(path) => std::fs::write(path, csv).expect("write csv"),
-        None => print!("{csv}"),
-    }
+    write_csv(out, &csv);
 }
 
 fn noise_of(s: &Setting) -> (&'static str, String, f64) {
@@ -110,6 +107,11 @@ fn lattice(out: Option<String>) {
         );
         eprintln!("{}/{} settings, {:.0} s", i + 1, settings.len(), started.elapsed().as_secs_f64());
     }
+    write_csv(out, &csv);
+}
+
+/// The CSV to `out`, or to stdout.
+fn write_csv(out: Option<String>, csv: &str) {
     match out {
         Some(path) => std::fs::write(path, csv).expect("write csv"),
         None => print!("{csv}"),

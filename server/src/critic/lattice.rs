@@ -227,12 +227,18 @@ fn solve(mut a: Vec<f64>, mut b: Vec<f64>, k: usize) -> Vec<f64> {
     out
 }
 
-/// Mean `cos(2 pi d / l)` over the pairs with `|d| >= l / 2`, and their count.
+/// Mean `cos(2 pi d / l)` over the pairs with `|d| >= l / 2` (the ones that
+/// jumped at least one step), and their count.
 fn score(diffs: &[f32], l: f64) -> (f64, usize) {
+    score_beyond(diffs, l, 0.5)
+}
+
+/// Mean `cos(2 pi d / l)` over the pairs with `|d| >= steps * l`, and their count.
+fn score_beyond(diffs: &[f32], l: f64, steps: f64) -> (f64, usize) {
     let (mut sum, mut n) = (0.0, 0);
     for &d in diffs {
         let d = d as f64;
-        if d.abs() >= 0.5 * l {
+        if d.abs() >= steps * l {
             sum += (TAU * d / l).cos();
             n += 1;
         }
@@ -318,15 +324,8 @@ pub fn estimate(diffs: &[f32], span: f64, source: PairSource) -> Option<Lattice>
 /// Mean `cos(2 pi d / l)` over the pairs that jumped two steps or more, if
 /// there are enough of them.
 fn multi_at(diffs: &[f32], l: f64) -> Option<f64> {
-    let (mut sum, mut n) = (0.0, 0);
-    for &d in diffs {
-        let d = d as f64;
-        if d.abs() >= 1.5 * l {
-            sum += (TAU * d / l).cos();
-            n += 1;
-        }
-    }
-    (n >= MIN_JUMPS).then(|| sum / n as f64)
+    let (s, n) = score_beyond(diffs, l, 1.5);
+    (n >= MIN_JUMPS).then_some(s)
 }
 
 /// Pair differences of recent rounds, per source, and the best lattice they show.
