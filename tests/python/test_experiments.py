@@ -133,3 +133,11 @@ def test_results_file_survives_a_torn_line(tmp_path):
 def test_win_tie_is_within_five_percent_of_the_best_for_either_sign():
     assert report.win_ties({"a": 100.0, "b": 95.5, "c": 94.0}) == {"a", "b"}
     assert report.win_ties({"a": -320.0, "b": -335.0, "c": -340.0}) == {"a", "b"}
+
+
+def test_report_tells_gdrc_runs_from_before_the_lattice_default_apart():
+    old = {"spec": {"method": "gdrc"}, "session_config": {"method": "gdrc"}}
+    new = {"spec": {"method": "gdrc"}, "session_config": {"method": "gdrc", "bins": "lattice"}}
+    explicit = {"spec": {"method": "gdrc"}, "session_config": {"method": "gdrc", "bins": "candidates"}}
+    assert [report.method_label(r) for r in (old, new, explicit)] == ["gdrc_candidates", "gdrc", "gdrc_candidates"]
+    assert report.method_label({"spec": {"method": "drc"}, "session_config": {}}) == "drc"

@@ -97,6 +97,15 @@ def _variant(spec: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
+def method_label(r: dict[str, Any]) -> str:
+    """The run's method, with GDRC's bins told apart: runs recorded before the lattice
+    default (their session has no ``bins``) were the paper's candidate ensemble."""
+    method = r["spec"]["method"]
+    if method == "gdrc" and r.get("session_config", {}).get("bins", "candidates") != "lattice":
+        return "gdrc_candidates"
+    return method
+
+
 def group(records: Iterable[dict[str, Any]]) -> list[Group]:
     groups: dict[tuple[str, str, str, int, str], Group] = {}
     for r in records:
@@ -104,7 +113,7 @@ def group(records: Iterable[dict[str, Any]]) -> list[Group]:
         family = p["kind"] + (f" n_r={p['n_bins']}" if p.get("n_bins") is not None else "")
         key = (spec["env"], spec["algo"], family, int(spec["steps"]), _variant(spec))
         g = groups.setdefault(key, Group(*key))
-        g.cells[float(p["omega"])][spec["method"]].append(r)
+        g.cells[float(p["omega"])][method_label(r)].append(r)
     return [groups[k] for k in sorted(groups)]
 
 
