@@ -39,6 +39,9 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("{n} idle GDRC sessions: {:.0} MiB reported by their stats", reported as f64 / (1 << 20) as f64);
         return Ok(());
     }
+    if let Some(clients) = std::env::args().nth(2).and_then(|a| a.strip_prefix("--clients=").map(|n| n.parse::<usize>())) {
+        return concurrent(&addr, clients?, obs_dim, act_dim).await;
+    }
     let session = client.create_session(config("gdrc", obs_dim as u32, act_dim as u32)).await?;
     let obs: Vec<f32> = (0..rows * obs_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
     let actions: Vec<f32> = (0..rows * act_dim).map(|i| ((i * 104729) % 1000) as f32 / 500.0 - 1.0).collect();
@@ -111,6 +114,57 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         pct(&mut during, 0.5),
         pct(&mut during, 0.99),
         during.len()
+    );
+    client.delete_session(&session.id).await?;
+    Ok(())
+}
+
+/// Load: `clients` connections, each 2000 one-sample inference calls on one
+/// shared trained session, at once. Prints p50/p99 over all calls and the errors.
+async fn concurrent(addr: &str, clients: usize, obs_dim: usize, act_dim: usize) -> Result<(), Box<dyn std::error::Error>> {
+    let mut client = Client::connect(addr, ConnectOptions::default()).await?;
+    let session = client
+        .create_session(reward_critic_client::SessionConfig {
+            n_bins: Some(10),
+            reward_range: Some(reward_critic_client::pb::Range { lo: 0.0, hi: 6.0 }),
+            ..config("drc", obs_dim as u32, act_dim as u32)
+        })
+        .await?;
+    let obs: Vec<f32> = (0..100 * obs_dim).map(|i| (i % 7) as f32 / 7.0).collect();
+    let actions: Vec<f32> = (0..100 * act_dim).map(|i| (i % 5) as f32 / 5.0).collect();
+    let rewards: Vec<f32> = (0..100).map(|i| (i % 60) as f32 / 10.0).collect();
+    client
+        .correct(&session.id, &Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None }, true)
+        .await?;
+    let mut tasks = Vec::new();
+    for _ in 0..clients {
+        let (addr, id) = (addr.to_string(), session.id.clone());
+        let (o, a) = (obs[..obs_dim].to_vec(), actions[..act_dim].to_vec());
+        tasks.push(tokio::spawn(async move {
+            let mut c = Client::connect(&addr, ConnectOptions::default()).await.expect("connect");
+            let one = Batch { obs: &o, obs_dim, actions: &a, act_dim, rewards: &[1.0], next_obs: None };
+            let (mut lat, mut errors) = (Vec::new(), 0usize);
+            for _ in 0..2000 {
+                let t = Instant::now();
+                match c.correct(&id, &one, false).await {
+                    Ok(_) => lat.push(t.elapsed().as_secs_f64() * 1e3),
+                    Err(_) => errors += 1,
+                }
+            }
+            (lat, errors)
+        }));
+    }
+    let (mut all, mut errors) = (Vec::new(), 0);
+    for t in tasks {
+        let (lat, e) = t.await?;
+        all.extend(lat);
+        errors += e;
+    }
+    println!(
+        "{clients} concurrent clients, one-sample inference: p50 {:.3} ms, p99 {:.3} ms ({} calls, {errors} errors)",
+        pct(&mut all, 0.5),
+        pct(&mut all, 0.99),
+        all.len()
     );
     client.delete_session(&session.id).await?;
     Ok(())
