@@ -3,7 +3,7 @@
 //! Why not candle's autograd: measured on the 2-core reference machine, a candle
 //! autograd GDRC round took 4-5x the time of PyTorch, and nearly all of it went to
 //! elementwise and layout ops (scalar `tanh`, `t().contiguous()` copies), not to
-//! matmuls (`../shared/design/ARCHITECTURE.md`, "Performance facts"). The network
+//! matmuls (`benchmarks/README.md`, "One GDRC round against PyTorch"). The network
 //! shape here is fixed (dense layers, tanh, a linear head), so this module owns the
 //! hot loop instead: the forward and backward passes are written out by hand on top
 //! of the `gemm` crate (the same matmul kernels candle's CPU backend calls), reading

@@ -318,15 +318,13 @@ impl Registry {
                 return; // the log stays: it is replayed again next start
             }
         }
-        let cleared = if whole {
-            self.store.clear_log(&meta.id)
+        if whole {
+            self.clear_log(&meta.id);
         } else {
-            self.store
-                .set_log_aside(&meta.id)
-                .map(|p| tracing::error!(session = %meta.id, path = %p.display(), "sample log set aside"))
-        };
-        if let Err(e) = cleared {
-            tracing::warn!(session = %meta.id, error = %e, "cannot remove the sample log (its records are stale)");
+            match self.store.set_log_aside(&meta.id) {
+                Ok(p) => tracing::error!(session = %meta.id, path = %p.display(), "sample log set aside"),
+                Err(e) => tracing::warn!(session = %meta.id, error = %e, "cannot set the sample log aside"),
+            }
         }
     }
 
@@ -357,12 +355,11 @@ impl Registry {
                 self.limits.max_feature_dim
             )));
         }
-        self.check_cost(&config)?;
+        let params = self.check_cost(&config)?;
         let limit_reached = || ServiceError::Exhausted(format!("session limit reached ({})", self.limits.max_sessions));
         if read(&self.sessions).len() >= self.limits.max_sessions {
             return Err(limit_reached());
         }
-        let params = config.param_count();
         let total_reached = |total: u64| {
             ServiceError::Exhausted(format!(
                 "hidden: {params} more parameters would bring all sessions to {} above the server's max total params ({})",
@@ -395,7 +392,8 @@ impl Registry {
 
     /// RESOURCE_EXHAUSTED when the config's networks or rounds cost more than the
     /// limits allow, checked before anything is allocated.
-    fn check_cost(&self, config: &CriticConfig) -> Result<(), ServiceError> {
+    /// Returns the config's parameter count.
+    fn check_cost(&self, config: &CriticConfig) -> Result<u64, ServiceError> {
         let params = config.param_count();
         if params > self.limits.max_session_params {
             return Err(ServiceError::Exhausted(format!(
@@ -410,7 +408,7 @@ impl Registry {
                 self.limits.max_round_work
             )));
         }
-        Ok(())
+        Ok(params)
     }
 
     /// The caller's session.
