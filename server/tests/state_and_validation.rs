@@ -92,6 +92,27 @@ fn lattice_gdrc_round_trips_with_its_grid_and_windows() {
 }
 
 #[test]
+fn lattice_state_from_before_the_fit_residual_window_loads() {
+    let mut task = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9);
+    let mut critic = Critic::new(config(Method::Gdrc)).unwrap();
+    critic.train_round(&batch(&task.round(600))).unwrap();
+    // The same state as a server before `pairs.fit_residual` wrote it.
+    let bytes = critic.to_bytes();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let older: Vec<_> = st.tensors().into_iter().filter(|(name, _)| name != "pairs.fit_residual").collect();
+    assert_eq!(older.len() + 1, st.tensors().len(), "the window is stored today");
+    let older = safetensors::serialize(older, header.metadata().clone()).unwrap();
+    let restored = Critic::from_bytes(&older).unwrap();
+    let (mut before, after) = (critic.stats(), restored.stats());
+    assert!(after.memory_bytes < before.memory_bytes, "that window starts empty");
+    before.memory_bytes = after.memory_bytes;
+    assert_eq!(after, before);
+    let probe = task.round(300);
+    assert_eq!(bits(&critic.correct(&batch(&probe)).unwrap().rewards), bits(&restored.correct(&batch(&probe)).unwrap().rewards));
+}
+
+#[test]
 fn corrupt_or_truncated_state_is_an_error_not_a_panic() {
     let mut critic = Critic::new(config(Method::Gdrc)).unwrap();
     critic.train_round(&batch(&samples(100, 1))).unwrap();

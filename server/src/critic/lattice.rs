@@ -8,8 +8,8 @@
 //!
 //! How: take pairs of samples whose true rewards are likely close (consecutive
 //! samples, nearest neighbours in feature space, neighbours in the order of a
-//! robust quadratic fit of the reward). Their observed differences are `d = delta + l_r j`
-//! with `delta` small. For a spacing `l`, score the pairs with `|d| >= l / 2`
+//! robust quadratic fit of the reward, and each sample with that fit itself).
+//! Their observed differences are `d = delta + l_r j` with `delta` small. For a spacing `l`, score the pairs with `|d| >= l / 2`
 //! (the ones that jumped at least one lattice step) by `mean cos(2 pi d / l)`:
 //! near 1 at `l = l_r` when `delta << l_r`, near 0 for continuous noise. The
 //! best-scoring spacing on a log grid is refined by least squares over the
@@ -44,9 +44,14 @@ pub enum PairSource {
     /// jumps down-weighted, the fit tracks the clean reward, so neighbours in its
     /// order have nearly equal true rewards.
     FitOrder,
+    /// Each sample and the robust fit's prediction for it: `r~ - fit`. Half the
+    /// noise of a fit-order pair (one fit error, not the difference of two), so
+    /// it shows finer lattices; the fit order stays for where the fit is biased.
+    FitResidual,
 }
 
-pub const PAIR_SOURCES: [PairSource; 3] = [PairSource::Consecutive, PairSource::Neighbour, PairSource::FitOrder];
+pub const PAIR_SOURCES: [PairSource; 4] =
+    [PairSource::Consecutive, PairSource::Neighbour, PairSource::FitOrder, PairSource::FitResidual];
 
 /// A lattice is accepted at this confidence or above.
 pub const MIN_CONFIDENCE: f64 = 0.15;
@@ -67,6 +72,16 @@ const NEIGHBOUR_ROWS: usize = 4096;
 /// Differences of observed rewards over pairs from `source`, for a round of
 /// `rewards` with features `x` (`[rows, width]`).
 pub fn pair_differences(source: PairSource, x: &[f32], width: usize, rewards: &[f32]) -> Vec<f32> {
+    let fit = uses_fit(source).then(|| robust_fit(&standardised(x, width), width, rewards));
+    differences(source, x, width, rewards, fit.as_deref())
+}
+
+fn uses_fit(source: PairSource) -> bool {
+    matches!(source, PairSource::FitOrder | PairSource::FitResidual)
+}
+
+/// [`pair_differences`] given the round's robust fit (needed by the fit sources).
+fn differences(source: PairSource, x: &[f32], width: usize, rewards: &[f32], fit: Option<&[f64]>) -> Vec<f32> {
     let rows = rewards.len();
     match source {
         PairSource::Consecutive => rewards.windows(2).map(|w| w[1] - w[0]).collect(),
@@ -76,10 +91,14 @@ pub fn pair_differences(source: PairSource, x: &[f32], width: usize, rewards: &[
             nearest_neighbours(&z, width).into_iter().enumerate().map(|(i, j)| rewards[from + i] - rewards[from + j]).collect()
         }
         PairSource::FitOrder => {
-            let fit = robust_fit(&standardised(x, width), width, rewards);
+            let fit = fit.expect("fit sources get the fit");
             let mut order: Vec<usize> = (0..rows).collect();
             order.sort_by(|&a, &b| fit[a].total_cmp(&fit[b]));
             order.windows(2).map(|w| rewards[w[1]] - rewards[w[0]]).collect()
+        }
+        PairSource::FitResidual => {
+            let fit = fit.expect("fit sources get the fit");
+            rewards.iter().zip(fit).map(|(&r, &f)| (r as f64 - f) as f32).collect()
         }
     }
 }
@@ -124,14 +143,22 @@ fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
 /// Most terms a fit may have; wider features fall back to a linear fit, then to none.
 const MAX_FIT_TERMS: usize = 161;
 /// Reweighting passes of the robust fit.
-const FIT_PASSES: usize = 10;
+const FIT_PASSES: usize = 30;
 /// Tukey's biweight constant (95% efficiency under Gaussian noise).
 const TUKEY: f64 = 4.685;
+/// Each pass shrinks the biweight's scale by this factor...
+const ANNEAL: f64 = 0.8;
+/// ...down to this share of the residuals' MAD scale.
+const ANNEAL_FLOOR: f64 = 0.05;
 
 /// The prediction of `y` by an iteratively reweighted least-squares fit on
-/// `[x, x^2, 1]` with Tukey's biweight (scale: the residuals' MAD). A
-/// perturbation that moves a minority of rewards far gets weight 0 there, so the
-/// fit follows the unperturbed majority. `x` should be standardised.
+/// `[x, x^2, 1]` with Tukey's biweight, its scale annealed from the residuals'
+/// MAD scale down. Rewards the perturbation moved get weight 0, so the fit
+/// follows the unperturbed ones: with a fixed MAD scale that needs them to be
+/// the majority; the shrinking scale makes the fit seek the conditional mode,
+/// which the unperturbed rewards hold even when most rewards moved (GCM at
+/// omega 0.5-0.7: the replay suite's Reacher and Walker2d settings that a MAD
+/// scale missed). `x` should be standardised.
 fn robust_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
     let k = if 2 * width < MAX_FIT_TERMS {
         2 * width + 1
@@ -152,10 +179,14 @@ fn robust_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
             };
         }
     };
+    if y.is_empty() {
+        return Vec::new();
+    }
     let mut weights = vec![1.0f64; y.len()];
     let mut fit = vec![0.0f64; y.len()];
     let mut t = vec![0.0f64; k];
-    for _ in 0..FIT_PASSES {
+    let mut scale = 0.0;
+    for pass in 0..FIT_PASSES {
         let mut ata = vec![0.0f64; k * k];
         let mut aty = vec![0.0f64; k];
         let mut total = 0.0;
@@ -173,6 +204,9 @@ fn robust_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
                 }
             }
         }
+        if total == 0.0 {
+            break; // the scale left no row: keep the previous pass's fit
+        }
         for a in 0..k {
             for b in 0..a {
                 ata[a * k + b] = ata[b * k + a];
@@ -184,14 +218,11 @@ fn robust_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
             terms(r, &mut t);
             *f = t.iter().zip(&coef).map(|(a, b)| a * b).sum();
         }
-        let mut abs: Vec<f64> =
-            y.iter().zip(&fit).zip(&weights).filter(|(_, &w)| w > 0.0).map(|((&v, f), _)| (v as f64 - f).abs()).collect();
-        if abs.is_empty() {
-            break;
-        }
+        let mut abs: Vec<f64> = y.iter().zip(&fit).map(|(&v, f)| (v as f64 - f).abs()).collect();
         let mid = abs.len() / 2;
         let mad = *abs.select_nth_unstable_by(mid, f64::total_cmp).1;
-        let scale = TUKEY * (mad / 0.6745).max(1e-9);
+        let mad_scale = TUKEY * mad / 0.6745;
+        scale = if pass == 0 { mad_scale } else { (scale * ANNEAL).max(ANNEAL_FLOOR * mad_scale) }.max(1e-9);
         for ((w, &v), f) in weights.iter_mut().zip(y).zip(&fit) {
             let u = (v as f64 - f) / scale;
             *w = if u.abs() < 1.0 { (1.0 - u * u).powi(2) } else { 0.0 };
@@ -342,8 +373,10 @@ impl PairWindows {
 
     /// Adds one round's pairs of every source.
     pub fn push_round(&mut self, x: &[f32], width: usize, rewards: &[f32]) {
+        // One fit serves both fit sources.
+        let fit = robust_fit(&standardised(x, width), width, rewards);
         for (window, &source) in self.diffs.iter_mut().zip(&PAIR_SOURCES) {
-            window.extend(pair_differences(source, x, width, rewards));
+            window.extend(differences(source, x, width, rewards, uses_fit(source).then_some(&fit[..])));
             let overflow = window.len().saturating_sub(self.capacity);
             window.drain(..overflow);
         }
@@ -465,5 +498,26 @@ mod tests {
         let fit = robust_fit(&x, 2, &y);
         let worst = fit.iter().zip(&clean).map(|(f, &c)| (f - c as f64).abs()).fold(0.0, f64::max);
         assert!(worst < 1e-3, "{worst}");
+    }
+
+    #[test]
+    fn annealed_fit_follows_the_unperturbed_mode_when_most_rewards_moved() {
+        // 65% moved up by 1-5 whole steps of 0.75 (each step 13%, unmoved 35%):
+        // the unmoved rewards are a minority but the conditional mode.
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (mut x, mut clean, mut y) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..4000 {
+            let (a, b): (f32, f32) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let r = 1.0 + 2.0 * a - b * b;
+            x.extend_from_slice(&[a, b]);
+            clean.push(r);
+            y.push(if rng.random::<f64>() < 0.65 { r + 0.75 * rng.random_range(1i32..=5) as f32 } else { r });
+        }
+        let fit = robust_fit(&x, 2, &y);
+        let worst = fit.iter().zip(&clean).map(|(f, &c)| (f - c as f64).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-3, "{worst}");
+        let d = pair_differences(PairSource::FitResidual, &x, 2, &y);
+        let est = estimate(&d, span(&y), PairSource::FitResidual).expect("a lattice");
+        assert!((est.spacing / 0.75 - 1.0).abs() < 0.002 && est.confidence > 0.9, "{est:?}");
     }
 }

@@ -52,7 +52,8 @@ struct Meta {
 }
 
 /// Tensor names of the lattice pair windows, by source.
-const PAIR_TENSORS: [&str; 3] = ["pairs.consecutive", "pairs.neighbour", "pairs.fit_order"];
+/// `pairs.fit_residual` came later: files without it load with that window empty.
+const PAIR_TENSORS: [&str; 4] = ["pairs.consecutive", "pairs.neighbour", "pairs.fit_order", "pairs.fit_residual"];
 
 fn to_le(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
@@ -224,7 +225,8 @@ impl Critic {
                 };
                 g.rewards = RangeWindow::from_rewards(critic.config.range_window, &get("range.window")?);
                 for (i, name) in PAIR_TENSORS.iter().enumerate() {
-                    g.pairs.set(i, &get(name)?);
+                    let later = *name == "pairs.fit_residual" && st.tensor(name).is_err();
+                    g.pairs.set(i, &if later { Vec::new() } else { get(name)? });
                 }
                 g.lattice = meta.lattice;
                 g.regime = meta.regime;
