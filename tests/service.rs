@@ -378,6 +378,8 @@ async fn tls_metrics_and_drain_on_shutdown() {
             &metrics_addr,
             "--shutdown-timeout",
             "1",
+            "--max-connection-idle",
+            "1",
         ],
     );
     assert!(
@@ -411,6 +413,9 @@ async fn tls_metrics_and_drain_on_shutdown() {
     // A stream left open must not hold shutdown beyond its deadline (1 s).
     let mut stream = client.correct_stream().await.unwrap();
     stream.correct(&session.id, &batch(&data), false).await.unwrap();
+    // Over TLS too, an open stream keeps its connection past --max-connection-idle.
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    stream.correct(&session.id, &batch(&data), false).await.expect("a quiet stream is not idle");
     let started = std::time::Instant::now();
     let status = server.terminate(Duration::from_secs(15));
     assert!(status.success(), "{status:?}");

@@ -70,6 +70,10 @@ struct Args {
     /// Seconds shutdown waits for in-flight calls before closing connections.
     #[arg(long, env = "REWARD_CRITIC_SHUTDOWN_TIMEOUT", default_value_t = 10.0)]
     shutdown_timeout: f64,
+    /// Seconds a connection with no call in flight stays open (gRPC's
+    /// max_connection_idle; clients reconnect on their next call). 0: forever.
+    #[arg(long, env = "REWARD_CRITIC_MAX_CONNECTION_IDLE", default_value_t = 600.0)]
+    max_connection_idle: f64,
     #[arg(long, env = "REWARD_CRITIC_LOG_FORMAT", value_enum, default_value = "text")]
     log_format: LogFormat,
     /// Instead of serving: ask the server at --listen for its gRPC health and
@@ -192,10 +196,12 @@ async fn main() -> ExitCode {
         },
         _ => None,
     };
-    if !(args.shutdown_timeout.is_finite() && args.shutdown_timeout >= 0.0) {
-        tracing::error!("--shutdown-timeout must be a non-negative number of seconds");
+    let (Ok(shutdown_timeout), Ok(max_connection_idle)) =
+        (Duration::try_from_secs_f64(args.shutdown_timeout), Duration::try_from_secs_f64(args.max_connection_idle))
+    else {
+        tracing::error!("--shutdown-timeout and --max-connection-idle must be non-negative numbers of seconds");
         return ExitCode::FAILURE;
-    }
+    };
     if let Some(addr) = args.metrics_listen {
         let installed = metrics_exporter_prometheus::PrometheusBuilder::new()
             .with_http_listener(addr)
@@ -239,8 +245,9 @@ async fn main() -> ExitCode {
             max_total_params: args.max_total_params,
         },
         max_message_bytes: args.max_message_bytes,
-        shutdown_timeout: Duration::from_secs_f64(args.shutdown_timeout),
+        shutdown_timeout,
         sample_log: !args.no_sample_log,
+        max_connection_idle: (!max_connection_idle.is_zero()).then_some(max_connection_idle),
     };
     match run(listener, config, shutdown_signal()).await {
         Ok(()) => ExitCode::SUCCESS,

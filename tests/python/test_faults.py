@@ -5,6 +5,7 @@ means stored, a failure leaves the session as it was, and no request takes the s
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import time
 import urllib.request
@@ -349,5 +350,69 @@ def test_shutdown_during_a_round_answers_no_ok_and_keeps_the_last_stored_state(t
         server.start()
         with rc.Client(server.address) as client:
             assert client.get_session(s.id).stats().rounds == 1
+    finally:
+        server.stop()
+
+
+def rss_mib(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS")
+
+
+def test_memory_goes_back_to_the_os_after_sessions_are_deleted(tmp_path):
+    """Finding 7: RSS stayed at 1.5 GB after a 2.06 GB peak. Large sessions, one round
+    each, then deleted: the server's RSS must come most of the way back down."""
+    server = Server(tmp_path / "data")
+    try:
+        rng = np.random.default_rng(0)
+        base = rss_mib(server.proc.pid)
+        with rc.Client(server.address) as client:
+            sessions = []
+            for _ in range(6):
+                s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(1536, 1536), train_steps=2)
+                s.correct(*batch(rng))
+                sessions.append(s)
+            peak = rss_mib(server.proc.pid)
+            assert peak - base > 150, f"the load did not use memory ({base:.0f} -> {peak:.0f} MiB)"
+            for s in sessions:
+                s.delete()
+        after = rss_mib(server.proc.pid)
+        assert after - base < 0.25 * (peak - base), f"RSS {base:.0f} -> peak {peak:.0f} -> after delete {after:.0f} MiB"
+    finally:
+        server.stop()
+
+
+def test_idle_connections_are_closed_and_quiet_streams_are_not(tmp_path):
+    """Finding 7: 50 idle connections were held for 60 s. With --max-connection-idle 1 a
+    connection without a call is closed after about a second; a stream that stays quiet
+    longer keeps its connection, and the client reconnects for its next unary call."""
+    server = Server(tmp_path / "data", "--max-connection-idle", "1")
+    try:
+        host, port = server.address.rsplit(":", 1)
+        preface = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"  # + empty SETTINGS
+        socks = [socket.create_connection((host, int(port))) for _ in range(30)]
+        for sock in socks[::2]:
+            sock.sendall(preface)  # half speak HTTP/2, half say nothing
+        opened = time.monotonic()
+
+        def closed_after(sock: socket.socket) -> float:
+            sock.settimeout(10)
+            while sock.recv(4096):  # the server's SETTINGS, then EOF
+                pass
+            return time.monotonic() - opened
+
+        waits = [closed_after(sock) for sock in socks]
+        assert 0.9 < min(waits) and max(waits) < 5, f"closed after {min(waits):.1f}-{max(waits):.1f} s"
+        rng = np.random.default_rng(0)
+        with rc.Client(server.address) as client:
+            s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,), train_steps=2, round_size=100)
+            with s.stream() as stream:
+                stream.correct(*batch(rng, 10))
+                time.sleep(2.5)  # quiet for longer than the limit, with the stream open
+                assert len(stream.correct(*batch(rng, 10))) == 10
+            time.sleep(2.5)  # now the connection is idle: closed
+            assert s.stats().pending_samples == 20, "the next call reconnects"
     finally:
         server.stop()

@@ -7,12 +7,16 @@
 //! - [`registry`]: the concurrent session map; runs training off the runtime.
 //! - [`store`]: the embedded session store (atomic files in `--data-dir`).
 //! - [`auth`]: bearer tokens and session ownership.
+//! - [`heap`]: returning freed session memory to the OS.
+//! - [`idle`]: closing connections that stay without a call.
 //! - [`handlers`]: the `RewardCritic` methods.
 //! - [`server`]: wiring, TLS, health, graceful shutdown.
 
 pub mod auth;
 pub mod convert;
 pub mod handlers;
+pub mod heap;
+pub mod idle;
 pub mod registry;
 pub mod server;
 pub mod store;

@@ -462,6 +462,10 @@ impl Registry {
             map.len()
         };
         metrics::gauge!(metric::SESSIONS).set(len as f64);
+        // The last reference, unless a call still holds the session: its memory goes back now.
+        drop(_training);
+        drop(session);
+        super::heap::trim();
         Ok(())
     }
 
@@ -519,7 +523,9 @@ impl Registry {
         })?;
         self.clear_log(&session.meta.id);
         *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&next);
-        *write(&session.state) = next;
+        let previous = std::mem::replace(&mut *write(&session.state), next);
+        drop(previous); // outside the lock
+        super::heap::trim();
         Ok(outcome)
     }
 

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::net::TcpListener;
+use tokio_stream::StreamExt;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
@@ -15,6 +16,7 @@ use tonic_health::ServingStatus;
 
 use super::auth::Auth;
 use super::handlers::Handlers;
+use super::idle::{CountStreams, IdleIo};
 use super::pb::reward_critic_server::RewardCriticServer;
 use super::pb::FILE_DESCRIPTOR_SET;
 use super::registry::{Limits, Registry};
@@ -42,6 +44,8 @@ pub struct ServerConfig {
     pub shutdown_timeout: Duration,
     /// Log streamed samples before answering (durable across a crash).
     pub sample_log: bool,
+    /// Close a connection with no call in flight after this long (`None`: never).
+    pub max_connection_idle: Option<Duration>,
 }
 
 impl Default for ServerConfig {
@@ -54,6 +58,7 @@ impl Default for ServerConfig {
             max_message_bytes: 64 << 20,
             shutdown_timeout: Duration::from_secs(10),
             sample_log: true,
+            max_connection_idle: Some(Duration::from_secs(600)),
         }
     }
 }
@@ -99,16 +104,20 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     let auth = config.auth.clone();
     let critic = InterceptedService::new(critic, move |req| auth.check(req));
 
-    // HTTP/2 pings close connections whose peer went away (half-open ones too).
+    // HTTP/2 pings close connections whose peer went away (half-open ones too);
+    // `idle` closes live ones that stay without a call.
     let mut builder = Server::builder()
         .http2_keepalive_interval(Some(Duration::from_secs(30)))
-        .http2_keepalive_timeout(Some(Duration::from_secs(10)))
-        .tcp_keepalive(Some(Duration::from_secs(60)));
+        .http2_keepalive_timeout(Some(Duration::from_secs(10)));
     if let Some(tls) = &config.tls {
         builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem)))?;
     }
-    let router =
-        builder.add_service(health_service).add_service(reflection_v1).add_service(reflection_v1alpha).add_service(critic);
+    let router = builder
+        .layer(CountStreams)
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(critic);
 
     // Stored sessions load while the listener already answers health (NOT_SERVING).
     let mut loader = {
@@ -132,7 +141,12 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     // No Nagle: with it, a response's last segment waits for the client's
     // delayed ACK (~40 ms per 4000-sample correction, measured).
-    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    // TCP keepalive is set here: with our own listener the builder's setting is not used.
+    let idle_limit = config.max_connection_idle;
+    let incoming = TcpIncoming::from(listener)
+        .with_nodelay(Some(true))
+        .with_keepalive(Some(Duration::from_secs(60)))
+        .map(move |conn| conn.map(|tcp| IdleIo::new(tcp, idle_limit)));
     let mut server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
         let _ = stop_rx.await;
     }));
