@@ -1,6 +1,6 @@
 """One GDRC round, Rust (this project) against PyTorch doing the same math, in one run.
 
-Workload (ARCHITECTURE.md): 4000 samples, 22 features, 9 critics n_o = 2, 4, ..., 18,
+Workload (docs/architecture.md): 4000 samples, 22 features, 9 critics n_o = 2, 4, ..., 18,
 MLP 22 -> 256 -> 256 -> n_o with tanh, plain cross-entropy, Adam lr 1e-3, 40 full-batch
 steps per critic, then each critic's cross-entropy on the round (what GDRC's selection
 needs). PyTorch runs the paper's loop: the 9 critics in turn.

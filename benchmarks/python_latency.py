@@ -1,4 +1,4 @@
-"""Latency of correct from the Python client (ARCHITECTURE.md budgets), against a running server.
+"""Latency of correct from the Python client (docs/architecture.md budgets), against a running server.
 
     benchmarks/python_latency.sh     # starts a server, runs this, stops it
 """

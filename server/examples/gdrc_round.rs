@@ -1,4 +1,4 @@
-//! Times training rounds on the reference workload (ARCHITECTURE.md): 4000
+//! Times training rounds on the reference workload (`docs/architecture.md`): 4000
 //! samples, 22 features, hidden 256x256, 40 full-batch Adam steps, GCM n_r 10.
 //! `candidates` (default here, the paper's 9 critics n_o = 2..18, what
 //! `benchmarks/gdrc_round.py` compares with PyTorch), `lattice` (the service's

@@ -324,7 +324,7 @@ class Client:
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
         (``hidden`` 256x256 and ``train_steps`` 40 for drc/gdrc, 64x64 and 80 for re;
-        see ALGORITHMS.md for the rest).
+        see docs/algorithms.md for the rest).
 
         :param method: none | re | sr_w | sr | drc | gdrc.
         :param n_bins: drc, sr_w, sr: required.

@@ -50,7 +50,7 @@ def preset_range_for(env_id: str) -> tuple[float, float]:
 
 
 def gcm_matrix(n_bins: int, omega: float, rng: np.random.Generator) -> np.ndarray:
-    """The GCM confusion matrix of ALGORITHMS.md: ``1 - omega`` on the diagonal, each row's
+    """The GCM confusion matrix (docs/algorithms.md): ``1 - omega`` on the diagonal, each row's
     other entries uniform random numbers scaled to sum to ``omega``."""
     if n_bins < 2:
         raise ValueError("n_bins must be at least 2")

@@ -1,5 +1,5 @@
 //! The one config type of a critic session, with every setting of
-//! `ALGORITHMS.md` and its default. `validate` checks it whole; errors name the field.
+//! `docs/algorithms.md` and its default. `validate` checks it whole; errors name the field.
 
 use serde::{Deserialize, Serialize};
 
@@ -53,7 +53,7 @@ pub enum Feature {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Loss {
-    /// Plain cross-entropy (the paper's text and Theorem 1). Default: see ALGORITHMS.md.
+    /// Plain cross-entropy (the paper's text and Theorem 1). Default: see `docs/algorithms.md`.
     #[default]
     Plain,
     /// The reference code's `(1 + |argmax p - y| / (n - 1)) * CE`.
@@ -64,7 +64,7 @@ pub enum Loss {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Selector {
-    /// The paper's rule: the first rise of the CE differences (ALGORITHMS.md).
+    /// The paper's rule: the first rise of the CE differences (`docs/algorithms.md`).
     /// Default: with the min/max range it wins the selector suite overall
     /// (`benchmarks/README.md`), most clearly with continuous features.
     #[default]
@@ -107,12 +107,12 @@ pub enum RangeEstimate {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum BinValue {
-    /// The bin's centre. Default: with the discrete-reward ranges of ALGORITHMS.md
-    /// ("every reward value sits inside its own bin", centred), the centre is the
+    /// The bin's centre. Default: with the centred discrete-reward ranges of
+    /// `docs/algorithms.md` (every reward value inside its own bin), the centre is the
     /// reward value itself, so `phi` is unbiased for the true reward.
     #[default]
     Center,
-    /// The bin's upper edge, as ALGORITHMS.md writes `R` (biased by half a bin
+    /// The bin's upper edge, as the paper writes `R` (`docs/algorithms.md`; biased by half a bin
     /// for centred discrete rewards).
     UpperEdge,
 }

@@ -1,4 +1,4 @@
-//! When a session trains: the correction semantics of ARCHITECTURE.md, on top
+//! When a session trains: the correction semantics of `docs/architecture.md`, on top
 //! of a [`Critic`].
 //!
 //! - Round per call (no `round_size`): a `train = true` call is one training

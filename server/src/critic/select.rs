@@ -14,7 +14,7 @@ pub fn select(selector: Selector, ce: &[f64]) -> usize {
     }
 }
 
-/// The paper's rule as ALGORITHMS.md fixes it: walk `d_i = H_i - H_{i-1}`
+/// The paper's rule as `docs/algorithms.md` fixes it: walk `d_i = H_i - H_{i-1}`
 /// keeping `m`, the smallest difference so far (starting at `H_0`, as the
 /// reference code does); at the first `d_i > m` choose `i - 1`; if the
 /// differences never rise, choose the last candidate.
@@ -124,7 +124,7 @@ mod tests {
 
     #[test]
     fn paper_rule_on_recorded_curve_votes_six() {
-        // ALGORITHMS.md: plain CE for n_o = 2..18 on an n_r = 8 task; the paper's rule voted 6.
+        // docs/algorithms.md: plain CE for n_o = 2..18 on an n_r = 8 task; the paper's rule voted 6.
         let ce = [0.49, 0.96, 1.11, 1.29, 1.34, 1.34, 1.37, 1.32, 1.38];
         assert_eq!(paper_rule(&ce), 2);
     }

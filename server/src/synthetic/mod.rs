@@ -8,7 +8,7 @@ pub mod suite;
 
 use crate::critic::Discretization;
 
-/// The generalized confusion matrix perturbation of ALGORITHMS.md: `1 - omega`
+/// The generalized confusion matrix perturbation (`docs/algorithms.md`): `1 - omega`
 /// on the diagonal, each row's other `n - 1` entries uniform random numbers
 /// scaled to sum to `omega`.
 #[derive(Clone, Debug)]

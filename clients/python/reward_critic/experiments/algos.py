@@ -1,6 +1,6 @@
 """The RL algorithms of the paper's experiments, as Stable-Baselines3 models.
 
-Hyperparameters (ALGORITHMS.md, "The paper's settings"):
+Hyperparameters (docs/algorithms.md, "The paper's experiment settings"):
 - DQN: RL Zoo's CartPole-v1 settings.
 - DDPG: lr 1e-3, batch 200, 256x256 networks (Spinning Up, which the paper used), Gaussian
   action noise 0.1.

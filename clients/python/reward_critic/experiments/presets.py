@@ -1,4 +1,4 @@
-"""The paper's experiment grids (ALGORITHMS.md, "The paper's settings"), and a quick one.
+"""The paper's experiment grids (docs/algorithms.md, "The paper's experiment settings"), and a quick one.
 
 Step counts are the paper's unless the preset says otherwise; ``--steps`` and ``--seeds``
 override them. Sizing on a 2-core machine (measured, benchmarks/README.md): DQN CartPole

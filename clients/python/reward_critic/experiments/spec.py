@@ -27,7 +27,7 @@ KINDS = {
 
 @dataclasses.dataclass(frozen=True)
 class Perturbation:
-    """A reward perturbation of ALGORITHMS.md. ``reward_range`` None: the paper's preset."""
+    """A reward perturbation of docs/algorithms.md. ``reward_range`` None: the paper's preset."""
 
     kind: str
     omega: float
