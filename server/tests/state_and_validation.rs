@@ -186,6 +186,15 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.vote_decay = 0.0)), "vote_decay");
     assert_eq!(field_of(with(&|c| c.range_percentiles = (99.0, 1.0))), "range_percentiles");
     assert_eq!(field_of(with(&|c| c.range_window = 0)), "range_window");
+    assert_eq!(field_of(with(&|c| c.margin = -0.1)), "margin");
+    assert_eq!(field_of(with(&|c| c.margin = f32::NAN)), "margin");
+    let mut re_margin = config(Method::Re);
+    re_margin.margin = 0.2;
+    assert_eq!(field_of(re_margin), "margin");
+    let mut drc_w_margin = config(Method::Drc);
+    drc_w_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
+    drc_w_margin.margin = 0.2;
+    assert_eq!(field_of(drc_w_margin), "margin");
     // A confusion matrix is for the known-discretization methods only (sr_w, drc).
     let matrix = config(Method::SrW).confusion_matrix;
     let e = Critic::new(with(&|c| c.confusion_matrix = matrix.clone())).unwrap_err();

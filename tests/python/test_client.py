@@ -186,3 +186,27 @@ def test_gdrc_default_corrects_a_flipped_discrete_reward_to_the_value_itself(cli
     assert st.regime == "lattice" and st.lattice_spacing == pytest.approx(2.0, abs=1e-4) and st.lattice_confidence > 0.99
     assert (out == 1.0).mean() > 0.95, np.unique(out, return_counts=True)
     s.delete()
+
+
+def test_a_margin_keeps_the_rewards_the_critic_is_unsure_of_and_counts_them(client):
+    # A flip at omega 0.45 with no state signal: the critic's two probabilities stay close.
+    rng = np.random.default_rng(3)
+    obs, acts = rng.normal(size=(400, 3)), rng.normal(size=(400, 1))
+    observed = np.where(rng.random(400) < 0.45, -1.0, 1.0)
+    common = dict(method="drc", n_bins=2, reward_range=(-2, 2), hidden=(16,), train_steps=20, seed=5)
+    plain = client.create_session(3, 1, **common)
+    gated = client.create_session(3, 1, margin=3.0, **common)
+    assert gated.config.margin == pytest.approx(3.0) and plain.config.margin == 0.0
+    for s in (plain, gated):
+        s.correct(obs, acts, observed)  # one round; same seed and data: the same critic
+    moved = plain.correct(obs, acts, observed, train=False)
+    assert plain.last.held == 0
+    changed = int(np.count_nonzero(moved != observed))
+    assert changed > 0, "the mode moves some rewards"
+    kept = gated.correct(obs, acts, observed, train=False)
+    np.testing.assert_array_equal(kept, observed)  # none of them 20 times likelier (e^3)
+    assert gated.last.held == changed
+    with pytest.raises(rc.InvalidArgument, match="margin"):
+        client.create_session(3, 1, method="re", margin=0.2)
+    for s in (plain, gated):
+        s.delete()

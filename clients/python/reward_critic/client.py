@@ -94,6 +94,8 @@ class Correction:
     trained: bool
     rounds: int
     chosen_bins: int | None
+    #: Rewards the session's ``margin`` kept as observed although the critic's mode differed.
+    held: int = 0
 
 
 def _request(session_id: str, obs, actions, rewards, next_obs, train, terminated, truncated) -> pb.CorrectRequest:
@@ -122,6 +124,7 @@ def _correction(resp: pb.CorrectResponse) -> Correction:
         trained=resp.trained,
         rounds=resp.rounds,
         chosen_bins=resp.chosen_bins if resp.HasField("chosen_bins") else None,
+        held=resp.held,
     )
 
 
@@ -321,6 +324,7 @@ class Client:
         sr_key_step: float | None = None,
         sr_bin_value: str | None = None,
         bins: str | None = None,
+        margin: float | None = None,
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
         (``hidden`` 256x256 and ``train_steps`` 40 for drc/gdrc, 64x64 and 80 for re;
@@ -339,6 +343,10 @@ class Client:
         :param bins: gdrc: ``"lattice"`` (default: find the spacing the perturbation moves
             rewards along, correct on it, pass rewards through where there is none) or
             ``"candidates"`` (the paper's ensemble of candidate bin counts and votes).
+        :param margin: drc, gdrc: move a reward only where the critic's log-probability for
+            the bin it moves to beats the observed bin's by at least this much, in nats (0.405:
+            a probability ratio of 1.5; 0: always the mode); kept rewards are counted in
+            ``Correction.held``.
         :raises InvalidArgument: naming the bad setting.
         """
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
@@ -376,6 +384,8 @@ class Client:
             c.sr_bin_value = sr_bin_value
         if bins is not None:
             c.bins = bins
+        if margin is not None:
+            c.margin = float(margin)
         msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c))
         return self._session(msg)
 

@@ -73,6 +73,8 @@ def _record(logger: Any, session: Session, observed: np.ndarray, corrected: np.n
     logger.record("reward_critic/changed_fraction", float(np.mean(np.abs(corrected - observed) > 1e-6)))
     logger.record("reward_critic/mean_abs_change", float(np.mean(np.abs(corrected - observed))))
     if last is not None:
+        # Rewards the session's margin kept although the critic's mode differed (unsure ones).
+        logger.record("reward_critic/held_fraction", last.held / max(1, observed.size))
         logger.record("reward_critic/rounds", last.rounds)
         if last.chosen_bins is not None:
             logger.record("reward_critic/chosen_bins", last.chosen_bins)
@@ -169,6 +171,8 @@ class VecRewardCorrection(VecEnvWrapper):
         self._obs: np.ndarray | None = None
         self._actions: np.ndarray | None = None
         self._original: np.ndarray | None = None
+        #: Rewards seen, changed by the correction, and held by the session's margin (unsure).
+        self.seen = self.changed = self.held = 0
 
     def reset(self):
         obs = self.venv.reset()
@@ -189,6 +193,9 @@ class VecRewardCorrection(VecEnvWrapper):
         )
         for i in range(n):
             infos[i]["observed_reward"] = float(observed[i])
+        self.seen += n
+        self.changed += int(np.count_nonzero(np.abs(corrected - observed) > 1e-6))
+        self.held += self.session.last.held if self.session.last is not None else 0
         self._original = observed
         self._obs = new_obs
         return new_obs, corrected.astype(np.float32), dones, infos

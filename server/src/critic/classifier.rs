@@ -48,6 +48,8 @@ pub struct Classifier {
     /// How a distribution over observed bins becomes a true bin (likelihood:
     /// a one-candidate DRC critic only, whose bins are the matrix's).
     pub(crate) decode: Decode,
+    /// See `CriticConfig::margin`.
+    pub(crate) margin: f32,
 }
 
 /// How a critic's predicted distribution over observed bins picks the true bin.
@@ -119,6 +121,7 @@ impl Classifier {
             cross_entropy: Vec::new(),
             round_choice: None,
             decode,
+            margin: settings.margin,
         }
     }
 
@@ -135,7 +138,7 @@ impl Classifier {
     /// the same rewards corrected by the freshly trained, most-voted critic, or
     /// `None` when `stop` was set between two steps (the classifier is then
     /// partly trained: the service trains a copy and drops it).
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Vec<f32>> {
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Corrected> {
         let rows = rewards.len();
         self.range = Some(match &mut self.range_source {
             RangeSource::Known(lo, hi) => (*lo, *hi),
@@ -166,7 +169,7 @@ impl Classifier {
         self.round_choice = Some(choice);
         self.votes.vote(choice);
         let leader = self.leader();
-        Some(correct_rows(ws.output(leader), &discs[leader], &self.decode, rewards))
+        Some(correct_rows(ws.output(leader), &discs[leader], &self.decode, self.margin, rewards))
     }
 
     /// Corrections by every candidate (diagnostics: which candidate would have
@@ -177,18 +180,18 @@ impl Classifier {
         self.ensemble.forward(x, rewards.len(), 0..self.candidates.len(), &mut ws);
         Some(
             (0..self.candidates.len())
-                .map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), &self.decode, rewards))
+                .map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), &self.decode, self.margin, rewards).rewards)
                 .collect(),
         )
     }
 
     /// Corrects `rewards` with the most-voted critic; `None` before the first round.
-    pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Option<Vec<f32>> {
+    pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Option<Corrected> {
         let leader = self.leader();
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
-        Some(correct_rows(ws.output(leader), &disc, &self.decode, rewards))
+        Some(correct_rows(ws.output(leader), &disc, &self.decode, self.margin, rewards))
     }
 }
 
@@ -200,6 +203,8 @@ pub struct ClassifierSettings {
     pub loss: Loss,
     pub selector: Selector,
     pub vote_decay: f64,
+    /// See `CriticConfig::margin`.
+    pub margin: f32,
     pub seed: u64,
 }
 
@@ -263,11 +268,36 @@ fn cross_entropy(out: &[f32], targets: &[u32], ordinal: bool) -> f64 {
     total / targets.len() as f64
 }
 
-/// Moves each reward to the bin `decode` picks from its row of one critic's logits.
-fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, rewards: &[f32]) -> Vec<f32> {
+/// Corrected rewards, and how many of them the margin kept as observed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Corrected {
+    pub rewards: Vec<f32>,
+    pub held: u64,
+}
+
+/// Moves each reward to the bin `decode` picks from its row of one critic's
+/// logits, unless that bin's log-probability beats the observed bin's by less
+/// than `margin` (then the reward is kept, and counted as held).
+fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32, rewards: &[f32]) -> Corrected {
     let n = out.len() / rewards.len();
     let mut probs = vec![0.0f32; n];
-    out.chunks_exact(n).zip(rewards).map(|(logits, &r)| disc.shift(r, decode.bin(logits, &mut probs) as u32)).collect()
+    let mut held = 0;
+    let rewards = out
+        .chunks_exact(n)
+        .zip(rewards)
+        .map(|(logits, &r)| {
+            let to = decode.bin(logits, &mut probs);
+            // ln p(to) - ln p(from) is the logits' difference; an observed bin off the grid
+            // has no probability, so its reward always moves.
+            let from = usize::try_from(disc.label(r)).ok().filter(|&f| f < n);
+            if margin > 0.0 && from.is_some_and(|f| f != to && logits[to] - logits[f] < margin) {
+                held += 1;
+                return r;
+            }
+            disc.shift(r, to as u32)
+        })
+        .collect();
+    Corrected { rewards, held }
 }
 
 #[cfg(test)]
@@ -299,5 +329,18 @@ mod tests {
         assert_eq!(likelihood.bin(&logits_of(&[0.3, 0.7]), &mut probs), 1);
         assert_eq!(likelihood.bin(&logits_of(&[0.99, 0.01]), &mut probs), 0);
         assert!(probs.iter().all(|p| p.is_finite()));
+    }
+
+    #[test]
+    fn a_margin_keeps_rewards_where_the_mode_barely_differs() {
+        // Two bins on [0, 2): observed rewards 0.5 (bin 0) and 1.5 (bin 1).
+        let disc = Discretization::new(0.0, 2.0, 2);
+        let rows: Vec<f32> = [[0.45f32, 0.55], [0.1, 0.9], [0.9, 0.1], [0.55, 0.45]].iter().flat_map(|p| logits_of(p)).collect();
+        let observed = [0.5f32, 0.5, 1.5, 0.5];
+        let mode = correct_rows(&rows, &disc, &Decode::Mode, 0.0, &observed);
+        assert_eq!((mode.rewards, mode.held), (vec![1.5, 1.5, 0.5, 0.5], 0));
+        // With ln 1.5: row 0 (0.55 against 0.45, ln ratio 0.2) stays; rows 1 and 2 (ln 9) move; row 3 agrees.
+        let gated = correct_rows(&rows, &disc, &Decode::Mode, 1.5f32.ln(), &observed);
+        assert_eq!((gated.rewards, gated.held), (vec![0.5, 1.5, 0.5, 0.5], 1));
     }
 }

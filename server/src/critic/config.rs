@@ -180,6 +180,12 @@ pub struct CriticConfig {
     pub sr_key_step: f32,
     #[serde(default)]
     pub sr_bin_value: BinValue,
+    /// DRC/GDRC: move a reward only where the critic's log-probability for the bin
+    /// it moves to beats the observed bin's by at least this much (nats: 0.405 is a
+    /// probability ratio of 1.5); elsewhere the observed reward is kept
+    /// (`Correction::held`). 0: always the mode (the paper).
+    #[serde(default)]
+    pub margin: f32,
     /// Streaming: run a round once this many new training samples arrived.
     #[serde(default)]
     pub round_size: Option<usize>,
@@ -243,6 +249,7 @@ impl CriticConfig {
             range_window: default_range_window(),
             sr_key_step: default_sr_key_step(),
             sr_bin_value: BinValue::default(),
+            margin: 0.0,
             round_size: None,
             replay: None,
             seed: 0,
@@ -380,6 +387,17 @@ impl CriticConfig {
         }
         if self.method == Method::Sr && !(self.sr_key_step.is_finite() && self.sr_key_step > 0.0) {
             return Err(invalid("sr_key_step", "must be a positive finite number"));
+        }
+        if self.margin != 0.0 {
+            if !matches!(self.method, Method::Drc | Method::Gdrc) {
+                return Err(invalid("margin", "only used by drc and gdrc"));
+            }
+            if !(self.margin.is_finite() && self.margin >= 0.0) {
+                return Err(invalid("margin", "must be a non-negative number (nats)"));
+            }
+            if self.confusion_matrix.is_some() {
+                return Err(invalid("margin", "likelihood decoding (a confusion_matrix) has no margin"));
+            }
         }
         match (self.method, &self.confusion_matrix) {
             (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),

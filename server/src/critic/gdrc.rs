@@ -13,7 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
+use super::classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
 use super::lattice::{Lattice, PairWindows};
 use super::range::RangeWindow;
 
@@ -136,14 +136,14 @@ impl LatticeGdrc {
     /// One round: update the estimate, then train and correct on the lattice,
     /// or pass the rewards through where there is none. `None` when `stop` was
     /// set during training.
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Vec<f32>> {
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Corrected> {
         self.rewards.push(rewards);
         self.pairs.push_round(x, self.input, rewards);
         let (lo, hi) = self.range();
         self.lattice = self.pairs.lattice(hi - lo);
         let Some(lattice) = self.lattice else {
             self.regime = Some(Regime::NoLattice);
-            return Some(rewards.to_vec());
+            return Some(passed(rewards));
         };
         let keep = self.grid.filter(|g| {
             let moved = (lattice.spacing / g.spacing - 1.0).abs();
@@ -157,7 +157,7 @@ impl LatticeGdrc {
         let Some(grid) = grid else {
             self.regime = Some(Regime::NoLattice);
             self.lattice = None;
-            return Some(rewards.to_vec());
+            return Some(passed(rewards));
         };
         if keep.is_none() || self.critic.is_none() {
             self.critic = Some(self.critic_for(&grid));
@@ -170,10 +170,10 @@ impl LatticeGdrc {
     }
 
     /// Corrects with the lattice critic, or passes through in the no-lattice regime.
-    pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Vec<f32> {
+    pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Corrected {
         match (&self.regime, &self.critic) {
-            (Some(Regime::Lattice), Some(c)) => c.correct(x, rewards).unwrap_or_else(|| rewards.to_vec()),
-            _ => rewards.to_vec(),
+            (Some(Regime::Lattice), Some(c)) => c.correct(x, rewards).unwrap_or_else(|| passed(rewards)),
+            _ => passed(rewards),
         }
     }
 
@@ -181,6 +181,11 @@ impl LatticeGdrc {
         let critic = self.critic.as_ref().map_or(0, |c| 3 * 4 * c.ensemble.params().len());
         critic + 4 * (self.rewards.len() + self.pairs.len())
     }
+}
+
+/// Rewards passed through unchanged.
+fn passed(rewards: &[f32]) -> Corrected {
+    Corrected { rewards: rewards.to_vec(), held: 0 }
 }
 
 fn range_of(grid: &Grid) -> RangeSource {

@@ -27,7 +27,7 @@ pub use lattice::{Lattice, PairSource};
 pub use range::RangeWindow;
 pub use rounds::{Outcome, Rounds, Samples};
 
-use classifier::{Classifier, ClassifierSettings, Decode, RangeSource};
+use classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
 use confusion::ConfusionCorrector;
 use gdrc::LatticeGdrc;
 use regression::Regressor;
@@ -39,6 +39,9 @@ pub struct Correction {
     pub rewards: Vec<f32>,
     /// False while the critic has not trained yet: `rewards` are the observed ones.
     pub corrected: bool,
+    /// Rewards the margin kept as observed although the critic's mode differed
+    /// (DRC/GDRC with `margin > 0`; 0 otherwise).
+    pub held: u64,
 }
 
 /// Live statistics of a critic.
@@ -104,6 +107,7 @@ impl Critic {
             loss: config.loss,
             selector: config.selector,
             vote_decay: config.vote_decay,
+            margin: config.margin,
             seed: config.seed,
         };
         let model = match config.method {
@@ -180,20 +184,21 @@ impl Critic {
     pub fn train_round_until(&mut self, batch: &Batch, stop: &dyn Fn() -> bool) -> Result<Option<Correction>, InvalidArgument> {
         batch.validate(&self.config)?;
         let x = batch.features(&self.config);
-        let rewards = match &mut self.model {
-            Model::None => Some(batch.rewards.to_vec()),
-            Model::Re(re) => re.fit_round(&x, batch.rewards, stop),
+        let unheld = |rewards: Option<Vec<f32>>| rewards.map(|rewards| Corrected { rewards, held: 0 });
+        let corrected = match &mut self.model {
+            Model::None => unheld(Some(batch.rewards.to_vec())),
+            Model::Re(re) => unheld(re.fit_round(&x, batch.rewards, stop)),
             Model::Confusion(c) => {
                 c.fit(&x, batch.rewards);
-                Some(c.correct(batch.rewards))
+                unheld(Some(c.correct(batch.rewards)))
             }
             Model::Classifier(c) => c.fit_round(&x, batch.rewards, stop),
             Model::Lattice(g) => g.fit_round(&x, batch.rewards, stop),
         };
-        let Some(rewards) = rewards else { return Ok(None) };
+        let Some(Corrected { rewards, held }) = corrected else { return Ok(None) };
         self.samples_seen += batch.len() as u64;
         self.rounds += 1;
-        Ok(Some(Correction { rewards, corrected: true }))
+        Ok(Some(Correction { rewards, corrected: true, held }))
     }
 
     /// Inference only with the current critic; nothing is stored. Before the
@@ -204,17 +209,17 @@ impl Critic {
     pub fn correct(&self, batch: &Batch) -> Result<Correction, InvalidArgument> {
         batch.validate(&self.config)?;
         if self.rounds == 0 {
-            return Ok(Correction { rewards: batch.rewards.to_vec(), corrected: false });
+            return Ok(Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0 });
         }
         let x = batch.features(&self.config);
-        let rewards = match &self.model {
-            Model::None => batch.rewards.to_vec(),
-            Model::Re(re) => re.predict(&x, batch.len()),
-            Model::Confusion(c) => c.correct(batch.rewards),
+        let Corrected { rewards, held } = match &self.model {
+            Model::None => Corrected { rewards: batch.rewards.to_vec(), held: 0 },
+            Model::Re(re) => Corrected { rewards: re.predict(&x, batch.len()), held: 0 },
+            Model::Confusion(c) => Corrected { rewards: c.correct(batch.rewards), held: 0 },
             Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
             Model::Lattice(g) => g.correct(&x, batch.rewards),
         };
-        Ok(Correction { rewards, corrected: true })
+        Ok(Correction { rewards, corrected: true, held })
     }
 
     /// DRC/GDRC diagnostics: the batch corrected by every candidate critic, in
@@ -226,7 +231,7 @@ impl Critic {
         batch.validate(&self.config)?;
         Ok(match &self.model {
             Model::Classifier(c) => c.correct_by_each(&batch.features(&self.config), batch.rewards),
-            Model::Lattice(g) => (self.rounds > 0).then(|| vec![g.correct(&batch.features(&self.config), batch.rewards)]),
+            Model::Lattice(g) => (self.rounds > 0).then(|| vec![g.correct(&batch.features(&self.config), batch.rewards).rewards]),
             _ => None,
         })
     }

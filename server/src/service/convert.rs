@@ -148,6 +148,7 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
         "upper_edge" => BinValue::UpperEdge,
         other => return Err(invalid("sr_bin_value", format!("unknown value {other:?}; expected center or upper_edge"))),
     };
+    out.margin = c.margin;
     out.round_size = c.round_size.map(|v| v as usize);
     out.replay = c.replay.map(|v| v as usize);
     out.seed = c.seed;
@@ -205,6 +206,7 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         round_size: c.round_size.map(|v| v as u64),
         replay: c.replay.map(|v| v as u64),
         seed: c.seed,
+        margin: c.margin,
     }
 }
 

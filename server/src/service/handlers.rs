@@ -142,6 +142,7 @@ fn respond(session: &Session, rows: usize, outcome: Outcome) -> pb::CorrectRespo
         trained: outcome.trained,
         rounds: snap.stats.rounds,
         chosen_bins: snap.stats.chosen_bins,
+        held: outcome.correction.held,
     }
 }
 

@@ -84,6 +84,19 @@ PRESETS: dict[str, Preset] = {
             steps=50_000,
         ),
         Preset(
+            "cartpole-dqn-flip-margin",
+            "CartPole-v1 DQN as cartpole-dqn-flip, DRC with margin ln 1.5 (a reward moves only where "
+            "the critic finds its bin 1.5 times likelier than the observed one): do unsure corrections "
+            "cost DQN its return?",
+            ("CartPole-v1",),
+            "dqn",
+            tuple(Perturbation("flip", omega=w) for w in (0.1, 0.2, 0.3, 0.4)),
+            ("drc",),
+            seeds=tuple(range(5)),
+            steps=50_000,
+            session_kwargs={"margin": 0.405},
+        ),
+        Preset(
             "pendulum-ddpg-gcm",
             "Pendulum-v1, DDPG (lr 1e-3, batch 200, 256x256), GCM n_r=17, omega 0.7/0.9; "
             "30k steps by default (the paper: 150k, ~18 min a run here)",
