@@ -74,6 +74,12 @@ struct Args {
     /// max_connection_idle; clients reconnect on their next call). 0: forever.
     #[arg(long, env = "REWARD_CRITIC_MAX_CONNECTION_IDLE", default_value_t = 600.0)]
     max_connection_idle: f64,
+    /// Seconds between the HTTP/2 pings that find connections whose peer is gone
+    /// (half-open, or a frozen process); one unanswered for --keepalive-timeout is closed.
+    #[arg(long, env = "REWARD_CRITIC_KEEPALIVE_INTERVAL", default_value_t = 30.0)]
+    keepalive_interval: f64,
+    #[arg(long, env = "REWARD_CRITIC_KEEPALIVE_TIMEOUT", default_value_t = 10.0)]
+    keepalive_timeout: f64,
     #[arg(long, env = "REWARD_CRITIC_LOG_FORMAT", value_enum, default_value = "text")]
     log_format: LogFormat,
     /// Instead of serving: ask the server at --listen for its gRPC health and
@@ -196,10 +202,16 @@ async fn main() -> ExitCode {
         },
         _ => None,
     };
-    let (Ok(shutdown_timeout), Ok(max_connection_idle)) =
-        (Duration::try_from_secs_f64(args.shutdown_timeout), Duration::try_from_secs_f64(args.max_connection_idle))
-    else {
-        tracing::error!("--shutdown-timeout and --max-connection-idle must be non-negative numbers of seconds");
+    let seconds = |v: f64| Duration::try_from_secs_f64(v).ok();
+    let (Some(shutdown_timeout), Some(max_connection_idle), Some(keepalive_interval), Some(keepalive_timeout)) = (
+        seconds(args.shutdown_timeout),
+        seconds(args.max_connection_idle),
+        seconds(args.keepalive_interval).filter(|d| !d.is_zero()),
+        seconds(args.keepalive_timeout).filter(|d| !d.is_zero()),
+    ) else {
+        tracing::error!(
+            "--shutdown-timeout and --max-connection-idle must be non-negative numbers of seconds, the keepalive ones positive"
+        );
         return ExitCode::FAILURE;
     };
     if let Some(addr) = args.metrics_listen {
@@ -248,6 +260,7 @@ async fn main() -> ExitCode {
         shutdown_timeout,
         sample_log: !args.no_sample_log,
         max_connection_idle: (!max_connection_idle.is_zero()).then_some(max_connection_idle),
+        keepalive: (keepalive_interval, keepalive_timeout),
     };
     match run(listener, config, shutdown_signal()).await {
         Ok(()) => ExitCode::SUCCESS,

@@ -5,8 +5,10 @@ means stored, a failure leaves the session as it was, and no request takes the s
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
+import sys
 import time
 import urllib.request
 
@@ -414,5 +416,45 @@ def test_idle_connections_are_closed_and_quiet_streams_are_not(tmp_path):
                 assert len(stream.correct(*batch(rng, 10))) == 10
             time.sleep(2.5)  # now the connection is idle: closed
             assert s.stats().pending_samples == 20, "the next call reconnects"
+    finally:
+        server.stop()
+
+
+FROZEN_CLIENT = """
+import sys, time, numpy as np, reward_critic as rc
+client = rc.Client(sys.argv[1])
+s = client.get_session(sys.argv[2])
+with s.stream() as stream:
+    stream.correct(np.zeros((4, 3)), np.zeros((4, 1)), np.ones(4))
+    print("streaming", flush=True)
+    time.sleep(float(sys.argv[3]))  # frozen (SIGSTOP) for part of this
+    try:
+        stream.correct(np.zeros((4, 3)), np.zeros((4, 1)), np.ones(4))
+        print("still connected", flush=True)
+    except rc.RewardCriticError as e:
+        print("connection closed:", type(e).__name__, flush=True)
+"""
+
+
+def test_a_peer_that_stops_answering_is_dropped_even_with_a_stream_open(tmp_path):
+    """Finding 7, half-open connections: a client frozen mid-stream (SIGSTOP: its kernel
+    still ACKs, its HTTP/2 stack answers no ping) is closed by the server's keepalive; the
+    open stream does not keep it (--max-connection-idle only closes connections without one)."""
+    server = Server(tmp_path / "data", "--keepalive-interval", "1", "--keepalive-timeout", "1")
+    try:
+        with rc.Client(server.address) as client:
+            s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,), train_steps=2, round_size=100)
+        for freeze, want in ((0.0, "still connected"), (4.0, "connection closed")):
+            proc = subprocess.Popen([sys.executable, "-c", FROZEN_CLIENT, server.address, s.id, "5"], stdout=subprocess.PIPE, text=True)
+            try:
+                assert proc.stdout.readline().strip() == "streaming"
+                if freeze:
+                    proc.send_signal(signal.SIGSTOP)
+                    time.sleep(freeze)  # pings every 1 s, unanswered for 1 s: closed
+                    proc.send_signal(signal.SIGCONT)
+                out, _ = proc.communicate(timeout=30)
+                assert out.startswith(want), f"frozen {freeze} s: {out!r}"
+            finally:
+                proc.kill()
     finally:
         server.stop()

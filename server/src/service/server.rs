@@ -46,6 +46,9 @@ pub struct ServerConfig {
     pub sample_log: bool,
     /// Close a connection with no call in flight after this long (`None`: never).
     pub max_connection_idle: Option<Duration>,
+    /// HTTP/2 ping interval, and how long a ping may go unanswered before the
+    /// connection is closed.
+    pub keepalive: (Duration, Duration),
 }
 
 impl Default for ServerConfig {
@@ -59,6 +62,7 @@ impl Default for ServerConfig {
             shutdown_timeout: Duration::from_secs(10),
             sample_log: true,
             max_connection_idle: Some(Duration::from_secs(600)),
+            keepalive: (Duration::from_secs(30), Duration::from_secs(10)),
         }
     }
 }
@@ -106,9 +110,8 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
 
     // HTTP/2 pings close connections whose peer went away (half-open ones too);
     // `idle` closes live ones that stay without a call.
-    let mut builder = Server::builder()
-        .http2_keepalive_interval(Some(Duration::from_secs(30)))
-        .http2_keepalive_timeout(Some(Duration::from_secs(10)));
+    let mut builder =
+        Server::builder().http2_keepalive_interval(Some(config.keepalive.0)).http2_keepalive_timeout(Some(config.keepalive.1));
     if let Some(tls) = &config.tls {
         builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem)))?;
     }
