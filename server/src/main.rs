@@ -78,6 +78,7 @@ struct Args {
     /// (half-open, or a frozen process); one unanswered for --keepalive-timeout is closed.
     #[arg(long, env = "REWARD_CRITIC_KEEPALIVE_INTERVAL", default_value_t = 30.0)]
     keepalive_interval: f64,
+    /// Seconds an HTTP/2 ping may go unanswered before its connection is closed.
     #[arg(long, env = "REWARD_CRITIC_KEEPALIVE_TIMEOUT", default_value_t = 10.0)]
     keepalive_timeout: f64,
     #[arg(long, env = "REWARD_CRITIC_LOG_FORMAT", value_enum, default_value = "text")]
@@ -202,7 +203,8 @@ async fn main() -> ExitCode {
         },
         _ => None,
     };
-    let seconds = |v: f64| Duration::try_from_secs_f64(v).ok();
+    // At most 100 days: hyper and the idle timer add these to `Instant`s, which must not overflow.
+    let seconds = |v: f64| Duration::try_from_secs_f64(v).ok().filter(|d| d.as_secs() <= 100 * 86_400);
     let (Some(shutdown_timeout), Some(max_connection_idle), Some(keepalive_interval), Some(keepalive_timeout)) = (
         seconds(args.shutdown_timeout),
         seconds(args.max_connection_idle),
@@ -210,7 +212,7 @@ async fn main() -> ExitCode {
         seconds(args.keepalive_timeout).filter(|d| !d.is_zero()),
     ) else {
         tracing::error!(
-            "--shutdown-timeout and --max-connection-idle must be non-negative numbers of seconds, the keepalive ones positive"
+            "--shutdown-timeout and --max-connection-idle must be 0 to 100 days in seconds, the keepalive ones more than 0"
         );
         return ExitCode::FAILURE;
     };

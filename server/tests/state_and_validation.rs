@@ -40,7 +40,9 @@ fn every_config() -> Vec<CriticConfig> {
     drc_w.confusion_matrix = Some(Gcm::new(4, 0.9, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
     let mut candidates = config(Method::Gdrc);
     candidates.bins = Bins::Candidates;
-    ALL.into_iter().map(config).chain([drc_w, candidates]).collect()
+    let mut margin = config(Method::Drc);
+    margin.margin = 0.3;
+    ALL.into_iter().map(config).chain([drc_w, candidates, margin]).collect()
 }
 
 #[test]
@@ -195,6 +197,10 @@ fn bad_configs_name_their_field() {
     drc_w_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
     drc_w_margin.margin = 0.2;
     assert_eq!(field_of(drc_w_margin), "margin");
+    let mut gdrc_matrix_margin = config(Method::Gdrc);
+    gdrc_matrix_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
+    gdrc_matrix_margin.margin = 0.2;
+    assert_eq!(field_of(gdrc_matrix_margin), "confusion_matrix", "the matrix is the problem there");
     // A confusion matrix is for the known-discretization methods only (sr_w, drc).
     let matrix = config(Method::SrW).confusion_matrix;
     let e = Critic::new(with(&|c| c.confusion_matrix = matrix.clone())).unwrap_err();

@@ -197,8 +197,10 @@ def test_a_margin_keeps_the_rewards_the_critic_is_unsure_of_and_counts_them(clie
     plain = client.create_session(3, 1, **common)
     gated = client.create_session(3, 1, margin=3.0, **common)
     assert gated.config.margin == pytest.approx(3.0) and plain.config.margin == 0.0
-    for s in (plain, gated):
-        s.correct(obs, acts, observed)  # one round; same seed and data: the same critic
+    # One round each; same seed and data: the same critic. The round's own answer is gated too.
+    trained_moved = int(np.count_nonzero(plain.correct(obs, acts, observed) != observed))
+    np.testing.assert_array_equal(gated.correct(obs, acts, observed), observed)
+    assert gated.last.trained and gated.last.held == trained_moved
     moved = plain.correct(obs, acts, observed, train=False)
     assert plain.last.held == 0
     changed = int(np.count_nonzero(moved != observed))

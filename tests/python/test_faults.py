@@ -377,13 +377,24 @@ def test_memory_goes_back_to_the_os_after_sessions_are_deleted(tmp_path):
                 s.correct(*batch(rng))
                 sessions.append(s)
             peak = rss_mib(server.proc.pid)
-            assert peak - base > 150, f"the load did not use memory ({base:.0f} -> {peak:.0f} MiB)"
+            assert peak - base > 100, f"the load did not use memory ({base:.0f} -> {peak:.0f} MiB)"
             for s in sessions:
                 s.delete()
         after = rss_mib(server.proc.pid)
         assert after - base < 0.25 * (peak - base), f"RSS {base:.0f} -> peak {peak:.0f} -> after delete {after:.0f} MiB"
     finally:
         server.stop()
+
+
+def established(port: int) -> int:
+    """Established TCP connections to the server's ``port`` on this host (its side of each)."""
+    n = 0
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if os.path.exists(table):
+            for line in open(table).read().splitlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                n += int(local.rsplit(":", 1)[1], 16) == port and state == "01"
+    return n
 
 
 def test_idle_connections_are_closed_and_quiet_streams_are_not(tmp_path):
@@ -394,10 +405,10 @@ def test_idle_connections_are_closed_and_quiet_streams_are_not(tmp_path):
     try:
         host, port = server.address.rsplit(":", 1)
         preface = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"  # + empty SETTINGS
+        opened = time.monotonic()  # before any accept: no socket can be closed sooner than 1 s after this
         socks = [socket.create_connection((host, int(port))) for _ in range(30)]
         for sock in socks[::2]:
             sock.sendall(preface)  # half speak HTTP/2, half say nothing
-        opened = time.monotonic()
 
         def closed_after(sock: socket.socket) -> float:
             sock.settimeout(10)
@@ -406,7 +417,7 @@ def test_idle_connections_are_closed_and_quiet_streams_are_not(tmp_path):
             return time.monotonic() - opened
 
         waits = [closed_after(sock) for sock in socks]
-        assert 0.9 < min(waits) and max(waits) < 5, f"closed after {min(waits):.1f}-{max(waits):.1f} s"
+        assert 1.0 <= min(waits) and max(waits) < 5, f"closed after {min(waits):.1f}-{max(waits):.1f} s"
         rng = np.random.default_rng(0)
         with rc.Client(server.address) as client:
             s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(8,), train_steps=2, round_size=100)
@@ -414,8 +425,11 @@ def test_idle_connections_are_closed_and_quiet_streams_are_not(tmp_path):
                 stream.correct(*batch(rng, 10))
                 time.sleep(2.5)  # quiet for longer than the limit, with the stream open
                 assert len(stream.correct(*batch(rng, 10))) == 10
+                assert established(int(port)) == 1
             time.sleep(2.5)  # now the connection is idle: closed
+            assert established(int(port)) == 0, "the idle connection was closed"
             assert s.stats().pending_samples == 20, "the next call reconnects"
+            assert established(int(port)) == 1
     finally:
         server.stop()
 

@@ -346,7 +346,7 @@ class Client:
         :param margin: drc, gdrc: move a reward only where the critic's log-probability for
             the bin it moves to beats the observed bin's by at least this much, in nats (0.405:
             a probability ratio of 1.5; 0: always the mode); kept rewards are counted in
-            ``Correction.held``.
+            ``Correction.held``. A reward outside the critic's bins always moves.
         :raises InvalidArgument: naming the bad setting.
         """
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))

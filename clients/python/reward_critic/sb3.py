@@ -68,13 +68,14 @@ def _next_obs(new_obs: np.ndarray, dones: np.ndarray, infos: list[dict]) -> np.n
     return nxt
 
 
-def _record(logger: Any, session: Session, observed: np.ndarray, corrected: np.ndarray) -> None:
+def _record(logger: Any, session: Session, observed: np.ndarray, corrected: np.ndarray, held: int | None = None) -> None:
+    """Logs what the correction did; ``held`` defaults to the latest call's count."""
     last = session.last
     logger.record("reward_critic/changed_fraction", float(np.mean(np.abs(corrected - observed) > 1e-6)))
     logger.record("reward_critic/mean_abs_change", float(np.mean(np.abs(corrected - observed))))
     if last is not None:
         # Rewards the session's margin kept although the critic's mode differed (unsure ones).
-        logger.record("reward_critic/held_fraction", last.held / max(1, observed.size))
+        logger.record("reward_critic/held_fraction", (last.held if held is None else held) / max(1, observed.size))
         logger.record("reward_critic/rounds", last.rounds)
         if last.chosen_bins is not None:
             logger.record("reward_critic/chosen_bins", last.chosen_bins)
@@ -283,14 +284,16 @@ class ReplayRelabelCallback(BaseCallback):
         all_rows = np.arange(stored)
         step = max(1, self.relabel_batch // b.n_envs)
         starts = range(0, stored, step)
+        held = 0
         # Relabelling a large buffer takes a while: a progress bar with verbose > 0.
         for start in tqdm(starts, desc="relabel replay buffer", unit="batch", disable=self.verbose == 0 or len(starts) < 2, leave=False):
             rows = all_rows[start : start + step]
             obs, acts, nxt = self._rows(rows)
             observed = self._observed[rows]
             corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
+            held += self.session.last.held
             b.rewards[rows] = corrected.reshape(observed.shape)
-        _record(self.logger, self.session, self._observed[:stored], b.rewards[:stored])
+        _record(self.logger, self.session, self._observed[:stored], b.rewards[:stored], held)
         _record_stats(self.logger, self.session)
         return True
 

@@ -388,6 +388,12 @@ impl CriticConfig {
         if self.method == Method::Sr && !(self.sr_key_step.is_finite() && self.sr_key_step > 0.0) {
             return Err(invalid("sr_key_step", "must be a positive finite number"));
         }
+        match (self.method, &self.confusion_matrix) {
+            (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),
+            (Method::SrW | Method::Drc, Some(c)) => super::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
+            (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w and drc")),
+            _ => {}
+        }
         if self.margin != 0.0 {
             if !matches!(self.method, Method::Drc | Method::Gdrc) {
                 return Err(invalid("margin", "only used by drc and gdrc"));
@@ -398,12 +404,6 @@ impl CriticConfig {
             if self.confusion_matrix.is_some() {
                 return Err(invalid("margin", "likelihood decoding (a confusion_matrix) has no margin"));
             }
-        }
-        match (self.method, &self.confusion_matrix) {
-            (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),
-            (Method::SrW | Method::Drc, Some(c)) => super::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
-            (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w and drc")),
-            _ => {}
         }
         Ok(())
     }

@@ -225,8 +225,8 @@ impl Critic {
                 };
                 g.rewards = RangeWindow::from_rewards(critic.config.range_window, &get("range.window")?);
                 for (i, name) in PAIR_TENSORS.iter().enumerate() {
-                    let later = *name == "pairs.fit_residual" && st.tensor(name).is_err();
-                    g.pairs.set(i, &if later { Vec::new() } else { get(name)? });
+                    let absent_in_older_file = *name == "pairs.fit_residual" && st.tensor(name).is_err();
+                    g.pairs.set(i, &if absent_in_older_file { Vec::new() } else { get(name)? });
                 }
                 g.lattice = meta.lattice;
                 g.regime = meta.regime;

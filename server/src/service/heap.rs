@@ -6,7 +6,25 @@
 //! sessions are gone: 1.5 GB resident after a 2.06 GB load peak, measured.
 //! `malloc_trim` walks every arena and returns its free pages; it runs after a
 //! delete and after a round replaced a session's state, the two places where
-//! large blocks are freed, and costs well under a millisecond on an idle heap.
+//! large blocks are freed. After rounds it runs at most once a second: each
+//! trim takes the arenas' locks, and pages returned are faulted in again by the
+//! next round's copy.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+/// Milliseconds since the epoch of the latest rate-limited trim.
+static LAST_TRIM_MS: AtomicU64 = AtomicU64::new(0);
+
+/// [`trim`], unless one ran in the last second.
+pub fn trim_at_most_every_second() {
+    let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
+    let last = LAST_TRIM_MS.load(Ordering::Relaxed);
+    if now.saturating_sub(last) >= 1000 && LAST_TRIM_MS.compare_exchange(last, now, Ordering::Relaxed, Ordering::Relaxed).is_ok()
+    {
+        trim();
+    }
+}
 
 /// Returns free heap pages to the OS (a no-op where the allocator is not glibc's).
 pub fn trim() {

@@ -2,9 +2,15 @@
 //!
 //! A connection is idle while it has no open stream (no call in flight); one
 //! idle for `--max-connection-idle` is closed. Clients reconnect on their next
-//! call as they do after any connection loss, and no call is cut: a long
+//! call as they do after any connection loss, and no open call is cut: a long
 //! `CorrectStream` keeps its connection however quiet it is. HTTP/2 keepalive
 //! (in `server.rs`) closes the other kind, connections whose peer is gone.
+//!
+//! The close is the socket's, not an HTTP/2 GOAWAY (tonic does not hand out its
+//! connections), so a call sent at the very moment of closing fails UNAVAILABLE
+//! rather than being retried transparently. To keep that window small, a
+//! connection that delivered bytes in the last [`GRACE`] is never closed: a
+//! request already read has that long to become a counted stream.
 //!
 //! Two halves: [`IdleIo`] wraps each accepted socket and ends its reads (EOF,
 //! so hyper closes the connection) once the connection has been idle long
@@ -21,6 +27,9 @@ use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::time::{Instant, Sleep};
 use tonic::transport::server::{Connected, TcpConnectInfo};
+
+/// A connection that read bytes this recently is not closed (see the module docs).
+pub const GRACE: Duration = Duration::from_secs(1);
 
 /// One connection's open streams, and since when it has had none.
 #[derive(Debug)]
@@ -45,7 +54,7 @@ impl Activity {
     }
 }
 
-/// An open stream; dropping it closes the stream.
+/// An open stream, counted until this is dropped.
 #[derive(Debug)]
 pub struct StreamGuard(Arc<Activity>);
 
@@ -65,13 +74,14 @@ pub struct IdleIo<T> {
     io: T,
     activity: Arc<Activity>,
     limit: Option<(Duration, Pin<Box<Sleep>>)>,
+    last_read: Instant,
     closed: bool,
 }
 
 impl<T> IdleIo<T> {
     pub fn new(io: T, limit: Option<Duration>) -> Self {
         let limit = limit.map(|l| (l, Box::pin(tokio::time::sleep(l))));
-        IdleIo { io, activity: Activity::new(), limit, closed: false }
+        IdleIo { io, activity: Activity::new(), limit, last_read: Instant::now(), closed: false }
     }
 }
 
@@ -81,7 +91,11 @@ impl<T: AsyncRead + Unpin> AsyncRead for IdleIo<T> {
         if this.closed {
             return Poll::Ready(Ok(()));
         }
+        let before = buf.filled().len();
         if let Poll::Ready(read) = Pin::new(&mut this.io).poll_read(cx, buf) {
+            if buf.filled().len() > before {
+                this.last_read = Instant::now();
+            }
             return Poll::Ready(read);
         }
         let Some((limit, timer)) = &mut this.limit else {
@@ -90,6 +104,7 @@ impl<T: AsyncRead + Unpin> AsyncRead for IdleIo<T> {
         // hyper always has a read pending, so this timer is always armed.
         while timer.as_mut().poll(cx).is_ready() {
             let next = match this.activity.idle_since() {
+                _ if this.last_read.elapsed() < GRACE => this.last_read + GRACE,
                 Some(since) if since.elapsed() >= *limit => {
                     tracing::debug!(?limit, "closing an idle connection");
                     this.closed = true;
@@ -171,9 +186,14 @@ where
         self.0.poll_ready(cx)
     }
 
-    fn call(&mut self, request: http::Request<B>) -> Self::Future {
-        // tonic puts the socket's info in the extensions (over TLS as well).
-        let guard = request.extensions().get::<IdleConnectInfo>().map(|info| info.activity.open_stream());
+    fn call(&mut self, mut request: http::Request<B>) -> Self::Future {
+        // tonic puts the socket's info in the extensions (over TLS as well). Its
+        // own `TcpConnectInfo` goes back in, so `Request::remote_addr` still works.
+        let info = request.extensions().get::<IdleConnectInfo>().cloned();
+        let guard = info.map(|info| {
+            request.extensions_mut().insert(info.tcp.clone());
+            info.activity.open_stream()
+        });
         let response = self.0.call(request);
         Box::pin(async move {
             let response = response.await?;
@@ -182,7 +202,8 @@ where
     }
 }
 
-/// A response body that keeps its stream counted until it ends or is dropped.
+/// A response body that keeps its stream counted until it is dropped (hyper
+/// drops it once the body has ended or the stream was reset).
 #[derive(Debug)]
 pub struct Guarded<B> {
     body: B,

@@ -525,7 +525,7 @@ impl Registry {
         *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&next);
         let previous = std::mem::replace(&mut *write(&session.state), next);
         drop(previous); // outside the lock
-        super::heap::trim();
+        super::heap::trim_at_most_every_second();
         Ok(outcome)
     }
 

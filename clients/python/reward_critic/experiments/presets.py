@@ -129,6 +129,17 @@ PRESETS: dict[str, Preset] = {
             steps=200_000,
         ),
         Preset(
+            "hopper-ppo-clean",
+            "Hopper-v5 PPO as hopper-ppo-gcm on the true reward (GCM with omega 0 moves nothing): "
+            "the return a perfect correction could reach at this budget",
+            ("Hopper-v5",),
+            "ppo",
+            _gcm([10], [0.0]),
+            ("none",),
+            seeds=(0, 1, 2),
+            steps=200_000,
+        ),
+        Preset(
             "hopper-ppo-gcm-gdrc-known-range",
             "Hopper-v5 PPO as hopper-ppo-gcm, GDRC told the perturbation's range (0.5, 6.5): "
             "is GDRC's shortfall there its range estimate or its choice of n_o?",
