@@ -483,20 +483,31 @@ mod tests {
         }
     }
 
-    #[test]
-    fn robust_fit_follows_the_unperturbed_majority() {
-        // y = 1 + 2 x0 - x1^2, with 30% of the samples moved far: the fit ignores them.
-        let mut rng = ChaCha8Rng::seed_from_u64(6);
+    /// `rows` samples of `y = 1 + 2 x0 - x1^2` on `[-1, 1)^2`, each moved by `moved`:
+    /// features, clean rewards, observed rewards.
+    fn quadratic(rows: usize, seed: u64, moved: impl Fn(&mut ChaCha8Rng) -> f32) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (mut x, mut clean, mut y) = (Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..2000 {
+        for _ in 0..rows {
             let (a, b): (f32, f32) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
             let r = 1.0 + 2.0 * a - b * b;
             x.extend_from_slice(&[a, b]);
             clean.push(r);
-            y.push(if rng.random::<f64>() < 0.3 { r + 5.0 * rng.random_range(1i32..4) as f32 } else { r });
+            y.push(r + moved(&mut rng));
         }
-        let fit = robust_fit(&x, 2, &y);
-        let worst = fit.iter().zip(&clean).map(|(f, &c)| (f - c as f64).abs()).fold(0.0, f64::max);
+        (x, clean, y)
+    }
+
+    fn worst_error(fit: &[f64], clean: &[f32]) -> f64 {
+        fit.iter().zip(clean).map(|(f, &c)| (f - c as f64).abs()).fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn robust_fit_follows_the_unperturbed_majority() {
+        // 30% of the samples moved far: the fit ignores them.
+        let (x, clean, y) =
+            quadratic(2000, 6, |rng| if rng.random::<f64>() < 0.3 { 5.0 * rng.random_range(1i32..4) as f32 } else { 0.0 });
+        let worst = worst_error(&robust_fit(&x, 2, &y), &clean);
         assert!(worst < 1e-3, "{worst}");
     }
 
@@ -504,17 +515,9 @@ mod tests {
     fn annealed_fit_follows_the_unperturbed_mode_when_most_rewards_moved() {
         // 65% moved up by 1-5 whole steps of 0.75 (each step 13%, unmoved 35%):
         // the unmoved rewards are a minority but the conditional mode.
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let (mut x, mut clean, mut y) = (Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..4000 {
-            let (a, b): (f32, f32) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
-            let r = 1.0 + 2.0 * a - b * b;
-            x.extend_from_slice(&[a, b]);
-            clean.push(r);
-            y.push(if rng.random::<f64>() < 0.65 { r + 0.75 * rng.random_range(1i32..=5) as f32 } else { r });
-        }
-        let fit = robust_fit(&x, 2, &y);
-        let worst = fit.iter().zip(&clean).map(|(f, &c)| (f - c as f64).abs()).fold(0.0, f64::max);
+        let (x, clean, y) =
+            quadratic(4000, 7, |rng| if rng.random::<f64>() < 0.65 { 0.75 * rng.random_range(1i32..=5) as f32 } else { 0.0 });
+        let worst = worst_error(&robust_fit(&x, 2, &y), &clean);
         assert!(worst < 1e-3, "{worst}");
         let d = pair_differences(PairSource::FitResidual, &x, 2, &y);
         let est = estimate(&d, span(&y), PairSource::FitResidual).expect("a lattice");
