@@ -275,6 +275,13 @@ pub struct Corrected {
     pub held: u64,
 }
 
+impl Corrected {
+    /// Rewards from a method without a margin (nothing held).
+    pub fn unheld(rewards: Vec<f32>) -> Self {
+        Corrected { rewards, held: 0 }
+    }
+}
+
 /// Moves each reward to the bin `decode` picks from its row of one critic's
 /// logits, unless that bin's log-probability beats the observed bin's by less
 /// than `margin` (then the reward is kept, and counted as held).

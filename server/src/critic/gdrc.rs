@@ -143,7 +143,7 @@ impl LatticeGdrc {
         self.lattice = self.pairs.lattice(hi - lo);
         let Some(lattice) = self.lattice else {
             self.regime = Some(Regime::NoLattice);
-            return Some(passed(rewards));
+            return Some(Corrected::unheld(rewards.to_vec()));
         };
         let keep = self.grid.filter(|g| {
             let moved = (lattice.spacing / g.spacing - 1.0).abs();
@@ -157,7 +157,7 @@ impl LatticeGdrc {
         let Some(grid) = grid else {
             self.regime = Some(Regime::NoLattice);
             self.lattice = None;
-            return Some(passed(rewards));
+            return Some(Corrected::unheld(rewards.to_vec()));
         };
         if keep.is_none() || self.critic.is_none() {
             self.critic = Some(self.critic_for(&grid));
@@ -172,8 +172,8 @@ impl LatticeGdrc {
     /// Corrects with the lattice critic, or passes through in the no-lattice regime.
     pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Corrected {
         match (&self.regime, &self.critic) {
-            (Some(Regime::Lattice), Some(c)) => c.correct(x, rewards).unwrap_or_else(|| passed(rewards)),
-            _ => passed(rewards),
+            (Some(Regime::Lattice), Some(c)) => c.correct(x, rewards).unwrap_or_else(|| Corrected::unheld(rewards.to_vec())),
+            _ => Corrected::unheld(rewards.to_vec()),
         }
     }
 
@@ -181,11 +181,6 @@ impl LatticeGdrc {
         let critic = self.critic.as_ref().map_or(0, |c| 3 * 4 * c.ensemble.params().len());
         critic + 4 * (self.rewards.len() + self.pairs.len())
     }
-}
-
-/// Rewards passed through unchanged.
-fn passed(rewards: &[f32]) -> Corrected {
-    Corrected { rewards: rewards.to_vec(), held: 0 }
 }
 
 fn range_of(grid: &Grid) -> RangeSource {

@@ -184,13 +184,12 @@ impl Critic {
     pub fn train_round_until(&mut self, batch: &Batch, stop: &dyn Fn() -> bool) -> Result<Option<Correction>, InvalidArgument> {
         batch.validate(&self.config)?;
         let x = batch.features(&self.config);
-        let unheld = |rewards: Option<Vec<f32>>| rewards.map(|rewards| Corrected { rewards, held: 0 });
         let corrected = match &mut self.model {
-            Model::None => unheld(Some(batch.rewards.to_vec())),
-            Model::Re(re) => unheld(re.fit_round(&x, batch.rewards, stop)),
+            Model::None => Some(Corrected::unheld(batch.rewards.to_vec())),
+            Model::Re(re) => re.fit_round(&x, batch.rewards, stop).map(Corrected::unheld),
             Model::Confusion(c) => {
                 c.fit(&x, batch.rewards);
-                unheld(Some(c.correct(batch.rewards)))
+                Some(Corrected::unheld(c.correct(batch.rewards)))
             }
             Model::Classifier(c) => c.fit_round(&x, batch.rewards, stop),
             Model::Lattice(g) => g.fit_round(&x, batch.rewards, stop),
@@ -213,9 +212,9 @@ impl Critic {
         }
         let x = batch.features(&self.config);
         let Corrected { rewards, held } = match &self.model {
-            Model::None => Corrected { rewards: batch.rewards.to_vec(), held: 0 },
-            Model::Re(re) => Corrected { rewards: re.predict(&x, batch.len()), held: 0 },
-            Model::Confusion(c) => Corrected { rewards: c.correct(batch.rewards), held: 0 },
+            Model::None => Corrected::unheld(batch.rewards.to_vec()),
+            Model::Re(re) => Corrected::unheld(re.predict(&x, batch.len())),
+            Model::Confusion(c) => Corrected::unheld(c.correct(batch.rewards)),
             Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
             Model::Lattice(g) => g.correct(&x, batch.rewards),
         };

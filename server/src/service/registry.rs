@@ -356,21 +356,21 @@ impl Registry {
             )));
         }
         let params = self.check_cost(&config)?;
-        let limit_reached = || ServiceError::Exhausted(format!("session limit reached ({})", self.limits.max_sessions));
-        if read(&self.sessions).len() >= self.limits.max_sessions {
-            return Err(limit_reached());
-        }
-        let total_reached = |total: u64| {
-            ServiceError::Exhausted(format!(
-                "hidden: {params} more parameters would bring all sessions to {} above the server's max total params ({})",
-                total.saturating_add(params),
-                self.limits.max_total_params
-            ))
+        // Checked before the store, and again under the map's write lock.
+        let refusal = |map: &HashMap<String, Arc<Session>>| {
+            if map.len() >= self.limits.max_sessions {
+                return Some(ServiceError::Exhausted(format!("session limit reached ({})", self.limits.max_sessions)));
+            }
+            let total = map.values().map(|s| s.config.param_count()).sum::<u64>().saturating_add(params);
+            (total > self.limits.max_total_params).then(|| {
+                ServiceError::Exhausted(format!(
+                    "hidden: {params} more parameters would bring all sessions to {total} above the server's max total params ({})",
+                    self.limits.max_total_params
+                ))
+            })
         };
-        let total = |map: &HashMap<String, Arc<Session>>| map.values().map(|s| s.config.param_count()).sum::<u64>();
-        let over = |map: &HashMap<String, Arc<Session>>| total(map).saturating_add(params) > self.limits.max_total_params;
-        if over(&read(&self.sessions)) {
-            return Err(total_reached(total(&read(&self.sessions))));
+        if let Some(e) = refusal(&read(&self.sessions)) {
+            return Err(e);
         }
         let rounds = Rounds::new(config)?;
         let meta = SessionMeta { id: uuid::Uuid::new_v4().to_string(), owner: owner.to_string(), created_unix: now_unix() };
@@ -379,11 +379,10 @@ impl Registry {
             .map_err(|e| ServiceError::Unavailable(format!("cannot store the session, so it was not created: {e}")))?;
         let session = Arc::new(Session::new(meta, rounds));
         let mut map = write(&self.sessions);
-        if map.len() >= self.limits.max_sessions || over(&map) {
-            let err = if map.len() >= self.limits.max_sessions { limit_reached() } else { total_reached(total(&map)) };
+        if let Some(e) = refusal(&map) {
             drop(map);
             let _ = self.store.remove(&session.meta.id);
-            return Err(err);
+            return Err(e);
         }
         map.insert(session.meta.id.clone(), session.clone());
         metrics::gauge!(metric::SESSIONS).set(map.len() as f64);
