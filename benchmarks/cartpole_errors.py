@@ -11,7 +11,8 @@ corrected by the critic of the rounds before it (``train=False``), then trained 
 Per (omega, margin), over steps 1000-50000: the share of rewards left wrong, split into
 ``made_bad`` (a true +1 turned into -1: state-dependent, the critic's own error) and
 ``left`` (a flip left in), early (steps 1k-25k) against late (25k-50k), near against far
-(pole angle in its top decile), and ``held`` (corrections the margin kept back).
+(pole angle in its top decile), ``held`` (corrections the margin kept back) and ``unsure`` (rewards moved although the
+critic found the new bin less than twice as likely as the observed one).
 """
 
 from __future__ import annotations
@@ -64,11 +65,12 @@ def main() -> None:
             for margin in args.margins:
                 s = client.create_session(4, 2, method="drc", n_bins=2, reward_range=(-2, 2), round_size=1000, replay=4000, margin=margin)
                 corrected = np.empty(n, np.float32)
-                held = 0
+                held = unsure = 0
                 for k in range(0, n, 1000):
                     sl = slice(k, k + 1000)
                     corrected[sl] = s.correct(obs[sl], onehot[sl], observed[sl], train=False)
                     held += s.last.held
+                    unsure += s.last.unsure
                     s.correct(obs[sl], onehot[sl], observed[sl], train=True)
                 s.delete()
                 wrong = corrected != 1.0
@@ -78,6 +80,7 @@ def main() -> None:
                     wrong_early=share(wrong, early), wrong_late=share(wrong, late),
                     wrong_far_angle=float(wrong[after_first][far[after_first]].mean()), wrong_near=float(wrong[after_first][~far[after_first]].mean()),
                     held=held / (n - 1000),
+                    unsure=unsure / (n - 1000),
                 )
                 out.write(json.dumps(rec) + "\n")
                 out.flush()

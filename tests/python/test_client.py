@@ -205,9 +205,11 @@ def test_a_margin_keeps_the_rewards_the_critic_is_unsure_of_and_counts_them(clie
     assert plain.last.held == 0
     changed = int(np.count_nonzero(moved != observed))
     assert changed > 0, "the mode moves some rewards"
+    # Without a state signal the moves are near 50/50: reported as unsure (new bin < 2x likelier).
+    assert changed * 0.9 <= plain.last.unsure <= changed, (plain.last.unsure, changed)
     kept = gated.correct(obs, acts, observed, train=False)
     np.testing.assert_array_equal(kept, observed)  # none of them 20 times likelier (e^3)
-    assert gated.last.held == changed
+    assert gated.last.held == changed and gated.last.unsure == 0
     with pytest.raises(rc.InvalidArgument, match="margin"):
         client.create_session(3, 1, method="re", margin=0.2)
     for s in (plain, gated):

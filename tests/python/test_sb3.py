@@ -92,6 +92,10 @@ def test_dqn_cartpole_flip_through_the_vec_wrapper(client):
     stored = model.replay_buffer.rewards[: model.replay_buffer.pos, 0]
     assert np.array_equal(stored, np.array(rec.given[: len(stored)], dtype=np.float32))
     assert np.array_equal(venv.get_original_reward(), np.array([rec.observed[-1]], dtype=np.float32))
+    # The wrapper's counters: every step seen, the changes it made, and how many were low-confidence.
+    assert venv.seen == len(rec.given)
+    assert venv.changed == int(np.count_nonzero(np.array(rec.given) != np.array(rec.observed)))
+    assert venv.held == 0 and 0 <= venv.unsure < venv.changed
 
     venv.training = False  # evaluation: nothing trains or is stored
     rounds = session.stats().rounds

@@ -96,6 +96,8 @@ class Correction:
     chosen_bins: int | None
     #: Rewards the session's ``margin`` kept as observed although the critic's mode differed.
     held: int = 0
+    #: Rewards moved although the critic found the new bin less than twice as likely as the observed one.
+    unsure: int = 0
 
 
 def _request(session_id: str, obs, actions, rewards, next_obs, train, terminated, truncated) -> pb.CorrectRequest:
@@ -125,6 +127,7 @@ def _correction(resp: pb.CorrectResponse) -> Correction:
         rounds=resp.rounds,
         chosen_bins=resp.chosen_bins if resp.HasField("chosen_bins") else None,
         held=resp.held,
+        unsure=resp.unsure,
     )
 
 

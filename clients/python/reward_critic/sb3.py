@@ -68,14 +68,18 @@ def _next_obs(new_obs: np.ndarray, dones: np.ndarray, infos: list[dict]) -> np.n
     return nxt
 
 
-def _record(logger: Any, session: Session, observed: np.ndarray, corrected: np.ndarray, held: int | None = None) -> None:
-    """Logs what the correction did; ``held`` defaults to the latest call's count."""
+def _record(
+    logger: Any, session: Session, observed: np.ndarray, corrected: np.ndarray, held: int | None = None, unsure: int | None = None
+) -> None:
+    """Logs what the correction did; ``held`` and ``unsure`` default to the latest call's counts."""
     last = session.last
     logger.record("reward_critic/changed_fraction", float(np.mean(np.abs(corrected - observed) > 1e-6)))
     logger.record("reward_critic/mean_abs_change", float(np.mean(np.abs(corrected - observed))))
     if last is not None:
-        # Rewards the session's margin kept although the critic's mode differed (unsure ones).
+        # Rewards the session's margin kept although the critic's mode differed.
         logger.record("reward_critic/held_fraction", (last.held if held is None else held) / max(1, observed.size))
+        # Rewards changed although the critic found the new bin less than twice as likely (low confidence).
+        logger.record("reward_critic/unsure_fraction", (last.unsure if unsure is None else unsure) / max(1, observed.size))
         logger.record("reward_critic/rounds", last.rounds)
         if last.chosen_bins is not None:
             logger.record("reward_critic/chosen_bins", last.chosen_bins)
@@ -172,8 +176,9 @@ class VecRewardCorrection(VecEnvWrapper):
         self._obs: np.ndarray | None = None
         self._actions: np.ndarray | None = None
         self._original: np.ndarray | None = None
-        #: Rewards seen, changed by the correction, and held by the session's margin (unsure).
-        self.seen = self.changed = self.held = 0
+        #: Rewards seen, changed by the correction, held by the session's margin, and changed
+        #: with low confidence (the new bin less than twice as likely as the observed one).
+        self.seen = self.changed = self.held = self.unsure = 0
 
     def reset(self):
         obs = self.venv.reset()
@@ -196,7 +201,9 @@ class VecRewardCorrection(VecEnvWrapper):
             infos[i]["observed_reward"] = float(observed[i])
         self.seen += n
         self.changed += int(np.count_nonzero(np.abs(corrected - observed) > 1e-6))
-        self.held += self.session.last.held if self.session.last is not None else 0
+        if self.session.last is not None:
+            self.held += self.session.last.held
+            self.unsure += self.session.last.unsure
         self._original = observed
         self._obs = new_obs
         return new_obs, corrected.astype(np.float32), dones, infos
@@ -284,7 +291,7 @@ class ReplayRelabelCallback(BaseCallback):
         all_rows = np.arange(stored)
         step = max(1, self.relabel_batch // b.n_envs)
         starts = range(0, stored, step)
-        held = 0
+        held = unsure = 0
         # Relabelling a large buffer takes a while: a progress bar with verbose > 0.
         for start in tqdm(starts, desc="relabel replay buffer", unit="batch", disable=self.verbose == 0 or len(starts) < 2, leave=False):
             rows = all_rows[start : start + step]
@@ -292,8 +299,9 @@ class ReplayRelabelCallback(BaseCallback):
             observed = self._observed[rows]
             corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
             held += self.session.last.held
+            unsure += self.session.last.unsure
             b.rewards[rows] = corrected.reshape(observed.shape)
-        _record(self.logger, self.session, self._observed[:stored], b.rewards[:stored], held)
+        _record(self.logger, self.session, self._observed[:stored], b.rewards[:stored], held, unsure)
         _record_stats(self.logger, self.session)
         return True
 

@@ -268,27 +268,34 @@ fn cross_entropy(out: &[f32], targets: &[u32], ordinal: bool) -> f64 {
     total / targets.len() as f64
 }
 
-/// Corrected rewards, and how many of them the margin kept as observed.
+/// A moved reward is *unsure* when the critic finds its new bin less than twice as
+/// likely as the observed one (ln 2 nats): the share a user should watch, margin or not.
+pub const UNSURE_NATS: f32 = std::f32::consts::LN_2;
+
+/// Corrected rewards, how many of them the margin kept as observed, and how many
+/// moved with low confidence (below [`UNSURE_NATS`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Corrected {
     pub rewards: Vec<f32>,
     pub held: u64,
+    pub unsure: u64,
 }
 
 impl Corrected {
-    /// Rewards from a method without a margin (nothing held).
+    /// Rewards from a method without a margin or a posterior (nothing held or unsure).
     pub fn unheld(rewards: Vec<f32>) -> Self {
-        Corrected { rewards, held: 0 }
+        Corrected { rewards, held: 0, unsure: 0 }
     }
 }
 
 /// Moves each reward to the bin `decode` picks from its row of one critic's
 /// logits, unless that bin's log-probability beats the observed bin's by less
-/// than `margin` (then the reward is kept, and counted as held).
+/// than `margin` (then the reward is kept, and counted as held). A moved reward
+/// whose lead is below [`UNSURE_NATS`] is counted as unsure.
 fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32, rewards: &[f32]) -> Corrected {
     let n = out.len() / rewards.len();
     let mut probs = vec![0.0f32; n];
-    let mut held = 0;
+    let (mut held, mut unsure) = (0, 0);
     let rewards = out
         .chunks_exact(n)
         .zip(rewards)
@@ -296,15 +303,20 @@ fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32
             let to = decode.bin(logits, &mut probs);
             // ln p(to) - ln p(from) is the logits' difference; an observed bin off the grid
             // has no probability, so its reward always moves.
-            let from = usize::try_from(disc.label(r)).ok().filter(|&f| f < n);
-            if margin > 0.0 && from.is_some_and(|f| f != to && logits[to] - logits[f] < margin) {
-                held += 1;
-                return r;
+            let lead = usize::try_from(disc.label(r)).ok().filter(|&f| f < n && f != to).map(|f| logits[to] - logits[f]);
+            match lead {
+                // margin 0 is the plain decoder: a likelihood decode may pick a bin of lower probability.
+                Some(lead) if margin > 0.0 && lead < margin => {
+                    held += 1;
+                    return r;
+                }
+                Some(lead) if lead < UNSURE_NATS => unsure += 1,
+                _ => {}
             }
             disc.shift(r, to as u32)
         })
         .collect();
-    Corrected { rewards, held }
+    Corrected { rewards, held, unsure }
 }
 
 #[cfg(test)]
@@ -346,8 +358,9 @@ mod tests {
         let observed = [0.5f32, 0.5, 1.5, 0.5];
         let mode = correct_rows(&rows, &disc, &Decode::Mode, 0.0, &observed);
         assert_eq!((mode.rewards, mode.held), (vec![1.5, 1.5, 0.5, 0.5], 0));
+        assert_eq!(mode.unsure, 1, "row 0 moved on a ln ratio of 0.2");
         // With ln 1.5: row 0 (0.55 against 0.45, ln ratio 0.2) stays; rows 1 and 2 (ln 9) move; row 3 agrees.
         let gated = correct_rows(&rows, &disc, &Decode::Mode, 1.5f32.ln(), &observed);
-        assert_eq!((gated.rewards, gated.held), (vec![0.5, 1.5, 0.5, 0.5], 1));
+        assert_eq!((gated.rewards, gated.held, gated.unsure), (vec![0.5, 1.5, 0.5, 0.5], 1, 0));
     }
 }

@@ -42,6 +42,9 @@ pub struct Correction {
     /// Rewards the margin kept as observed although the critic's mode differed
     /// (DRC/GDRC with `margin > 0`; 0 otherwise).
     pub held: u64,
+    /// Rewards moved although the critic found the new bin less than twice as
+    /// likely as the observed one (DRC/GDRC; 0 otherwise).
+    pub unsure: u64,
 }
 
 /// Live statistics of a critic.
@@ -194,10 +197,10 @@ impl Critic {
             Model::Classifier(c) => c.fit_round(&x, batch.rewards, stop),
             Model::Lattice(g) => g.fit_round(&x, batch.rewards, stop),
         };
-        let Some(Corrected { rewards, held }) = corrected else { return Ok(None) };
+        let Some(Corrected { rewards, held, unsure }) = corrected else { return Ok(None) };
         self.samples_seen += batch.len() as u64;
         self.rounds += 1;
-        Ok(Some(Correction { rewards, corrected: true, held }))
+        Ok(Some(Correction { rewards, corrected: true, held, unsure }))
     }
 
     /// Inference only with the current critic; nothing is stored. Before the
@@ -208,17 +211,17 @@ impl Critic {
     pub fn correct(&self, batch: &Batch) -> Result<Correction, InvalidArgument> {
         batch.validate(&self.config)?;
         if self.rounds == 0 {
-            return Ok(Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0 });
+            return Ok(Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0, unsure: 0 });
         }
         let x = batch.features(&self.config);
-        let Corrected { rewards, held } = match &self.model {
+        let Corrected { rewards, held, unsure } = match &self.model {
             Model::None => Corrected::unheld(batch.rewards.to_vec()),
             Model::Re(re) => Corrected::unheld(re.predict(&x, batch.len())),
             Model::Confusion(c) => Corrected::unheld(c.correct(batch.rewards)),
             Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
             Model::Lattice(g) => g.correct(&x, batch.rewards),
         };
-        Ok(Correction { rewards, corrected: true, held })
+        Ok(Correction { rewards, corrected: true, held, unsure })
     }
 
     /// DRC/GDRC diagnostics: the batch corrected by every candidate critic, in

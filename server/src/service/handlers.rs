@@ -143,6 +143,7 @@ fn respond(session: &Session, rows: usize, outcome: Outcome) -> pb::CorrectRespo
         rounds: snap.stats.rounds,
         chosen_bins: snap.stats.chosen_bins,
         held: outcome.correction.held,
+        unsure: outcome.correction.unsure,
     }
 }
 

@@ -173,17 +173,19 @@ class CorrectRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., obs: _Optional[_Union[Tensor, _Mapping]] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., next_obs: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Iterable[bool]] = ..., truncated: _Optional[_Iterable[bool]] = ..., train: _Optional[bool] = ...) -> None: ...
 
 class CorrectResponse(_message.Message):
-    __slots__ = ("rewards", "corrected", "trained", "rounds", "chosen_bins", "held")
+    __slots__ = ("rewards", "corrected", "trained", "rounds", "chosen_bins", "held", "unsure")
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     CORRECTED_FIELD_NUMBER: _ClassVar[int]
     TRAINED_FIELD_NUMBER: _ClassVar[int]
     ROUNDS_FIELD_NUMBER: _ClassVar[int]
     CHOSEN_BINS_FIELD_NUMBER: _ClassVar[int]
     HELD_FIELD_NUMBER: _ClassVar[int]
+    UNSURE_FIELD_NUMBER: _ClassVar[int]
     rewards: Tensor
     corrected: bool
     trained: bool
     rounds: int
     chosen_bins: int
     held: int
-    def __init__(self, rewards: _Optional[_Union[Tensor, _Mapping]] = ..., corrected: _Optional[bool] = ..., trained: _Optional[bool] = ..., rounds: _Optional[int] = ..., chosen_bins: _Optional[int] = ..., held: _Optional[int] = ...) -> None: ...
+    unsure: int
+    def __init__(self, rewards: _Optional[_Union[Tensor, _Mapping]] = ..., corrected: _Optional[bool] = ..., trained: _Optional[bool] = ..., rounds: _Optional[int] = ..., chosen_bins: _Optional[int] = ..., held: _Optional[int] = ..., unsure: _Optional[int] = ...) -> None: ...
