@@ -1,5 +1,6 @@
 """reward-critic: reward correction for RL under corrupted rewards.
 
+``serve()`` runs the server the wheel carries and yields a client on it;
 ``Client``/``Session`` talk to a reward-critic server; ``perturb`` holds gymnasium
 wrappers that corrupt rewards (for experiments); ``sb3`` attaches correction to
 Stable-Baselines3 (imported on first use: it needs torch).
@@ -22,6 +23,7 @@ from .errors import (
     Unauthenticated,
     Unavailable,
 )
+from .serve import serve, server_binary
 
 __version__ = "0.1.0"
 
@@ -47,4 +49,6 @@ __all__ = [
     "Unauthenticated",
     "Unavailable",
     "perturb",
+    "serve",
+    "server_binary",
 ]

@@ -273,6 +273,8 @@ class Client:
         timeout: float | None = 300.0,
         retries: int = 3,
     ) -> None:
+        #: ``host:port`` this client talks to.
+        self.address = address
         options = [("grpc.max_send_message_length", -1), ("grpc.max_receive_message_length", -1)]
         if tls_domain:
             options.append(("grpc.ssl_target_name_override", tls_domain))

@@ -1,0 +1,51 @@
+"""rc.serve(): the bundled server from Python (the wheel installed in this venv)."""
+
+import pathlib
+import subprocess
+import sysconfig
+
+import numpy as np
+import pytest
+
+import reward_critic as rc
+from conftest import REPO
+
+
+def test_serve_passes_flags_and_a_data_dir_that_outlives_it(tmp_path):
+    obs, acts = np.zeros((4, 3)), np.zeros((4, 1))
+    with rc.serve(tmp_path, max_sessions=1) as client:
+        host, port = client.address.rsplit(":", 1)
+        assert host == "127.0.0.1" and int(port) > 0
+        s = client.create_session(3, 1, method="drc", n_bins=2, reward_range=(0, 2))
+        s.correct(obs, acts, np.full(4, 0.5))
+        with pytest.raises(rc.ResourceExhausted):  # max_sessions=1 reached the server
+            client.create_session(3, 1)
+    # The server was stopped with SIGTERM, which stores every session: a new one loads it.
+    with rc.serve(tmp_path) as client:
+        again = client.get_session(s.id)
+        assert again.stats().rounds == 1
+
+
+def test_serve_with_auth_and_a_token(tmp_path):
+    tokens = tmp_path / "tokens"
+    tokens.write_text("secret-token\n")
+    with rc.serve(auth_token_file=tokens, token="secret-token") as client:
+        assert client.list_sessions() == []
+        with rc.Client(client.address) as anonymous, pytest.raises(rc.Unauthenticated):
+            anonymous.list_sessions()
+
+
+def test_serve_says_why_the_server_did_not_start(tmp_path):
+    with pytest.raises(rc.RewardCriticError, match="before listening"), rc.serve(tmp_path, tls_cert=tmp_path / "missing.pem", tls_key=tmp_path / "missing.key"):
+        pass
+    with pytest.raises(TypeError, match="port="):
+        rc.serve(listen="0.0.0.0:1").__enter__()
+
+
+def test_server_binary_is_the_installed_one_or_the_override(monkeypatch):
+    monkeypatch.delenv("REWARD_CRITIC_SERVER_BIN", raising=False)
+    found = rc.server_binary()
+    assert pathlib.Path(found).parent == pathlib.Path(sysconfig.get_path("scripts")), "the wheel's script, not PATH's"
+    assert subprocess.run([found, "--version"], capture_output=True, text=True).returncode == 0
+    monkeypatch.setenv("REWARD_CRITIC_SERVER_BIN", str(REPO / "nowhere"))
+    assert rc.server_binary() == str(REPO / "nowhere")
