@@ -1,10 +1,20 @@
 # reward-critic-server image. Build from the repository root:
 #   docker build -f deploy/Dockerfile -t reward-critic .
+# Without a registry (podman here), make the base images first and name them:
+#   deploy/base-images/build
+#   podman build -f deploy/Dockerfile -t reward-critic \
+#       --build-arg RUST_IMAGE=localhost/rust:1.95-bookworm --build-arg RUNTIME_IMAGE=localhost/debian:bookworm-slim .
 # Stage 1 builds with the Rust toolchain image; stage 2 runs on slim Debian as a
 # non-root user. The binary picks AVX-512/AVX2 kernels at run time, so the image
 # runs on any x86-64 host.
-FROM rust:1.95-bookworm AS build
+ARG RUST_IMAGE=rust:1.95-bookworm
+ARG RUNTIME_IMAGE=debian:bookworm-slim
+
+FROM ${RUST_IMAGE} AS build
 WORKDIR /src
+# No debug info in the image's binary (the release profile keeps it for profiling).
+# deploy/trainer.Dockerfile starts with the same lines, so its build reuses these layers.
+ENV CARGO_PROFILE_RELEASE_DEBUG=0
 COPY Cargo.toml Cargo.lock rustfmt.toml ./
 COPY proto proto
 COPY server server
@@ -12,7 +22,7 @@ COPY clients/rust clients/rust
 COPY tests tests
 RUN cargo build --release --locked -p reward-critic-server --bin reward-critic-server
 
-FROM debian:bookworm-slim
+FROM ${RUNTIME_IMAGE}
 RUN useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin reward-critic \
     && mkdir -p /data && chown reward-critic /data
 COPY --from=build /src/target/release/reward-critic-server /usr/local/bin/reward-critic-server

@@ -34,7 +34,10 @@ def test_dockerfile_matches_the_binary():
     stages, parser = final_stage(DEPLOY / "Dockerfile")
     assert len(stages) == 2, "multi-stage: build, then runtime"
     build, runtime = stages
-    assert build[0]["value"].startswith("rust:") and runtime[0]["value"].startswith("debian:")
+    # Base images are build args (a registry-less host names local ones); their defaults are the official images.
+    defaults = dict(a["value"].split("=", 1) for a in parser.structure if a["instruction"] == "ARG" and "=" in a["value"])
+    base = lambda stage: re.sub(r"\$\{(\w+)\}", lambda m: defaults[m.group(1)], stage[0]["value"].split()[0])  # noqa: E731
+    assert base(build).startswith("rust:1.95") and base(runtime) == "debian:bookworm-slim"
     # Every COPY of the build stage names a path that exists in the repository.
     for instr in build:
         if instr["instruction"] == "COPY":
