@@ -75,3 +75,13 @@ def auth_server(tmp_path_factory):
 def client(server):
     with rc.Client(server.address) as c:
         yield c
+
+
+@pytest.fixture(scope="session")
+def server_image():
+    """The server image built from deploy/Dockerfile with podman (test_container, test_kube)."""
+    import podman
+
+    podman.base_images()
+    podman.build("deploy/Dockerfile", podman.SERVER_IMAGE, "RUST_IMAGE", "RUNTIME_IMAGE")
+    return podman.SERVER_IMAGE

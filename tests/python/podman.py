@@ -20,6 +20,7 @@ BASE_ARGS = {
     "RUNTIME_IMAGE": "localhost/debian:bookworm-slim",
     "PYTHON_IMAGE": "localhost/python:3.11-slim",
 }
+SERVER_IMAGE = "localhost/reward-critic:test"
 # Facts measured while testing (build seconds, image bytes), kept with the run's artifacts.
 REPORT = REPO / "target" / "test-artifacts" / "containers.json"
 

@@ -11,17 +11,14 @@ import numpy as np
 import pytest
 
 import reward_critic as rc
-from podman import build, base_images, free_port, image_bytes, podman, record, wait_serving
+from podman import free_port, image_bytes, podman, record, wait_serving
 
-IMAGE = "localhost/reward-critic:test"
 UID = "10001"
 
 
-@pytest.fixture(scope="module")
-def image():
-    base_images()
-    build("deploy/Dockerfile", IMAGE, "RUST_IMAGE", "RUNTIME_IMAGE")
-    return IMAGE
+@pytest.fixture
+def image(server_image):
+    return server_image
 
 
 @pytest.fixture
