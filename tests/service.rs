@@ -430,3 +430,41 @@ fn http_get(addr: &str, path: &str) -> String {
     s.read_to_string(&mut out).unwrap();
     out
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn history_pages_through_the_rust_client_and_survives_a_restart() {
+    let dir = tmp();
+    let mut server = Server::start(dir.path(), &[]);
+    let mut client = server.client().await;
+    let session = client.create_session(drc_config(4)).await.unwrap();
+    let mut task = Task::new(10, -2.0, 3.0, 5);
+    for _ in 0..3 {
+        client.correct(&session.id, &batch(&task.round(400)), true).await.unwrap();
+    }
+    client.correct(&session.id, &batch(&task.round(50)), false).await.unwrap(); // inference: no record
+    let history = client.history(&session.id).await.unwrap();
+    assert_eq!(history.iter().map(|r| r.round).collect::<Vec<_>>(), vec![1, 2, 3]);
+    assert!(history.iter().all(|r| r.samples == 400 && r.seconds > 0.0 && r.changed > 0.0 && r.chosen_bins == Some(10)));
+    assert_eq!(history[2].samples_seen, 1200);
+
+    // One record per page: the cursor walks the same records.
+    let mut paged = Vec::new();
+    let mut after_round = 0;
+    loop {
+        let page = client.history_page(&session.id, after_round, 1).await.unwrap();
+        paged.extend(page.records);
+        if !page.more {
+            break;
+        }
+        after_round = page.next_after_round;
+    }
+    assert_eq!(paged, history);
+
+    let status = server.terminate(Duration::from_secs(20));
+    assert!(status.success(), "{status:?}");
+    server.restart();
+    let mut client = server.client().await;
+    assert_eq!(client.history(&session.id).await.unwrap(), history, "stored with the session");
+    let missing = client.history("no-such-session").await.unwrap_err();
+    assert!(matches!(missing, Error::NotFound(_)), "{missing:?}");
+}

@@ -10,7 +10,7 @@ use clap::{Parser, ValueEnum};
 use reward_critic::service::auth::Auth;
 use reward_critic::service::metric;
 use reward_critic::service::registry::Limits;
-use reward_critic::service::server::{run, ServerConfig, Tls, SERVICE_NAME};
+use reward_critic::service::server::{run, ServerConfig, Tls, WebConfig, SERVICE_NAME};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum LogFormat {
@@ -27,7 +27,8 @@ struct Args {
     /// Directory of the embedded session store.
     #[arg(long, env = "REWARD_CRITIC_DATA_DIR", default_value = "./reward-critic-data")]
     data_dir: PathBuf,
-    /// Prometheus metrics over HTTP on this address (off when unset).
+    /// HTTP on this address (off when unset): Prometheus metrics at /metrics and a
+    /// live page of the sessions at / (with auth on, the page asks for a token).
     #[arg(long, env = "REWARD_CRITIC_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
     /// Accepted bearer tokens, one per line; when set, every RewardCritic call needs one.
@@ -216,22 +217,35 @@ async fn main() -> ExitCode {
         );
         return ExitCode::FAILURE;
     };
-    if let Some(addr) = args.metrics_listen {
-        let installed = metrics_exporter_prometheus::PrometheusBuilder::new()
-            .with_http_listener(addr)
-            .set_buckets_for_metric(
-                metrics_exporter_prometheus::Matcher::Full(metric::ROUND_SECONDS.into()),
-                &[0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0],
-            )
-            .and_then(|b| b.install());
-        if let Err(e) = installed {
-            tracing::error!(error = %e, %addr, "cannot start the metrics listener");
-            return ExitCode::FAILURE;
+    let web = match args.metrics_listen {
+        Some(addr) => {
+            let installed = metrics_exporter_prometheus::PrometheusBuilder::new()
+                .set_buckets_for_metric(
+                    metrics_exporter_prometheus::Matcher::Full(metric::ROUND_SECONDS.into()),
+                    &[0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0],
+                )
+                .and_then(|b| b.install_recorder());
+            let handle = match installed {
+                Ok(h) => h,
+                Err(e) => {
+                    tracing::error!(error = %e, "cannot install the metrics recorder");
+                    return ExitCode::FAILURE;
+                }
+            };
+            // The exporter's own listener would do this; ours must (histograms drain here).
+            let upkeep = handle.clone();
+            tokio::spawn(async move {
+                loop {
+                    tokio::time::sleep(Duration::from_secs(5)).await;
+                    upkeep.run_upkeep();
+                }
+            });
+            // Exported from the start, so that an alert on it needs no first failure.
+            metrics::counter!(metric::PERSIST_FAILURES).absolute(0);
+            Some(WebConfig { addr, metrics: Some(handle) })
         }
-        // Exported from the start, so that an alert on it needs no first failure.
-        metrics::counter!(metric::PERSIST_FAILURES).absolute(0);
-        tracing::info!(%addr, "metrics on http://{addr}/metrics");
-    }
+        None => None,
+    };
 
     let listener = match tokio::net::TcpListener::bind(&args.listen).await {
         Ok(l) => l,
@@ -263,6 +277,7 @@ async fn main() -> ExitCode {
         sample_log: !args.no_sample_log,
         max_connection_idle: (!max_connection_idle.is_zero()).then_some(max_connection_idle),
         keepalive: (keepalive_interval, keepalive_timeout),
+        web,
     };
     match run(listener, config, shutdown_signal()).await {
         Ok(()) => ExitCode::SUCCESS,

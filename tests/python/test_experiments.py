@@ -67,7 +67,9 @@ def test_report_writes_tables_csv_and_plots(quick_results, tmp_path):
     rows = (tmp_path / "summary.csv").read_text().splitlines()
     assert len(rows) == 1 + len(results.load(quick_results))
     pngs = sorted((tmp_path / "plots").glob("*.png"))
-    assert len(pngs) == 8, pngs
+    # 4 kinds per group (2 groups), and the critic's panels where a DRC/GDRC run recorded its history.
+    assert len(pngs) == 10, pngs
+    assert sum(png.name.startswith("critic_") for png in pngs) == 2, pngs
     for png in pngs:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000, png
         assert f"plots/{png.name}" in md

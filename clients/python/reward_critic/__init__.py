@@ -3,7 +3,8 @@
 ``serve()`` runs the server the wheel carries and yields a client on it;
 ``Client``/``Session`` talk to a reward-critic server; ``perturb`` holds gymnasium
 wrappers that corrupt rewards (for experiments); ``sb3`` attaches correction to
-Stable-Baselines3 (imported on first use: it needs torch).
+Stable-Baselines3 (imported on first use: it needs torch); ``plot`` draws a session's
+history (imported on first use: it needs matplotlib).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import importlib
 from typing import Any
 
 from . import perturb
-from .client import Client, Correction, CorrectStream, Session, SessionStats
+from .client import Client, Correction, CorrectStream, History, RoundRecord, Session, SessionStats
 from .errors import (
     InvalidArgument,
     NotFound,
@@ -29,7 +30,7 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("sb3", "experiments"):
+    if name in ("sb3", "experiments", "plot"):
         return importlib.import_module(f".{name}", __name__)
     raise AttributeError(name)
 
@@ -38,12 +39,14 @@ __all__ = [
     "Client",
     "Correction",
     "CorrectStream",
+    "History",
     "InvalidArgument",
     "NotFound",
     "OutOfRange",
     "PermissionDenied",
     "ResourceExhausted",
     "RewardCriticError",
+    "RoundRecord",
     "Session",
     "SessionStats",
     "Unauthenticated",

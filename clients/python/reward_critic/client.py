@@ -8,7 +8,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 import grpc
 import numpy as np
@@ -83,6 +83,101 @@ class SessionStats:
             lattice_spacing=s.lattice_spacing if s.HasField("lattice_spacing") else None,
             lattice_confidence=s.lattice_confidence if s.HasField("lattice_confidence") else None,
         )
+
+
+@dataclasses.dataclass(frozen=True)
+class RoundRecord:
+    """What one training round saw, chose and did (:meth:`Session.history`)."""
+
+    round: int
+    #: Samples the round trained on, and seen by the session after it.
+    samples: int
+    samples_seen: int
+    #: Wall time of the round, and when it ended (seconds since the Unix epoch).
+    seconds: float
+    unix_time: float
+    reward_range: tuple[float, float] | None
+    candidates: tuple[int, ...]
+    cross_entropy: tuple[float, ...]
+    votes: tuple[float, ...]
+    chosen_bins: int | None
+    round_choice: int | None
+    #: Share of the round's rewards the correction changed, and the mean absolute change.
+    changed: float
+    mean_abs_change: float
+    train_loss: float | None
+    regime: str | None
+    lattice_spacing: float | None
+    lattice_confidence: float | None
+
+    @classmethod
+    def from_pb(cls, r: pb.RoundRecord) -> RoundRecord:
+        opt = lambda name: getattr(r, name) if r.HasField(name) else None  # noqa: E731
+        return cls(
+            round=r.round,
+            samples=r.samples,
+            samples_seen=r.samples_seen,
+            seconds=r.seconds,
+            unix_time=r.unix_time,
+            reward_range=(r.reward_range.lo, r.reward_range.hi) if r.HasField("reward_range") else None,
+            candidates=tuple(r.candidates),
+            cross_entropy=tuple(r.cross_entropy),
+            votes=tuple(r.votes),
+            chosen_bins=opt("chosen_bins"),
+            round_choice=opt("round_choice"),
+            changed=r.changed,
+            mean_abs_change=r.mean_abs_change,
+            train_loss=opt("train_loss"),
+            regime=r.regime or None,
+            lattice_spacing=opt("lattice_spacing"),
+            lattice_confidence=opt("lattice_confidence"),
+        )
+
+
+class History(Sequence[RoundRecord]):
+    """A session's per-round records, oldest first: a list of :class:`RoundRecord`, and
+    columns as numpy arrays (``h.column("changed")``; ``None`` becomes NaN)."""
+
+    def __init__(self, records: Iterable[RoundRecord]) -> None:
+        self.records: list[RoundRecord] = list(records)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    @overload
+    def __getitem__(self, i: int) -> RoundRecord: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[RoundRecord]: ...
+    def __getitem__(self, i: int | slice) -> RoundRecord | list[RoundRecord]:
+        return self.records[i]
+
+    def __repr__(self) -> str:
+        span = f"rounds {self.records[0].round}-{self.records[-1].round}" if self.records else "empty"
+        return f"History({len(self)} records, {span})"
+
+    def column(self, name: str) -> np.ndarray:
+        """One scalar field over the records (``round``, ``seconds``, ``changed``, ``chosen_bins``, ...)."""
+        values = [getattr(r, name) for r in self.records]
+        return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+
+    @property
+    def rounds(self) -> np.ndarray:
+        return self.column("round")
+
+    def reward_range(self) -> np.ndarray:
+        """``[n, 2]`` (lo, hi) per record; NaN before a range was known."""
+        return np.array([r.reward_range if r.reward_range else (np.nan, np.nan) for r in self.records], dtype=np.float64).reshape(-1, 2)
+
+    def cross_entropy(self) -> tuple[tuple[int, ...], np.ndarray]:
+        """The latest record's candidates, and ``[n, len(candidates)]`` cross-entropy per record (NaN where a
+        record had no such candidate)."""
+        candidates = self.records[-1].candidates if self.records else ()
+        out = np.full((len(self.records), len(candidates)), np.nan)
+        for i, r in enumerate(self.records):
+            for j, c in enumerate(candidates):
+                if c in r.candidates and r.candidates.index(c) < len(r.cross_entropy):
+                    out[i, j] = r.cross_entropy[r.candidates.index(c)]
+        return candidates, out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,6 +276,18 @@ class Session:
 
     def stats(self) -> SessionStats:
         return self._client.get_session(self.id).last_stats
+
+    def history(self, after_round: int = 0, page_size: int = 500) -> History:
+        """The per-round records after round ``after_round``, oldest first (all pages).
+        The server keeps at most 1000 per session, thinning older rounds past that."""
+        records: list[RoundRecord] = []
+        while True:
+            req = pb.GetHistoryRequest(session_id=self.id, after_round=after_round, limit=page_size)
+            page = self._client._call(self._client._stub.GetHistory, req, retry=True)
+            records.extend(RoundRecord.from_pb(r) for r in page.records)
+            if not page.more:
+                return History(records)
+            after_round = page.next_after_round
 
     def delete(self) -> None:
         self._client.delete_session(self.id)

@@ -27,7 +27,7 @@ pub mod pb {
     tonic::include_proto!("reward_critic.v1");
 }
 
-pub use pb::{Session, SessionConfig, SessionStats};
+pub use pb::{RoundRecord, Session, SessionConfig, SessionStats};
 
 /// A failed call, by gRPC status, with the server's message.
 #[derive(Debug, thiserror::Error)]
@@ -223,6 +223,32 @@ impl Client {
     pub async fn delete_session(&mut self, id: &str) -> Result<(), Error> {
         self.raw.delete_session(self.req(pb::DeleteSessionRequest { session_id: id.into() })).await?;
         Ok(())
+    }
+
+    /// Every per-round record of the session, oldest first (fetched page by page).
+    ///
+    /// # Errors
+    /// NOT_FOUND, PERMISSION_DENIED.
+    pub async fn history(&mut self, id: &str) -> Result<Vec<RoundRecord>, Error> {
+        let mut records = Vec::new();
+        let mut after_round = 0;
+        loop {
+            let page = self.history_page(id, after_round, 0).await?;
+            records.extend(page.records);
+            if !page.more {
+                return Ok(records);
+            }
+            after_round = page.next_after_round;
+        }
+    }
+
+    /// One page of records of rounds after `after_round` (`limit` 0: the server's default).
+    ///
+    /// # Errors
+    /// NOT_FOUND, PERMISSION_DENIED.
+    pub async fn history_page(&mut self, id: &str, after_round: u64, limit: u32) -> Result<pb::GetHistoryResponse, Error> {
+        let req = self.req(pb::GetHistoryRequest { session_id: id.into(), after_round, limit });
+        Ok(self.raw.get_history(req).await?.into_inner())
     }
 
     /// Corrects one batch; with `train`, trains on it as the session's round semantics say.

@@ -9,7 +9,7 @@
 //!   corrected by the current critic.
 //! - `train = false`: inference only; nothing is stored.
 
-use super::{Batch, Correction, Critic, CriticConfig, Feature, InvalidArgument};
+use super::{Batch, Correction, Critic, CriticConfig, Feature, History, InvalidArgument, RoundRecord};
 
 /// Owned samples, row-major, oldest first.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -95,6 +95,9 @@ pub struct Rounds {
     /// Streaming: train samples taken since the session began (the sample
     /// log's sequence: a logged batch at or past this count is not in the state).
     received: u64,
+    /// One record per training round, bounded. Kept here, not in the critic, so
+    /// that a critic's state stays a function of its samples (no wall times).
+    history: History,
 }
 
 impl Rounds {
@@ -103,12 +106,24 @@ impl Rounds {
     pub fn new(config: CriticConfig) -> Result<Self, InvalidArgument> {
         let critic = Critic::new(config)?;
         let buffer = Samples::empty(critic.config());
-        Ok(Rounds { critic, buffer, pending: 0, received: 0 })
+        Ok(Rounds { critic, buffer, pending: 0, received: 0, history: History::default() })
     }
 
-    /// Rebuilds from saved parts (see [`Rounds::parts`] and [`Rounds::received`]).
+    /// Rebuilds from saved parts (see [`Rounds::parts`] and [`Rounds::received`]);
+    /// the history is set with [`Rounds::with_history`].
     pub fn from_parts(critic: Critic, buffer: Samples, pending: usize, received: u64) -> Self {
-        Rounds { critic, buffer, pending, received }
+        Rounds { critic, buffer, pending, received, history: History::default() }
+    }
+
+    #[must_use]
+    pub fn with_history(mut self, history: History) -> Self {
+        self.history = history;
+        self
+    }
+
+    /// The per-round record, oldest first.
+    pub fn history(&self) -> &History {
+        &self.history
     }
 
     /// Streaming: train samples taken so far.
@@ -129,12 +144,13 @@ impl Rounds {
         self.pending
     }
 
-    /// Bytes held by the streaming buffer.
+    /// Bytes held by the streaming buffer and the history.
     pub fn buffer_bytes(&self) -> usize {
         4 * (self.buffer.obs.len()
             + self.buffer.actions.len()
             + self.buffer.rewards.len()
             + self.buffer.next_obs.as_ref().map_or(0, Vec::len))
+            + self.history.memory_bytes()
     }
 
     /// Whether a `train = true` call with `rows` samples runs a round.
@@ -176,7 +192,7 @@ impl Rounds {
             return self.submit_readonly(batch).map(Some);
         }
         let Some(round_size) = config.round_size else {
-            let correction = self.critic.train_round_until(batch, stop)?;
+            let correction = recorded_round(&mut self.critic, &mut self.history, batch, stop)?;
             return Ok(correction.map(|correction| Outcome { correction, trained: true }));
         };
         let replay = config.replay;
@@ -186,7 +202,7 @@ impl Rounds {
         let mut trained = false;
         if self.pending >= round_size {
             let window = replay.unwrap_or(self.pending);
-            if self.critic.train_round_until(&self.buffer.tail(window), stop)?.is_none() {
+            if recorded_round(&mut self.critic, &mut self.history, &self.buffer.tail(window), stop)?.is_none() {
                 return Ok(None);
             }
             self.pending = 0;
@@ -195,6 +211,21 @@ impl Rounds {
         self.buffer.keep_last(replay.unwrap_or(0).max(self.pending));
         Ok(Some(Outcome { correction: self.critic.correct(batch)?, trained }))
     }
+}
+
+/// One training round on `batch`, recorded in `history` when it completes.
+fn recorded_round(
+    critic: &mut Critic,
+    history: &mut History,
+    batch: &Batch,
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<Correction>, InvalidArgument> {
+    let started = std::time::Instant::now();
+    let correction = critic.train_round_until(batch, stop)?;
+    if let Some(c) = &correction {
+        history.push(RoundRecord::new(&critic.stats(), batch.rewards, &c.rewards, started.elapsed().as_secs_f64()));
+    }
+    Ok(correction)
 }
 
 #[cfg(test)]

@@ -59,27 +59,31 @@ impl Auth {
 
     #[allow(clippy::result_large_err)] // tonic's interceptor signature
     fn admit(&self, mut req: Request<()>) -> Result<Request<()>, Status> {
-        let tenant = match &self.tokens {
-            None => String::new(),
-            Some(tokens) => {
-                let header = req
-                    .metadata()
-                    .get("authorization")
-                    .ok_or_else(|| Status::unauthenticated("missing authorization: Bearer <token>"))?;
-                let token = header
-                    .to_str()
-                    .ok()
-                    .and_then(|h| h.strip_prefix("Bearer "))
-                    .ok_or_else(|| Status::unauthenticated("authorization must be 'Bearer <token>'"))?;
-                // Exactly the token: no trimming, so " tok " is not "tok".
-                let id = token_id(token);
-                if !tokens.contains(&id) {
-                    return Err(Status::unauthenticated("unknown token"));
-                }
-                id
-            }
-        };
+        let header = req.metadata().get("authorization").map(|h| h.to_str().unwrap_or(""));
+        let tenant = self.tenant_of(header).map_err(Status::unauthenticated)?;
         req.extensions_mut().insert(Tenant(tenant));
         Ok(req)
+    }
+
+    /// Whether tokens are required.
+    pub fn enabled(&self) -> bool {
+        self.tokens.is_some()
+    }
+
+    /// The tenant of an `authorization` header value (empty without auth).
+    ///
+    /// # Errors
+    /// Why the header does not name an accepted token.
+    pub fn tenant_of(&self, authorization: Option<&str>) -> Result<String, &'static str> {
+        let Some(tokens) = &self.tokens else { return Ok(String::new()) };
+        let header = authorization.ok_or("missing authorization: Bearer <token>")?;
+        let token = header.strip_prefix("Bearer ").ok_or("authorization must be 'Bearer <token>'")?;
+        // Exactly the token: no trimming, so " tok " is not "tok".
+        let id = token_id(token);
+        if tokens.contains(&id) {
+            Ok(id)
+        } else {
+            Err("unknown token")
+        }
     }
 }

@@ -3,7 +3,7 @@
 
 use super::pb;
 use crate::critic::{
-    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, Selector, Stats,
+    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, RoundRecord, Selector, Stats,
 };
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
@@ -210,6 +210,37 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
     }
 }
 
+fn regime_name(r: Option<Regime>) -> String {
+    match r {
+        Some(Regime::Lattice) => "lattice",
+        Some(Regime::NoLattice) => "no_lattice",
+        None => "",
+    }
+    .into()
+}
+
+pub fn record_to_pb(r: &RoundRecord) -> pb::RoundRecord {
+    pb::RoundRecord {
+        round: r.round,
+        samples: r.samples,
+        samples_seen: r.samples_seen,
+        seconds: r.seconds,
+        unix_time: r.unix_time,
+        reward_range: r.reward_range.map(|(lo, hi)| pb::Range { lo, hi }),
+        candidates: r.candidates.clone(),
+        cross_entropy: r.cross_entropy.clone(),
+        votes: r.votes.clone(),
+        chosen_bins: r.chosen_bins,
+        round_choice: r.round_choice,
+        changed: r.changed,
+        mean_abs_change: r.mean_abs_change,
+        train_loss: r.train_loss,
+        regime: regime_name(r.regime),
+        lattice_spacing: r.lattice.map(|l| l.spacing),
+        lattice_confidence: r.lattice.map(|l| l.confidence),
+    }
+}
+
 pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize) -> pb::SessionStats {
     pb::SessionStats {
         samples_seen: s.samples_seen,
@@ -223,12 +254,7 @@ pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize) -> pb::Sessio
         train_loss: s.train_loss,
         memory_bytes: (s.memory_bytes + buffer_bytes) as u64,
         pending_samples: pending as u64,
-        regime: match s.regime {
-            Some(Regime::Lattice) => "lattice",
-            Some(Regime::NoLattice) => "no_lattice",
-            None => "",
-        }
-        .into(),
+        regime: regime_name(s.regime),
         lattice_spacing: s.lattice.map(|l| l.spacing),
         lattice_confidence: s.lattice.map(|l| l.confidence),
     }

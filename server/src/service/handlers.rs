@@ -11,7 +11,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::auth::Tenant;
-use super::convert::{batch_rows, config_from_pb, config_to_pb, stats_to_pb, tensor, to_tensor};
+use super::convert::{batch_rows, config_from_pb, config_to_pb, record_to_pb, stats_to_pb, tensor, to_tensor};
 use super::metric;
 use super::pb::{self, reward_critic_server::RewardCritic};
 use super::registry::{Registry, ServiceError, Session};
@@ -147,6 +147,10 @@ fn respond(session: &Session, rows: usize, outcome: Outcome) -> pb::CorrectRespo
     }
 }
 
+/// GetHistory's default and largest page sizes.
+const HISTORY_PAGE: usize = 500;
+const HISTORY_PAGE_MAX: usize = 5000;
+
 #[tonic::async_trait]
 impl RewardCritic for Handlers {
     async fn create_session(&self, req: Request<pb::CreateSessionRequest>) -> Result<Response<pb::Session>, Status> {
@@ -188,6 +192,26 @@ impl RewardCritic for Handlers {
             let id = req.into_inner().session_id;
             blocking(move || registry.delete(&owner, &id)).await?;
             Ok(Response::new(pb::DeleteSessionResponse {}))
+        })
+        .await
+    }
+
+    async fn get_history(&self, req: Request<pb::GetHistoryRequest>) -> Result<Response<pb::GetHistoryResponse>, Status> {
+        observed("GetHistory", async {
+            let r = req.get_ref();
+            let session = self.registry.get(&tenant(&req), &r.session_id)?;
+            // AIP-158: 0 is the default page size; larger than the maximum is coerced to it.
+            let limit = match r.limit {
+                0 => HISTORY_PAGE,
+                n => (n as usize).min(HISTORY_PAGE_MAX),
+            };
+            let (records, more) = session.history_page(r.after_round, limit);
+            let next_after_round = records.last().map_or(r.after_round, |x| x.round);
+            Ok(Response::new(pb::GetHistoryResponse {
+                records: records.iter().map(record_to_pb).collect(),
+                more,
+                next_after_round,
+            }))
         })
         .await
     }

@@ -10,6 +10,7 @@
 //! - [`heap`]: returning freed session memory to the OS.
 //! - [`idle`]: closing connections that stay without a call.
 //! - [`handlers`]: the `RewardCritic` methods.
+//! - [`web`]: the HTTP listener: `/metrics` and the live session page.
 //! - [`server`]: wiring, TLS, health, graceful shutdown.
 
 pub mod auth;
@@ -20,6 +21,7 @@ pub mod idle;
 pub mod registry;
 pub mod server;
 pub mod store;
+pub mod web;
 
 /// Generated protobuf and gRPC code for `reward_critic.v1`.
 pub mod pb {

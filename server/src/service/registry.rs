@@ -8,7 +8,7 @@
 //! one session run in parallel).
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, RwLock};
 use std::time::Duration;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
@@ -17,7 +17,7 @@ use tonic::Status;
 
 use super::metric;
 use super::store::{SaveError, SessionMeta, Skipped, Store};
-use crate::critic::{Batch, CriticConfig, InvalidArgument, Outcome, Rounds, Stats};
+use crate::critic::{Batch, CriticConfig, InvalidArgument, Outcome, RoundRecord, Rounds, Stats};
 
 /// Server-side limits.
 #[derive(Clone, Debug)]
@@ -123,6 +123,8 @@ pub struct Session {
     /// the next append first stores the state (which holds every sample taken)
     /// and starts a fresh log.
     log_suspect: AtomicBool,
+    /// Seconds since the Unix epoch of the latest correct call (creation before one).
+    last_active_unix: AtomicU64,
 }
 
 pub struct Registry {
@@ -178,7 +180,25 @@ impl Session {
             deleting: AtomicBool::new(false),
             deleted: AtomicBool::new(false),
             log_suspect: AtomicBool::new(false),
+            last_active_unix: AtomicU64::new(now_unix()),
         }
+    }
+
+    /// Up to `limit` per-round records after round `after_round`, and whether more follow.
+    /// Reads the committed state: never waits for a round in progress.
+    pub fn history_page(&self, after_round: u64, limit: usize) -> (Vec<RoundRecord>, bool) {
+        let state = read(&self.state);
+        let (page, more) = state.history().page(after_round, limit);
+        (page.to_vec(), more)
+    }
+
+    /// Seconds since the Unix epoch of the latest correct call.
+    pub fn last_active_unix(&self) -> u64 {
+        self.last_active_unix.load(Ordering::Relaxed)
+    }
+
+    fn touch(&self) {
+        self.last_active_unix.store(now_unix(), Ordering::Relaxed);
     }
 
     /// Statistics as of the latest call that trained.
@@ -481,6 +501,7 @@ impl Registry {
     /// UNAVAILABLE when the trained state cannot be stored, CANCELLED on `stop`.
     pub fn correct(&self, session: &Session, batch: &Batch, train: bool, stop: &AtomicBool) -> Result<Outcome, ServiceError> {
         self.check_batch(batch)?;
+        session.touch();
         if !train {
             return Ok(read(&session.state).submit_readonly(batch)?);
         }
@@ -559,6 +580,7 @@ impl Registry {
         if let Err(e) = self.check_batch(batch) {
             return Some(Err(e));
         }
+        session.touch();
         let state = match session.state.try_read() {
             Ok(s) => s,
             Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),

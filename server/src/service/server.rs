@@ -21,6 +21,7 @@ use super::pb::reward_critic_server::RewardCriticServer;
 use super::pb::FILE_DESCRIPTOR_SET;
 use super::registry::{Limits, Registry};
 use super::store::Store;
+use super::web::{self, Web};
 
 /// The gRPC service name health reports on (besides the whole server, "").
 pub const SERVICE_NAME: &str = "reward_critic.v1.RewardCritic";
@@ -49,6 +50,21 @@ pub struct ServerConfig {
     /// HTTP/2 ping interval, and how long a ping may go unanswered before the
     /// connection is closed.
     pub keepalive: (Duration, Duration),
+    /// The HTTP listener (`/metrics` and the session page); `None`: none.
+    pub web: Option<WebConfig>,
+}
+
+/// Where the HTTP listener binds, and the Prometheus recorder it renders.
+#[derive(Clone)]
+pub struct WebConfig {
+    pub addr: std::net::SocketAddr,
+    pub metrics: Option<metrics_exporter_prometheus::PrometheusHandle>,
+}
+
+impl std::fmt::Debug for WebConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WebConfig").field("addr", &self.addr).field("metrics", &self.metrics.is_some()).finish()
+    }
 }
 
 impl Default for ServerConfig {
@@ -63,6 +79,7 @@ impl Default for ServerConfig {
             sample_log: true,
             max_connection_idle: Some(Duration::from_secs(600)),
             keepalive: (Duration::from_secs(30), Duration::from_secs(10)),
+            web: None,
         }
     }
 }
@@ -71,6 +88,8 @@ impl Default for ServerConfig {
 pub enum RunError {
     #[error("data dir: {0}")]
     Store(std::io::Error),
+    #[error("cannot start the HTTP listener on {0}: {1}")]
+    Web(std::net::SocketAddr, std::io::Error),
     #[error("transport: {0}")]
     Transport(#[from] tonic::transport::Error),
     #[error("reflection: {0}")]
@@ -90,6 +109,21 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     let store = Store::open(&config.data_dir).map_err(RunError::Store)?;
     let store = if config.sample_log { store } else { store.without_sample_log() };
     let registry = Arc::new(Registry::new(store, config.limits.clone()));
+    // Aborted when `run` returns: a browser's keep-alive connection must not hold shutdown.
+    let _web = match &config.web {
+        Some(w) => {
+            let listener = TcpListener::bind(w.addr).await.map_err(|e| RunError::Web(w.addr, e))?;
+            let addr = listener.local_addr().map_or(w.addr, |a| a);
+            let app = web::router(Web { registry: registry.clone(), auth: config.auth.clone(), metrics: w.metrics.clone() });
+            tracing::info!(%addr, "sessions page on http://{addr}/, metrics on http://{addr}/metrics");
+            Some(AbortOnDrop(tokio::spawn(async move {
+                if let Err(e) = axum::serve(listener, app).await {
+                    tracing::error!(error = %e, "HTTP listener failed");
+                }
+            })))
+        }
+        None => None,
+    };
 
     let (health, health_service) = tonic_health::server::health_reporter();
     for name in ["", SERVICE_NAME] {
@@ -187,6 +221,14 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     }
     tracing::info!("sessions stored; stopped");
     Ok(())
+}
+
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
 }
 
 /// Health follows the store: SERVING while stores succeed, NOT_SERVING from a

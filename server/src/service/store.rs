@@ -4,7 +4,8 @@
 //!
 //! A file is a safetensors buffer: tensor `critic` (the critic's own state,
 //! `Critic::to_bytes`, as U8), the streaming buffer's arrays, metadata
-//! `reward_critic.session` with the id, owner, creation time and counters, and
+//! `reward_critic.session` with the id, owner, creation time, counters and the
+//! per-round history (older files have none and load with it empty), and
 //! `reward_critic.sha256`: a SHA-256 over that metadata and every tensor (name
 //! and bytes, in name order). A file whose checksum does not match is renamed
 //! `<id>.rcs.corrupt` (kept for inspection, never loaded). Files written before
@@ -26,7 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use sha2::{Digest, Sha256};
 
-use crate::critic::{Batch, Critic, Rounds, Samples};
+use crate::critic::{Batch, Critic, History, Rounds, Samples};
 
 /// SHA-256 (hex) over the session metadata and each `(name, bytes)` tensor, in name order.
 fn checksum<'a>(meta_json: &str, tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> String {
@@ -71,6 +72,9 @@ struct FileMeta {
     /// Streamed train samples taken (the sample log's sequence).
     #[serde(default)]
     received: u64,
+    /// The session's per-round record (files from before it load with none).
+    #[serde(default)]
+    history: History,
 }
 
 /// How a decode error says the file's checksum did not match.
@@ -153,7 +157,8 @@ impl Store {
         }
         let views: Vec<(&str, TensorView)> =
             tensors.iter().map(|(n, b, d, len)| (*n, TensorView::new(*d, vec![*len], b).expect("sizes match"))).collect();
-        let file_meta = FileMeta { version: VERSION, session: meta.clone(), pending, received };
+        let history = rounds.history().clone();
+        let file_meta = FileMeta { version: VERSION, session: meta.clone(), pending, received, history };
         let json = serde_json::to_string(&file_meta).expect("serialises");
         let sum = checksum(&json, tensors.iter().map(|(n, b, _, _)| (*n, b.as_slice())));
         let info = HashMap::from([(META_KEY.to_string(), json), (CHECKSUM_KEY.to_string(), sum)]);
@@ -201,7 +206,8 @@ impl Store {
         if buffer.obs.len() != rows * c.obs_dim || buffer.actions.len() != rows * c.act_dim || meta.pending > rows {
             return Err("streaming buffer does not match the config".into());
         }
-        Ok(Loaded { meta: meta.session, rounds: Rounds::from_parts(critic, buffer, meta.pending, meta.received) })
+        let rounds = Rounds::from_parts(critic, buffer, meta.pending, meta.received).with_history(meta.history);
+        Ok(Loaded { meta: meta.session, rounds })
     }
 
     /// Writes a session atomically.

@@ -120,6 +120,64 @@ class Session(_message.Message):
     created_unix: int
     def __init__(self, id: _Optional[str] = ..., config: _Optional[_Union[SessionConfig, _Mapping]] = ..., stats: _Optional[_Union[SessionStats, _Mapping]] = ..., created_unix: _Optional[int] = ...) -> None: ...
 
+class GetHistoryRequest(_message.Message):
+    __slots__ = ("session_id", "after_round", "limit")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    AFTER_ROUND_FIELD_NUMBER: _ClassVar[int]
+    LIMIT_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    after_round: int
+    limit: int
+    def __init__(self, session_id: _Optional[str] = ..., after_round: _Optional[int] = ..., limit: _Optional[int] = ...) -> None: ...
+
+class GetHistoryResponse(_message.Message):
+    __slots__ = ("records", "more", "next_after_round")
+    RECORDS_FIELD_NUMBER: _ClassVar[int]
+    MORE_FIELD_NUMBER: _ClassVar[int]
+    NEXT_AFTER_ROUND_FIELD_NUMBER: _ClassVar[int]
+    records: _containers.RepeatedCompositeFieldContainer[RoundRecord]
+    more: bool
+    next_after_round: int
+    def __init__(self, records: _Optional[_Iterable[_Union[RoundRecord, _Mapping]]] = ..., more: _Optional[bool] = ..., next_after_round: _Optional[int] = ...) -> None: ...
+
+class RoundRecord(_message.Message):
+    __slots__ = ("round", "samples", "samples_seen", "seconds", "unix_time", "reward_range", "candidates", "cross_entropy", "votes", "chosen_bins", "round_choice", "changed", "mean_abs_change", "train_loss", "regime", "lattice_spacing", "lattice_confidence")
+    ROUND_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
+    SECONDS_FIELD_NUMBER: _ClassVar[int]
+    UNIX_TIME_FIELD_NUMBER: _ClassVar[int]
+    REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
+    CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    CROSS_ENTROPY_FIELD_NUMBER: _ClassVar[int]
+    VOTES_FIELD_NUMBER: _ClassVar[int]
+    CHOSEN_BINS_FIELD_NUMBER: _ClassVar[int]
+    ROUND_CHOICE_FIELD_NUMBER: _ClassVar[int]
+    CHANGED_FIELD_NUMBER: _ClassVar[int]
+    MEAN_ABS_CHANGE_FIELD_NUMBER: _ClassVar[int]
+    TRAIN_LOSS_FIELD_NUMBER: _ClassVar[int]
+    REGIME_FIELD_NUMBER: _ClassVar[int]
+    LATTICE_SPACING_FIELD_NUMBER: _ClassVar[int]
+    LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    round: int
+    samples: int
+    samples_seen: int
+    seconds: float
+    unix_time: float
+    reward_range: Range
+    candidates: _containers.RepeatedScalarFieldContainer[int]
+    cross_entropy: _containers.RepeatedScalarFieldContainer[float]
+    votes: _containers.RepeatedScalarFieldContainer[float]
+    chosen_bins: int
+    round_choice: int
+    changed: float
+    mean_abs_change: float
+    train_loss: float
+    regime: str
+    lattice_spacing: float
+    lattice_confidence: float
+    def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ...) -> None: ...
+
 class CreateSessionRequest(_message.Message):
     __slots__ = ("config",)
     CONFIG_FIELD_NUMBER: _ClassVar[int]

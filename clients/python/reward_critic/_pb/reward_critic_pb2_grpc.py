@@ -64,6 +64,11 @@ class RewardCriticStub:
                 request_serializer=reward__critic__pb2.CorrectRequest.SerializeToString,
                 response_deserializer=reward__critic__pb2.CorrectResponse.FromString,
                 _registered_method=True)
+        self.GetHistory = channel.unary_unary(
+                '/reward_critic.v1.RewardCritic/GetHistory',
+                request_serializer=reward__critic__pb2.GetHistoryRequest.SerializeToString,
+                response_deserializer=reward__critic__pb2.GetHistoryResponse.FromString,
+                _registered_method=True)
 
 
 class RewardCriticServicer:
@@ -112,6 +117,16 @@ class RewardCriticServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetHistory(self, request, context):
+        """One record per training round, oldest first, in pages: pass the last
+        page's next_after_round as after_round until more is false. The record is
+        bounded (1000 records); past that, older rounds are thinned, never the
+        first or the latest. Stored with the session.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_RewardCriticServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -144,6 +159,11 @@ def add_RewardCriticServicer_to_server(servicer, server):
                     servicer.CorrectStream,
                     request_deserializer=reward__critic__pb2.CorrectRequest.FromString,
                     response_serializer=reward__critic__pb2.CorrectResponse.SerializeToString,
+            ),
+            'GetHistory': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetHistory,
+                    request_deserializer=reward__critic__pb2.GetHistoryRequest.FromString,
+                    response_serializer=reward__critic__pb2.GetHistoryResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -308,6 +328,33 @@ class RewardCritic:
             '/reward_critic.v1.RewardCritic/CorrectStream',
             reward__critic__pb2.CorrectRequest.SerializeToString,
             reward__critic__pb2.CorrectResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetHistory(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/reward_critic.v1.RewardCritic/GetHistory',
+            reward__critic__pb2.GetHistoryRequest.SerializeToString,
+            reward__critic__pb2.GetHistoryResponse.FromString,
             options,
             channel_credentials,
             insecure,

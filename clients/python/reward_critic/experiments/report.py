@@ -9,6 +9,8 @@ Plots, per env, algorithm and perturbation family:
 - ``return_vs_omega``: final true return against omega, a line per method;
 - ``learning``: true return of training episodes against steps (a panel per omega);
 - ``chosen_bins``: GDRC's voted ``n_o`` after each round, a line per seed;
+- ``critic``: one run's critic round by round (GDRC, else DRC, at the highest omega):
+  the panels of ``rc.plot.session``, from the history the runner records;
 - ``reconstruction``: mean |corrected - true| reward per round, a line per method, with the
   observed rewards' error for reference.
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import csv
+import dataclasses
 import hashlib
 import json
 import math
@@ -29,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from .. import plot as rc_plot
+from ..client import History, RoundRecord
 from .methods import METHODS
 
 #: The 5% margin of the paper's "win/tie: within 95% of the best".
@@ -192,7 +197,8 @@ def markdown(groups: Sequence[Group], rows: Sequence[dict[str, Any]]) -> str:
                 v = None if r is None else r["recovered_final"]
                 cells.append("–" if v is None else f"{100 * v:.1f}%")
             out.append(f"| {w:g} | " + " | ".join(cells) + " |")
-        out += ["", *(f"![{kind}](plots/{kind}_{g.slug}.png)" for kind in ("return_vs_omega", "learning", "chosen_bins", "reconstruction")), ""]
+        kinds = ["return_vs_omega", "learning", "chosen_bins", "reconstruction"] + (["critic"] if _critic_run(g) else [])
+        out += ["", *(f"![{kind}](plots/{kind}_{g.slug}.png)" for kind in kinds), ""]
     return "\n".join(out)
 
 
@@ -225,6 +231,23 @@ def _panels(plt: Any, n: int, title: str) -> tuple[Any, list[Any]]:
     fig, axes = plt.subplots(1, n, figsize=(max(6.0, 4.2 * n), 3.4), squeeze=False)
     fig.suptitle(title, fontsize=10)
     return fig, list(axes[0])
+
+
+def _critic_run(g: Group) -> dict[str, Any] | None:
+    """The run whose critic the report draws: GDRC (else DRC) at the highest omega, with a history."""
+    for w in reversed(g.omegas):
+        for m in ("gdrc", "drc"):
+            for r in g.cells[w].get(m, []):
+                if r.get("history"):
+                    return r
+    return None
+
+
+def _history(r: dict[str, Any]) -> History:
+    fields = {f.name for f in dataclasses.fields(RoundRecord)}
+    return History(
+        RoundRecord(**{k: tuple(v) if isinstance(v, list) else v for k, v in rec.items() if k in fields}) for rec in r["history"]
+    )
 
 
 def plot(g: Group, plots: pathlib.Path) -> list[pathlib.Path]:
@@ -280,6 +303,13 @@ def plot(g: Group, plots: pathlib.Path) -> list[pathlib.Path]:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     save(fig, "chosen_bins")
+
+    # One run's critic, round by round: the panels of rc.plot.session (and of the live page).
+    run = _critic_run(g)
+    if run is not None:
+        fig = rc_plot.session(_history(run))
+        fig.suptitle(f"{g.title}: {run['spec']['method']} critic at ω={run['spec']['perturbation']['omega']:g}, seed {run['spec']['seed']}")
+        save(fig, "critic")
 
     # Reconstruction error of the corrected rewards.
     fig, axes = _panels(plt, len(g.omegas), f"{g.title}: mean |corrected − true| reward per round")

@@ -16,6 +16,8 @@ What a run records besides the final evaluation:
 
 from __future__ import annotations
 
+import dataclasses
+
 import contextlib
 import sys
 import time
@@ -188,6 +190,8 @@ def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: 
         "final_stats": {"rounds": stats.rounds, "samples_seen": stats.samples_seen, "chosen_bins": stats.chosen_bins,
                         "candidates": list(stats.candidates), "votes": list(stats.votes),
                         "cross_entropy": list(stats.cross_entropy), "reward_range": stats.reward_range},
+        # The session's per-round record (rc.plot.session draws it; so does the report).
+        "history": [dataclasses.asdict(r) for r in session.history()],
         "train_seconds": round(train_seconds, 1),
         "finished_unix": int(time.time()),
     }
