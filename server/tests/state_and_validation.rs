@@ -264,3 +264,27 @@ fn bad_batches_are_rejected_and_change_nothing() {
         assert_eq!(critic.to_bytes(), before, "{method:?}: a rejected batch changed the critic");
     }
 }
+
+#[test]
+fn a_session_stores_its_resolved_network_settings_not_unset() {
+    // Issue 15, defect 6: "unset" was stored and filled from the code's defaults at load, so
+    // changing a default would have silently changed restored sessions.
+    for method in [Method::Re, Method::Drc, Method::Gdrc] {
+        let mut c = config(method);
+        c.hidden = None;
+        c.train_steps = None;
+        let critic = Critic::new(c).unwrap();
+        let want = if method == Method::Re { (vec![64, 64], 80) } else { (vec![256, 256], 40) };
+        assert_eq!(
+            (critic.config().hidden.clone(), critic.config().train_steps),
+            (Some(want.0.clone()), Some(want.1)),
+            "{method:?}"
+        );
+        let restored = Critic::from_bytes(&critic.to_bytes()).unwrap();
+        assert_eq!(restored.config(), critic.config(), "{method:?}: stored resolved");
+    }
+    // Methods without a network keep them unset.
+    let mut sr = config(Method::Sr);
+    sr.hidden = None;
+    assert_eq!(Critic::new(sr).unwrap().config().hidden, None);
+}

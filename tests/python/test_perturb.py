@@ -75,3 +75,21 @@ def test_mujoco_clean_reward_terms_are_removed_and_seeds_repeat():
     assert np.array_equal(a, b), "seeded by reset(seed=...) when seed is None"
     with pytest.raises(ValueError, match="no preset"):
         perturb.GCMPerturbation(gym.make("Acrobot-v1"), n_bins=4, omega=0.1)
+
+
+def test_gcm_matrix_is_shared_by_vector_env_workers_and_apart_from_the_noise():
+    """Issue 15, defect 2: the matrix and the noise came from one generator seed (the first
+    n^2 noise draws repeated the matrix's), and with seed=None every worker drew its own
+    matrix, so the one handed to sr_w/drc_w was wrong for the others."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env("Pendulum-v1", n_envs=3, seed=0, wrapper_class=lambda e: perturb.GCMPerturbation(e, n_bins=5, omega=0.4))
+    matrices = venv.get_attr("matrix")
+    assert all(np.array_equal(m, matrices[0]) for m in matrices), "one matrix for every worker"
+    seeded = perturb.GCMPerturbation(gym.make("Pendulum-v1"), n_bins=5, omega=0.4, seed=7)
+    matrix_stream = np.random.default_rng(7).random(25)
+    assert not np.allclose(seeded.rng.random(25), matrix_stream), "the noise is not the matrix's stream"
+    given = perturb.gcm_matrix(5, 0.4, np.random.default_rng(1))
+    assert np.array_equal(perturb.GCMPerturbation(gym.make("Pendulum-v1"), n_bins=5, omega=0.4, matrix=given).matrix, given)
+    with pytest.raises(ValueError, match="rows summing to 1"):
+        perturb.GCMPerturbation(gym.make("Pendulum-v1"), n_bins=5, omega=0.4, matrix=np.ones((5, 5)))

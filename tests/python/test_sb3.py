@@ -124,3 +124,23 @@ def test_replay_relabelling_dqn_cartpole(client):
     assert np.mean(relabelled == true[:2999]) > 0.97 and np.mean(observed[:2999] == true[:2999]) < 0.8
     with pytest.raises(ValueError, match="round_size"):
         ReplayRelabelCallback(client.create_session(obs_dim=4, act_dim=2, round_size=10))
+
+
+def test_replay_relabelling_across_learn_calls_keeps_the_observed_rewards(client):
+    """Issue 15, defect 1: a second learn() took the relabelled buffer for observed rewards
+    (the critic then trained on its own output), and after reset_num_timesteps=True no
+    round ran until the step count passed the old one."""
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(32,))
+    cb = ReplayRelabelCallback(session, every=500, window=2000)
+    rec = Record()
+    model = DQN("MlpPolicy", cartpole_flip(), **DQN_KW)
+    model.learn(total_timesteps=1001, callback=[rec, cb])
+    assert session.stats().rounds == 2
+    model.learn(total_timesteps=1001, callback=[rec, cb], reset_num_timesteps=True)
+    assert session.stats().rounds == 4, "rounds follow the restarted step count"
+    n = model.replay_buffer.pos
+    observed = cb.observed_rewards()[:n, 0]
+    # What the env gave (flips included) for every stored row, from both learn() calls.
+    assert np.array_equal(observed, np.array(rec.given[:n], dtype=np.float32))
+    assert np.mean(observed == -1.0) > 0.2, "the flips are still in the observed rewards"
+    session.delete()

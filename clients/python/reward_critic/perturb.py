@@ -63,6 +63,10 @@ def gcm_matrix(n_bins: int, omega: float, rng: np.random.Generator) -> np.ndarra
     return m
 
 
+# Second word of the noise stream's seed: GCM's matrix and noise come from different streams.
+_NOISE_STREAM = 0x6E6F697365
+
+
 class RewardPerturbation(gym.Wrapper):
     """Base class: subclasses implement :meth:`perturb`."""
 
@@ -90,17 +94,47 @@ class RewardPerturbation(gym.Wrapper):
 class GCMPerturbation(RewardPerturbation):
     """Generalized confusion matrix noise on ``n_bins`` bins of ``reward_range``: a reward
     in (clipped) bin ``y`` moves to bin ``y~ ~ C[y]`` at the same offset,
-    ``r~ = r + l * (y~ - y)``. ``self.matrix`` is ``C``."""
+    ``r~ = r + l * (y~ - y)``. ``self.matrix`` is ``C``.
 
-    def __init__(self, env: gym.Env, n_bins: int, omega: float, reward_range: tuple[float, float] | None = None, seed: int | None = None) -> None:
+    The matrix is fixed by ``matrix_seed`` (default: ``seed``, else 0), so every worker of
+    a vector env, whatever its own ``seed``, perturbs with the same ``C`` (the one to hand
+    to ``sr_w``/``drc_w``); pass ``matrix=`` to give it. The noise draws come from a stream
+    of their own, seeded by ``seed``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        n_bins: int,
+        omega: float,
+        reward_range: tuple[float, float] | None = None,
+        seed: int | None = None,
+        *,
+        matrix_seed: int | None = None,
+        matrix: np.ndarray | None = None,
+    ) -> None:
         super().__init__(env, seed)
+        if seed is not None:
+            # Not default_rng(seed): that is the matrix's stream, whose draws would repeat.
+            self.rng = np.random.default_rng([seed, _NOISE_STREAM])
         self.lo, self.hi = reward_range if reward_range is not None else preset_range(env)
         if not self.lo < self.hi:
             raise ValueError("reward_range needs lo < hi")
         self.n_bins = int(n_bins)
         self.width = (self.hi - self.lo) / self.n_bins
-        # The matrix comes from its own stream, so it is fixed by `seed` alone.
-        self.matrix = gcm_matrix(self.n_bins, omega, np.random.default_rng(seed))
+        if matrix is not None:
+            self.matrix = np.asarray(matrix, dtype=np.float64)
+            if self.matrix.shape != (self.n_bins, self.n_bins) or not np.allclose(self.matrix.sum(axis=1), 1.0):
+                raise ValueError(f"matrix must be {self.n_bins}x{self.n_bins} with rows summing to 1")
+        else:
+            which = matrix_seed if matrix_seed is not None else (seed if seed is not None else 0)
+            self.matrix = gcm_matrix(self.n_bins, omega, np.random.default_rng(which))
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None and not self._seeded:
+            self.rng = np.random.default_rng([seed, _NOISE_STREAM])
+            self._seeded = True
+        return self.env.reset(seed=seed, options=options)
 
     def label(self, r: float) -> int:
         if r >= self.hi:

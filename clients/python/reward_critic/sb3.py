@@ -243,6 +243,7 @@ class ReplayRelabelCallback(BaseCallback):
         self.relabel_batch = int(relabel_batch)
         self._observed: np.ndarray | None = None
         self._pos = 0  # replay-buffer position up to which _observed is filled
+        self._buffer: Any = None  # the replay buffer _observed mirrors
         self._last_round = 0
 
     def _stored(self) -> int:
@@ -251,8 +252,17 @@ class ReplayRelabelCallback(BaseCallback):
 
     def _on_training_start(self) -> None:
         b = self.model.replay_buffer
-        self._observed = np.array(b.rewards, copy=True)  # rows already stored count as observed
-        self._pos = b.pos
+        if self._observed is None or self._observed.shape != b.rewards.shape or self._buffer is not b:
+            # A new buffer: rows already stored count as observed.
+            self._observed = np.array(b.rewards, copy=True)
+            self._pos = b.pos
+            self._buffer = b
+        else:
+            # Another learn() on the same buffer: its rows were relabelled by us, so keep
+            # their observed rewards and only take the rows stored since.
+            self._capture_new()
+        # learn(reset_num_timesteps=True) restarts the step count: rounds follow it.
+        self._last_round = min(self._last_round, self.model.num_timesteps)
 
     def _capture_new(self) -> None:
         """Copies the observed rewards of rows stored since the last call. Called every

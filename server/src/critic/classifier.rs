@@ -50,6 +50,9 @@ pub struct Classifier {
     pub(crate) decode: Decode,
     /// See `CriticConfig::margin`.
     pub(crate) margin: f32,
+    /// The range is the user's (not estimated): a reward outside it is in the
+    /// nearest edge bin, so a right critic leaves it where it is.
+    pub(crate) clip_outliers: bool,
 }
 
 /// How a critic's predicted distribution over observed bins picks the true bin.
@@ -122,6 +125,7 @@ impl Classifier {
             round_choice: None,
             decode,
             margin: settings.margin,
+            clip_outliers: settings.clip_outliers,
         }
     }
 
@@ -169,7 +173,7 @@ impl Classifier {
         self.round_choice = Some(choice);
         self.votes.vote(choice);
         let leader = self.leader();
-        Some(correct_rows(ws.output(leader), &discs[leader], &self.decode, self.margin, rewards))
+        Some(correct_rows(ws.output(leader), &discs[leader], &self.decode, self.margin, self.clip_outliers, rewards))
     }
 
     /// Corrections by every candidate (diagnostics: which candidate would have
@@ -180,7 +184,17 @@ impl Classifier {
         self.ensemble.forward(x, rewards.len(), 0..self.candidates.len(), &mut ws);
         Some(
             (0..self.candidates.len())
-                .map(|k| correct_rows(ws.output(k), &self.discretization(k).unwrap(), &self.decode, self.margin, rewards).rewards)
+                .map(|k| {
+                    correct_rows(
+                        ws.output(k),
+                        &self.discretization(k).unwrap(),
+                        &self.decode,
+                        self.margin,
+                        self.clip_outliers,
+                        rewards,
+                    )
+                    .rewards
+                })
                 .collect(),
         )
     }
@@ -191,7 +205,7 @@ impl Classifier {
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
-        Some(correct_rows(ws.output(leader), &disc, &self.decode, self.margin, rewards))
+        Some(correct_rows(ws.output(leader), &disc, &self.decode, self.margin, self.clip_outliers, rewards))
     }
 }
 
@@ -205,6 +219,8 @@ pub struct ClassifierSettings {
     pub vote_decay: f64,
     /// See `CriticConfig::margin`.
     pub margin: f32,
+    /// The user gave the range: outliers take their edge bin's label (see [`Classifier`]).
+    pub clip_outliers: bool,
     pub seed: u64,
 }
 
@@ -291,8 +307,11 @@ impl Corrected {
 /// Moves each reward to the bin `decode` picks from its row of one critic's
 /// logits, unless that bin's log-probability beats the observed bin's by less
 /// than `margin` (then the reward is kept, and counted as held). A moved reward
-/// whose lead is below [`UNSURE_NATS`] is counted as unsure.
-fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32, rewards: &[f32]) -> Corrected {
+/// whose lead is below [`UNSURE_NATS`] is counted as unsure. With `clip`, a reward
+/// outside the range counts as in its edge bin (the training target) and moves
+/// only if the critic names another bin; without, its unclipped bin is off the grid
+/// and it always comes back inside (an estimated range: an outlier is suspect).
+fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32, clip: bool, rewards: &[f32]) -> Corrected {
     let n = out.len() / rewards.len();
     let mut probs = vec![0.0f32; n];
     let (mut held, mut unsure) = (0, 0);
@@ -303,7 +322,8 @@ fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32
             let to = decode.bin(logits, &mut probs);
             // ln p(to) - ln p(from) is the logits' difference; an observed bin off the grid
             // has no probability, so its reward always moves.
-            let lead = usize::try_from(disc.label(r)).ok().filter(|&f| f < n && f != to).map(|f| logits[to] - logits[f]);
+            let label = if clip { i64::from(disc.target(r)) } else { disc.label(r) };
+            let lead = usize::try_from(label).ok().filter(|&f| f < n && f != to).map(|f| logits[to] - logits[f]);
             match lead {
                 // margin 0 is the plain decoder: a likelihood decode may pick a bin of lower probability.
                 Some(lead) if margin > 0.0 && lead < margin => {
@@ -313,7 +333,7 @@ fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32
                 Some(lead) if lead < UNSURE_NATS => unsure += 1,
                 _ => {}
             }
-            disc.shift(r, to as u32)
+            disc.shift_from(r, label, to as u32)
         })
         .collect();
     Corrected { rewards, held, unsure }
@@ -356,11 +376,30 @@ mod tests {
         let disc = Discretization::new(0.0, 2.0, 2);
         let rows: Vec<f32> = [[0.45f32, 0.55], [0.1, 0.9], [0.9, 0.1], [0.55, 0.45]].iter().flat_map(|p| logits_of(p)).collect();
         let observed = [0.5f32, 0.5, 1.5, 0.5];
-        let mode = correct_rows(&rows, &disc, &Decode::Mode, 0.0, &observed);
+        let mode = correct_rows(&rows, &disc, &Decode::Mode, 0.0, false, &observed);
         assert_eq!((mode.rewards, mode.held), (vec![1.5, 1.5, 0.5, 0.5], 0));
         assert_eq!(mode.unsure, 1, "row 0 moved on a ln ratio of 0.2");
         // With ln 1.5: row 0 (0.55 against 0.45, ln ratio 0.2) stays; rows 1 and 2 (ln 9) move; row 3 agrees.
-        let gated = correct_rows(&rows, &disc, &Decode::Mode, 1.5f32.ln(), &observed);
+        let gated = correct_rows(&rows, &disc, &Decode::Mode, 1.5f32.ln(), false, &observed);
         assert_eq!((gated.rewards, gated.held, gated.unsure), (vec![0.5, 1.5, 0.5, 0.5], 1, 0));
+    }
+
+    #[test]
+    fn with_a_known_range_a_right_critic_leaves_outliers_where_they_are() {
+        // Hopper's preset range [0.5, 6.5] with 6 bins: 7.3 is in bin 5 clipped, 0.2 in bin 0.
+        let disc = Discretization::new(0.5, 6.5, 6);
+        let sure = |bin: usize| -> Vec<f32> { (0..6).map(|k| if k == bin { 0.0 } else { -9.0 }).collect() };
+        let rows: Vec<f32> = [sure(5), sure(0), sure(1)].concat();
+        let observed = [7.3f32, 0.2, 0.2];
+        let known = correct_rows(&rows, &disc, &Decode::Mode, 0.0, true, &observed);
+        assert_eq!(known.rewards[..2], [7.3, 0.2], "the critic agrees with the clipped bins: nothing moves");
+        assert!((known.rewards[2] - 1.2).abs() < 1e-6, "a real move still moves");
+        // An estimated range: the unclipped bin is off the grid, so outliers come back inside.
+        let estimated = correct_rows(&rows, &disc, &Decode::Mode, 0.0, false, &observed);
+        assert!(
+            (estimated.rewards[0] - 6.3).abs() < 1e-5 && (estimated.rewards[1] - 1.2).abs() < 1e-5,
+            "{:?}",
+            estimated.rewards
+        );
     }
 }

@@ -38,7 +38,12 @@ impl Discretization {
     /// Moves `r` to bin `predicted` at the same offset inside the bin:
     /// `r + l * (predicted - label(r))`. Outliers beyond the range come back inside.
     pub fn shift(&self, r: f32, predicted: u32) -> f32 {
-        let delta = predicted as i64 - self.label(r);
+        self.shift_from(r, self.label(r), predicted)
+    }
+
+    /// Moves `r`, taken to be in bin `from`, to bin `to`: `r + l * (to - from)`.
+    pub fn shift_from(&self, r: f32, from: i64, to: u32) -> f32 {
+        let delta = to as i64 - from;
         (r as f64 + self.width() * delta as f64) as f32
     }
 

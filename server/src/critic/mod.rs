@@ -99,8 +99,14 @@ impl Critic {
     ///
     /// # Errors
     /// When the config is invalid (the error names the field).
-    pub fn new(config: CriticConfig) -> Result<Self, InvalidArgument> {
+    pub fn new(mut config: CriticConfig) -> Result<Self, InvalidArgument> {
         config.validate()?;
+        // Store the resolved network settings, not "unset": a later change of a default
+        // must not change a restored session.
+        if matches!(config.method, Method::Re | Method::Drc | Method::Gdrc) {
+            config.hidden = Some(config.hidden_widths());
+            config.train_steps = Some(config.steps_per_round());
+        }
         let input = config.feature_dim();
         let disc = || {
             let (lo, hi) = config.reward_range.expect("validated");
@@ -113,6 +119,9 @@ impl Critic {
             selector: config.selector,
             vote_decay: config.vote_decay,
             margin: config.margin,
+            // A range the user gave is the truth's: outliers are real rewards. Estimated
+            // ranges (GDRC without one) keep pulling outliers inside.
+            clip_outliers: config.reward_range.is_some(),
             seed: config.seed,
         };
         let model = match config.method {
