@@ -24,7 +24,8 @@ RUN python3 -m venv /opt/build && /opt/build/bin/pip wheel --no-cache-dir --no-d
 # Stage 2: Python with the wheel installed.
 FROM ${PYTHON_IMAGE}
 COPY --from=build /wheels /wheels
-RUN pip install --no-cache-dir /wheels/*.whl && rm -rf /wheels
+# [gym]: the trainer's perturbation wrapper needs gymnasium.
+RUN pip install --no-cache-dir "$(ls /wheels/*.whl)[gym]" && rm -rf /wheels
 WORKDIR /app
 COPY deploy/examples/trainer.py /app/trainer.py
 USER 10002

@@ -40,6 +40,7 @@ struct Args {
     /// TLS private key (PEM); needs --tls-cert.
     #[arg(long, env = "REWARD_CRITIC_TLS_KEY", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
+    /// Live sessions at most, over all tokens; CreateSession beyond it gets RESOURCE_EXHAUSTED.
     #[arg(long, env = "REWARD_CRITIC_MAX_SESSIONS", default_value_t = Limits::default().max_sessions)]
     max_sessions: usize,
     /// Samples in one batch; also the largest round_size and replay.
@@ -82,6 +83,7 @@ struct Args {
     /// Seconds an HTTP/2 ping may go unanswered before its connection is closed.
     #[arg(long, env = "REWARD_CRITIC_KEEPALIVE_TIMEOUT", default_value_t = 10.0)]
     keepalive_timeout: f64,
+    /// Log lines on stderr: human-readable text, or one JSON object per line (for log shippers).
     #[arg(long, env = "REWARD_CRITIC_LOG_FORMAT", value_enum, default_value = "text")]
     log_format: LogFormat,
     /// Instead of serving: ask the server at --listen for its gRPC health and

@@ -2,6 +2,7 @@
 
 import pathlib
 import subprocess
+import sys
 import sysconfig
 
 import numpy as np
@@ -49,3 +50,17 @@ def test_server_binary_is_the_installed_one_or_the_override(monkeypatch):
     assert subprocess.run([found, "--version"], capture_output=True, text=True).returncode == 0
     monkeypatch.setenv("REWARD_CRITIC_SERVER_BIN", str(REPO / "nowhere"))
     assert rc.server_binary() == str(REPO / "nowhere")
+
+
+def test_importing_the_client_pulls_in_no_gymnasium_torch_or_matplotlib():
+    code = "import sys, reward_critic as rc; rc.Client; print(sorted(m for m in ('gymnasium', 'torch', 'matplotlib', 'tqdm') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]", out
+
+
+def test_corrected_rewards_are_a_writable_float32_array(client):
+    s = client.create_session(2, 1)
+    out = s.correct(np.zeros((3, 2)), np.zeros((3, 1)), [1.0, 2.0, 3.0])
+    assert out.dtype == np.float32 and out.flags.writeable
+    out[0] = 5.0  # a user may normalise in place
+    s.delete()

@@ -12,7 +12,6 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from . import perturb
 from .client import Client, Correction, CorrectStream, History, RoundRecord, Session, SessionStats
 from .errors import (
     InvalidArgument,
@@ -30,7 +29,8 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("sb3", "experiments", "plot"):
+    # Imported on first use: perturb needs gymnasium, sb3 torch, plot matplotlib.
+    if name in ("perturb", "sb3", "experiments", "plot"):
         return importlib.import_module(f".{name}", __name__)
     raise AttributeError(name)
 

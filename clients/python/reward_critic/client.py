@@ -37,7 +37,8 @@ def _tensor(values: ArrayLike, rows: int | None = None) -> pb.Tensor:
 
 
 def _array(t: pb.Tensor) -> np.ndarray:
-    return np.frombuffer(t.data, dtype="<f4").astype(np.float32, copy=False)
+    # A writable float32 copy: np.frombuffer over the message's bytes would be read-only.
+    return np.frombuffer(t.data, dtype="<f4").astype(np.float32, copy=True)
 
 
 @dataclasses.dataclass(frozen=True)

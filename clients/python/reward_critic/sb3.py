@@ -210,7 +210,8 @@ class VecRewardCorrection(VecEnvWrapper):
 
     def get_original_reward(self) -> np.ndarray:
         """The observed rewards of the latest step."""
-        assert self._original is not None, "no step yet"
+        if self._original is None:
+            raise RuntimeError("get_original_reward() before the first step")
         return self._original.copy()
 
 
@@ -317,7 +318,8 @@ class ReplayRelabelCallback(BaseCallback):
 
     def observed_rewards(self) -> np.ndarray:
         """The observed rewards of the stored transitions (``[stored, n_envs]``)."""
-        assert self._observed is not None, "training has not started"
+        if self._observed is None:
+            raise RuntimeError("observed_rewards() before training started (call learn() first)")
         self._capture_new()
         return self._observed[: self._stored()].copy()
 

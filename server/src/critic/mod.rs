@@ -249,6 +249,24 @@ impl Critic {
         })
     }
 
+    /// Training rounds so far.
+    pub fn rounds(&self) -> u64 {
+        self.rounds
+    }
+
+    /// The bin count that corrects now (DRC/GDRC; `None` before a round, and for GDRC
+    /// when no lattice was found), without building [`Stats`].
+    pub fn chosen_bins(&self) -> Option<u32> {
+        match &self.model {
+            Model::Classifier(c) => (self.rounds > 0).then(|| c.candidates[c.leader()]),
+            Model::Lattice(g) => match (g.grid, &g.critic) {
+                (Some(grid), Some(_)) if g.regime == Some(Regime::Lattice) => Some(grid.n),
+                _ => None,
+            },
+            _ => None,
+        }
+    }
+
     pub fn stats(&self) -> Stats {
         let mut s = Stats {
             method: self.config.method,
@@ -281,7 +299,7 @@ impl Critic {
             Model::Classifier(c) => {
                 s.reward_range = c.range.or(s.reward_range);
                 s.candidates = c.candidates.clone();
-                s.chosen_bins = (self.rounds > 0).then(|| c.candidates[c.leader()]);
+                s.chosen_bins = self.chosen_bins();
                 s.round_choice = c.round_choice.map(|k| c.candidates[k]);
                 s.votes = c.votes.votes.clone();
                 s.cross_entropy = c.cross_entropy.clone();
@@ -298,7 +316,7 @@ impl Critic {
                 if let (Some(grid), Some(c)) = (g.grid, &g.critic) {
                     s.reward_range = Some((grid.lo as f32, (grid.lo + grid.n as f64 * grid.spacing) as f32));
                     s.candidates = vec![grid.n];
-                    s.chosen_bins = (g.regime == Some(Regime::Lattice)).then_some(grid.n);
+                    s.chosen_bins = self.chosen_bins();
                     s.cross_entropy = c.cross_entropy.clone();
                 }
             }

@@ -82,6 +82,10 @@ pub struct Outcome {
     pub correction: Correction,
     /// A training round ran during this call.
     pub trained: bool,
+    /// Rounds and chosen bin count of the critic that corrected (read with the
+    /// correction, so they describe that critic even if another round lands after).
+    pub rounds: u64,
+    pub chosen_bins: Option<u32>,
 }
 
 /// A critic and its session's round semantics.
@@ -158,12 +162,16 @@ impl Rounds {
         self.critic.config().round_size.is_none_or(|size| self.pending + rows >= size)
     }
 
+    fn outcome(&self, correction: Correction, trained: bool) -> Outcome {
+        Outcome { correction, trained, rounds: self.critic.rounds(), chosen_bins: self.critic.chosen_bins() }
+    }
+
     /// Inference only (`train = false`), through a shared reference.
     ///
     /// # Errors
     /// When the batch does not fit the config.
     pub fn submit_readonly(&self, batch: &Batch) -> Result<Outcome, InvalidArgument> {
-        Ok(Outcome { correction: self.critic.correct(batch)?, trained: false })
+        Ok(self.outcome(self.critic.correct(batch)?, false))
     }
 
     /// Corrects a batch, training first as the session's semantics say. A
@@ -193,7 +201,7 @@ impl Rounds {
         }
         let Some(round_size) = config.round_size else {
             let correction = recorded_round(&mut self.critic, &mut self.history, batch, stop)?;
-            return Ok(correction.map(|correction| Outcome { correction, trained: true }));
+            return Ok(correction.map(|correction| self.outcome(correction, true)));
         };
         let replay = config.replay;
         self.buffer.push(batch);
@@ -209,7 +217,7 @@ impl Rounds {
             trained = true;
         }
         self.buffer.keep_last(replay.unwrap_or(0).max(self.pending));
-        Ok(Some(Outcome { correction: self.critic.correct(batch)?, trained }))
+        Ok(Some(self.outcome(self.critic.correct(batch)?, trained)))
     }
 }
 
@@ -256,6 +264,21 @@ mod tests {
         assert_eq!(r.critic().stats().samples_seen, 5);
         assert!(!submit(&mut r, 5, false).trained);
         assert_eq!(r.critic().stats().rounds, 1);
+        // The outcome describes the critic that corrected: round 1, then round 2.
+        assert_eq!(submit(&mut r, 5, false).rounds, 1);
+        assert_eq!(submit(&mut r, 5, true).rounds, 2);
+    }
+
+    #[test]
+    fn each_round_leaves_a_record_and_inference_none() {
+        let mut r = Rounds::new(config(Some(4), Some(8))).unwrap();
+        for _ in 0..5 {
+            submit(&mut r, 2, true); // a round every second call, on the latest 8 samples
+        }
+        submit(&mut r, 3, false);
+        let (records, more) = r.history().page(0, 10);
+        assert!(!more);
+        assert_eq!(records.iter().map(|x| (x.round, x.samples)).collect::<Vec<_>>(), vec![(1, 4), (2, 8)]);
     }
 
     #[test]

@@ -94,14 +94,14 @@ async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectReques
     if !train && rows * session.config.feature_dim() <= INLINE_VALUES {
         let decoded = Decoded::new(&session, &req, rows).map_err(ServiceError::from)?;
         if let Some(outcome) = registry.try_infer(&session, &decoded.batch()) {
-            return Ok(respond(&session, rows, outcome?));
+            return Ok(respond(rows, outcome?));
         }
         // A round holds the session: wait for it off the runtime, with the batch already decoded.
-        return blocking(move || Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), false, &stop)?))).await;
+        return blocking(move || Ok(respond(rows, registry.correct(&session, &decoded.batch(), false, &stop)?))).await;
     }
     blocking(move || {
         let decoded = Decoded::new(&session, &req, rows)?;
-        Ok(respond(&session, rows, registry.correct(&session, &decoded.batch(), train, &stop)?))
+        Ok(respond(rows, registry.correct(&session, &decoded.batch(), train, &stop)?))
     })
     .await
 }
@@ -133,15 +133,16 @@ impl Decoded {
     }
 }
 
-fn respond(session: &Session, rows: usize, outcome: Outcome) -> pb::CorrectResponse {
+/// The answer, with `rounds`/`chosen_bins` of the critic that corrected (from the outcome,
+/// not a later snapshot: a round landing in between must not be described instead).
+fn respond(rows: usize, outcome: Outcome) -> pb::CorrectResponse {
     metrics::counter!(metric::SAMPLES_CORRECTED).increment(rows as u64);
-    let snap = session.snapshot();
     pb::CorrectResponse {
         rewards: Some(to_tensor(&outcome.correction.rewards)),
         corrected: outcome.correction.corrected,
         trained: outcome.trained,
-        rounds: snap.stats.rounds,
-        chosen_bins: snap.stats.chosen_bins,
+        rounds: outcome.rounds,
+        chosen_bins: outcome.chosen_bins,
         held: outcome.correction.held,
         unsure: outcome.correction.unsure,
     }
