@@ -141,13 +141,14 @@ impl Classifier {
     /// One training round on `x` (`[rows, input]`) and observed `rewards`; returns
     /// the same rewards corrected by the freshly trained, most-voted critic, or
     /// `None` when `stop` was set between two steps (the classifier is then
-    /// partly trained: the service trains a copy and drops it).
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Corrected> {
+    /// partly trained: the service trains a copy and drops it). Only the last
+    /// `fresh` rewards are new: those alone enter the range window.
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], fresh: usize, stop: &dyn Fn() -> bool) -> Option<Corrected> {
         let rows = rewards.len();
         self.range = Some(match &mut self.range_source {
             RangeSource::Known(lo, hi) => (*lo, *hi),
             RangeSource::Estimated { window, percentiles, how } => {
-                window.push(rewards);
+                window.push(&rewards[rows - fresh.min(rows)..]);
                 window.estimate(*how, percentiles.0, percentiles.1).expect("window holds this round")
             }
         });

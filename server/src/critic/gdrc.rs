@@ -135,10 +135,12 @@ impl LatticeGdrc {
 
     /// One round: update the estimate, then train and correct on the lattice,
     /// or pass the rewards through where there is none. `None` when `stop` was
-    /// set during training.
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], stop: &dyn Fn() -> bool) -> Option<Corrected> {
-        self.rewards.push(rewards);
-        self.pairs.push_round(x, self.input, rewards);
+    /// set during training. Only the last `fresh` samples are new: those alone
+    /// enter the reward window and the pair windows.
+    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], fresh: usize, stop: &dyn Fn() -> bool) -> Option<Corrected> {
+        let old = rewards.len() - fresh.min(rewards.len());
+        self.rewards.push(&rewards[old..]);
+        self.pairs.push_round(&x[old * self.input..], self.input, &rewards[old..]);
         let (lo, hi) = self.range();
         self.lattice = self.pairs.lattice(hi - lo);
         let Some(lattice) = self.lattice else {
@@ -166,7 +168,7 @@ impl LatticeGdrc {
         self.regime = Some(Regime::Lattice);
         let critic = self.critic.as_mut().expect("set above");
         critic.range_source = range_of(&grid);
-        critic.fit_round(x, rewards, stop)
+        critic.fit_round(x, rewards, fresh, stop)
     }
 
     /// Corrects with the lattice critic, or passes through in the no-lattice regime.

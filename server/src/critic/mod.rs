@@ -196,20 +196,39 @@ impl Critic {
     /// # Errors
     /// When the batch does not fit the config.
     pub fn train_round_until(&mut self, batch: &Batch, stop: &dyn Fn() -> bool) -> Result<Option<Correction>, InvalidArgument> {
+        self.train_round_on(batch, batch.len(), stop)
+    }
+
+    /// A training round on `batch`, of which only the last `fresh` samples are new
+    /// (streaming with `replay` trains on older ones again). The network trains on
+    /// the whole batch; what accumulates across rounds (samples seen, GDRC's range
+    /// window and lattice pairs, SR's label counts) takes each sample once.
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    pub fn train_round_on(
+        &mut self,
+        batch: &Batch,
+        fresh: usize,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Option<Correction>, InvalidArgument> {
         batch.validate(&self.config)?;
+        let fresh = fresh.min(batch.len());
         let x = batch.features(&self.config);
         let corrected = match &mut self.model {
             Model::None => Some(Corrected::unheld(batch.rewards.to_vec())),
             Model::Re(re) => re.fit_round(&x, batch.rewards, stop).map(Corrected::unheld),
             Model::Confusion(c) => {
-                c.fit(&x, batch.rewards);
+                let old = batch.len() - fresh;
+                let width = x.len() / batch.len();
+                c.fit(&x[old * width..], &batch.rewards[old..]);
                 Some(Corrected::unheld(c.correct(batch.rewards)))
             }
-            Model::Classifier(c) => c.fit_round(&x, batch.rewards, stop),
-            Model::Lattice(g) => g.fit_round(&x, batch.rewards, stop),
+            Model::Classifier(c) => c.fit_round(&x, batch.rewards, fresh, stop),
+            Model::Lattice(g) => g.fit_round(&x, batch.rewards, fresh, stop),
         };
         let Some(Corrected { rewards, held, unsure }) = corrected else { return Ok(None) };
-        self.samples_seen += batch.len() as u64;
+        self.samples_seen += fresh as u64;
         self.rounds += 1;
         Ok(Some(Correction { rewards, corrected: true, held, unsure }))
     }

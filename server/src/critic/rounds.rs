@@ -200,7 +200,7 @@ impl Rounds {
             return self.submit_readonly(batch).map(Some);
         }
         let Some(round_size) = config.round_size else {
-            let correction = recorded_round(&mut self.critic, &mut self.history, batch, stop)?;
+            let correction = recorded_round(&mut self.critic, &mut self.history, batch, batch.len(), stop)?;
             return Ok(correction.map(|correction| self.outcome(correction, true)));
         };
         let replay = config.replay;
@@ -210,7 +210,9 @@ impl Rounds {
         let mut trained = false;
         if self.pending >= round_size {
             let window = replay.unwrap_or(self.pending);
-            if recorded_round(&mut self.critic, &mut self.history, &self.buffer.tail(window), stop)?.is_none() {
+            // The replayed samples were counted by earlier rounds; the pending ones are new.
+            let fresh = self.pending.min(window);
+            if recorded_round(&mut self.critic, &mut self.history, &self.buffer.tail(window), fresh, stop)?.is_none() {
                 return Ok(None);
             }
             self.pending = 0;
@@ -221,15 +223,17 @@ impl Rounds {
     }
 }
 
-/// One training round on `batch`, recorded in `history` when it completes.
+/// One training round on `batch` (its last `fresh` samples new), recorded in
+/// `history` when it completes.
 fn recorded_round(
     critic: &mut Critic,
     history: &mut History,
     batch: &Batch,
+    fresh: usize,
     stop: &dyn Fn() -> bool,
 ) -> Result<Option<Correction>, InvalidArgument> {
     let started = std::time::Instant::now();
-    let correction = critic.train_round_until(batch, stop)?;
+    let correction = critic.train_round_on(batch, fresh, stop)?;
     if let Some(c) = &correction {
         history.push(RoundRecord::new(&critic.stats(), batch.rewards, &c.rewards, started.elapsed().as_secs_f64()));
     }
@@ -270,6 +274,34 @@ mod tests {
     }
 
     #[test]
+    fn replayed_samples_count_once() {
+        // Issue 15, defect 3: with replay each reward entered GDRC's range window and SR's
+        // counts once per round it was replayed (4x at round 1000, replay 4000).
+        let streaming = |method: Method| {
+            let mut c = config(Some(10), Some(40));
+            c.method = method;
+            c.n_bins = Some(2);
+            c.reward_range = (method == Method::Sr).then_some((0.0, 2.0));
+            c.candidates = vec![2, 3];
+            c.bins = crate::critic::Bins::Candidates;
+            let mut r = Rounds::new(c).unwrap();
+            for _ in 0..10 {
+                submit(&mut r, 10, true); // a round per call, each on the latest 40 samples
+            }
+            r
+        };
+        let gdrc = streaming(Method::Gdrc);
+        assert_eq!((gdrc.critic().stats().samples_seen, gdrc.critic().stats().rounds), (100, 10));
+        let crate::critic::Model::Classifier(c) = &gdrc.critic().model else { panic!("candidates GDRC") };
+        let crate::critic::classifier::RangeSource::Estimated { window, .. } = &c.range_source else { panic!("estimated range") };
+        assert_eq!(window.len(), 100, "each reward once in the range window");
+        let sr = streaming(Method::Sr);
+        let crate::critic::Model::Confusion(c) = &sr.critic().model else { panic!("SR") };
+        let counted: u64 = c.estimate.as_ref().unwrap().counts.values().flatten().sum();
+        assert_eq!(counted, 100, "each sample once in SR's counts");
+    }
+
+    #[test]
     fn each_round_leaves_a_record_and_inference_none() {
         let mut r = Rounds::new(config(Some(4), Some(8))).unwrap();
         for _ in 0..5 {
@@ -301,7 +333,9 @@ mod tests {
         assert_eq!(r.critic().stats().samples_seen, 4, "replay window not yet full: trains on what it has");
         assert_eq!(r.parts().1.len(), 4);
         submit(&mut r, 4, true);
-        assert_eq!(r.critic().stats().samples_seen, 4 + 6, "trains on the 6 most recent");
+        // Trains on the 6 most recent; samples seen counts the 4 new ones (defect 3).
+        assert_eq!(r.critic().stats().samples_seen, 4 + 4);
+        assert_eq!(r.history().last().unwrap().samples, 6, "trains on the 6 most recent");
         assert_eq!(r.parts().1.len(), 6);
         assert_eq!(r.parts().1.rewards, vec![0.2, 0.3, 0.0, 0.1, 0.2, 0.3]);
     }
