@@ -252,7 +252,7 @@ async fn bad_input_gets_the_right_code_and_changes_nothing() {
     let mut nan_batch = batch(&good);
     nan_batch.rewards = &nan;
     assert!(
-        matches!(client.correct(&session.id, &nan_batch, true).await, Err(Error::InvalidArgument(m)) if m.contains("rewards"))
+        matches!(client.correct(&session.id, &nan_batch, true).await, Err(Error::InvalidArgument(m)) if m.contains("rewards") && m.field.as_deref().is_some_and(|f| f.starts_with("rewards")))
     );
 
     let bad_configs: Vec<(SessionConfig, &str)> = vec![
@@ -282,7 +282,12 @@ async fn bad_input_gets_the_right_code_and_changes_nothing() {
     ];
     for (c, text) in bad_configs {
         match client.create_session(c).await {
-            Err(Error::InvalidArgument(m)) => assert!(m.contains(text), "{m:?} should name {text:?}"),
+            Err(Error::InvalidArgument(m)) => {
+                assert!(m.contains(text), "{m:?} should name {text:?}");
+                // The field also comes as a google.rpc.BadRequest detail: the message's own prefix.
+                let field = m.field.clone().unwrap_or_else(|| panic!("{text}: no BadRequest field in {m:?}"));
+                assert!(m.message.starts_with(&format!("{field}: ")), "{field:?} vs {m:?}");
+            }
             other => panic!("{text}: expected InvalidArgument, got {other:?}"),
         }
     }

@@ -114,17 +114,20 @@ def test_drc_with_a_confusion_matrix_decodes_by_likelihood(client):
 def test_errors_carry_the_servers_message(client):
     with pytest.raises(rc.InvalidArgument, match="method"):
         client.create_session(obs_dim=3, act_dim=1, method="magic")
-    with pytest.raises(rc.InvalidArgument, match="n_bins"):
+    with pytest.raises(rc.InvalidArgument, match="n_bins") as bad:
         client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=1, reward_range=(0, 1))
-    with pytest.raises(rc.InvalidArgument, match="reward_range"):
+    assert bad.value.field == "n_bins", "the field comes as a google.rpc.BadRequest detail"
+    with pytest.raises(rc.InvalidArgument, match="reward_range") as bad:
         client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=4, reward_range=(1, 0))
+    assert bad.value.field == "reward_range"
     with pytest.raises(rc.InvalidArgument, match="singular"):
         client.create_session(obs_dim=3, act_dim=1, method="sr_w", n_bins=2, reward_range=(0, 1), confusion_matrix=[[0.5, 0.5], [0.5, 0.5]])
     s = client.create_session(obs_dim=3, act_dim=1, hidden=(8,), train_steps=1)
     rewards = np.zeros(4, np.float32)
     rewards[2] = np.nan
-    with pytest.raises(rc.InvalidArgument, match="rewards: NaN at sample 2"):
+    with pytest.raises(rc.InvalidArgument, match="rewards: NaN at sample 2") as bad:
         s.correct(np.zeros((4, 3)), np.zeros((4, 1)), rewards)
+    assert bad.value.field == "rewards"
     with pytest.raises(rc.InvalidArgument, match="obs"):
         s.correct(np.zeros((4, 2)), np.zeros((4, 1)), np.zeros(4))
     with pytest.raises(rc.InvalidArgument, match="empty batch"):

@@ -15,7 +15,13 @@ class RewardCriticError(Exception):
 
 
 class InvalidArgument(RewardCriticError):
-    """A bad config or batch; the message names the field."""
+    """A bad config or batch. ``field`` is the field at fault (``"n_bins"``, ``"obs"``,
+    ``"confusion_matrix[2]"``), from the status's ``google.rpc.BadRequest`` detail; the
+    message names it too."""
+
+    def __init__(self, message: str, code: grpc.StatusCode | None = None, field: str | None = None) -> None:
+        super().__init__(message, code)
+        self.field = field
 
 
 class NotFound(RewardCriticError):
@@ -53,7 +59,28 @@ _BY_CODE = {
 }
 
 
+def _bad_request_field(e: grpc.RpcError) -> str | None:
+    """The first field violation of the status's google.rpc.BadRequest detail, if any."""
+    from google.rpc import error_details_pb2
+    from grpc_status import rpc_status
+
+    try:
+        status = rpc_status.from_call(e)  # type: ignore[arg-type]
+    except (ValueError, AttributeError):
+        return None
+    for detail in status.details if status is not None else ():
+        if detail.Is(error_details_pb2.BadRequest.DESCRIPTOR):
+            bad = error_details_pb2.BadRequest()
+            detail.Unpack(bad)
+            if bad.field_violations:
+                return str(bad.field_violations[0].field)
+    return None
+
+
 def from_rpc_error(e: grpc.RpcError) -> RewardCriticError:
     code = e.code() if hasattr(e, "code") else None
     details = e.details() if hasattr(e, "details") else str(e)
-    return _BY_CODE.get(code, RewardCriticError)(details or str(code), code)
+    message = details or str(code)
+    if code == grpc.StatusCode.INVALID_ARGUMENT:
+        return InvalidArgument(message, code, _bad_request_field(e))
+    return _BY_CODE.get(code, RewardCriticError)(message, code)

@@ -29,11 +29,39 @@ pub mod pb {
 
 pub use pb::{RoundRecord, Session, SessionConfig, SessionStats};
 
+/// An INVALID_ARGUMENT: the server's message, and the field at fault (from the
+/// status's `google.rpc.BadRequest` detail). Reads as the message (`Deref<Target = str>`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Invalid {
+    pub message: String,
+    /// e.g. `n_bins`, `obs`, `confusion_matrix[2]`; `None` when the server sent no detail.
+    pub field: Option<String>,
+}
+
+impl std::fmt::Display for Invalid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::ops::Deref for Invalid {
+    type Target = str;
+    fn deref(&self) -> &str {
+        &self.message
+    }
+}
+
+impl From<&str> for Invalid {
+    fn from(message: &str) -> Self {
+        Invalid { message: message.into(), field: None }
+    }
+}
+
 /// A failed call, by gRPC status, with the server's message.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error("invalid argument: {0}")]
-    InvalidArgument(String),
+    InvalidArgument(Invalid),
     #[error("not found: {0}")]
     NotFound(String),
     #[error("unauthenticated: {0}")]
@@ -60,7 +88,12 @@ impl From<Status> for Error {
     fn from(s: Status) -> Self {
         let m = s.message().to_string();
         match s.code() {
-            Code::InvalidArgument => Error::InvalidArgument(m),
+            Code::InvalidArgument => {
+                let field = tonic_types::StatusExt::get_details_bad_request(&s)
+                    .and_then(|b| b.field_violations.into_iter().next())
+                    .map(|v| v.field);
+                Error::InvalidArgument(Invalid { message: m, field })
+            }
             Code::NotFound => Error::NotFound(m),
             Code::Unauthenticated => Error::Unauthenticated(m),
             Code::PermissionDenied => Error::PermissionDenied(m),
@@ -179,9 +212,9 @@ impl Client {
         }
         let channel = endpoint.connect().await?;
         let token = match &options.token {
-            Some(t) => {
-                Some(format!("Bearer {t}").parse().map_err(|_| Error::InvalidArgument("token: not valid in a header".into()))?)
-            }
+            Some(t) => Some(format!("Bearer {t}").parse().map_err(|_| {
+                Error::InvalidArgument(Invalid { message: "token: not valid in a header".into(), field: Some("token".into()) })
+            })?),
             None => None,
         };
         let raw = pb::reward_critic_client::RewardCriticClient::with_interceptor(channel, BearerToken(token))

@@ -158,7 +158,7 @@ impl RewardCritic for Handlers {
         let registry = self.registry.clone();
         let owner = tenant(&req);
         observed("CreateSession", async move {
-            let config = req.into_inner().config.ok_or_else(|| Status::invalid_argument("config: missing"))?;
+            let config = req.into_inner().config.ok_or_else(|| ServiceError::from(InvalidArgument::new("config", "missing")))?;
             let config = config_from_pb(&config).map_err(ServiceError::from)?;
             let session = blocking(move || registry.create(&owner, config)).await?;
             tracing::info!(session = %session.meta.id, method = ?session.config.method, "session created");

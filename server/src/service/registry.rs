@@ -77,7 +77,11 @@ impl From<ServiceError> for Status {
     fn from(e: ServiceError) -> Status {
         let msg = e.to_string();
         match e {
-            ServiceError::Invalid(_) => Status::invalid_argument(msg),
+            // The field also goes as a google.rpc.BadRequest detail, for clients to read.
+            ServiceError::Invalid(ia) => {
+                let details = tonic_types::ErrorDetails::with_bad_request_violation(ia.field, ia.reason);
+                <Status as tonic_types::StatusExt>::with_error_details(tonic::Code::InvalidArgument, msg, details)
+            }
             ServiceError::NotFound(_) => Status::not_found(msg),
             ServiceError::PermissionDenied(_) => Status::permission_denied(msg),
             ServiceError::Exhausted(_) => Status::resource_exhausted(msg),
