@@ -26,7 +26,9 @@ def compose(project: str, extra_env: dict[str, str], *args: str, timeout: float 
     return subprocess.run(cmd, capture_output=True, text=True, env={**env(), **extra_env}, timeout=timeout)
 
 
-def test_compose_runs_the_server_and_the_trainer(tmp_path):
+def test_compose_runs_the_server_and_the_trainer(tmp_path, server_image):
+    # server_image built deploy/Dockerfile first: podman-compose builds its two images in
+    # parallel, and from a cold cache both would compile the server at once on 2 cores.
     base_images()
     tokens = tmp_path / "tokens.txt"
     tokens.write_text("compose-token\n")

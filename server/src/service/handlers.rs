@@ -90,6 +90,8 @@ async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectReques
     let _stop_on_drop = StopOnDrop(stop.clone());
     let session = registry.get(&tenant, &req.session_id)?;
     let rows = batch_rows(req.rewards.as_ref()).map_err(ServiceError::from)?;
+    // Over the limit is refused before any array is decoded.
+    registry.check_rows(rows)?;
     let train = req.train;
     if !train && rows * session.config.feature_dim() <= INLINE_VALUES {
         let decoded = Decoded::new(&session, &req, rows).map_err(ServiceError::from)?;

@@ -594,10 +594,18 @@ impl Registry {
     }
 
     fn check_batch(&self, batch: &Batch) -> Result<(), ServiceError> {
-        if batch.len() > self.limits.max_batch_samples {
+        self.check_rows(batch.len())
+    }
+
+    /// The batch-size limit on a row count: the handler calls it as soon as the rewards'
+    /// shape is read, before it decodes any array.
+    ///
+    /// # Errors
+    /// RESOURCE_EXHAUSTED above `--max-batch-samples`.
+    pub fn check_rows(&self, rows: usize) -> Result<(), ServiceError> {
+        if rows > self.limits.max_batch_samples {
             return Err(ServiceError::Exhausted(format!(
-                "rewards: batch of {} samples above the server's max batch samples ({})",
-                batch.len(),
+                "rewards: batch of {rows} samples above the server's max batch samples ({})",
                 self.limits.max_batch_samples
             )));
         }
