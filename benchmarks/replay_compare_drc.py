@@ -1,29 +1,33 @@
-"""Compares a DRC re-run of the MuJoCo replay suite (argv[1]) with the DRC and GDRC
-recorded in benchmarks/results/replay.jsonl; run from the repository root:
+"""Compares a DRC re-run of the MuJoCo replay suite (argv[1]) with the DRC recorded in
+benchmarks/results/replay.jsonl, setting by setting. Run from the repository root:
+
     python benchmarks/replay_compare_drc.py benchmarks/results/replay_drc_clipped.jsonl
 """
-import json, sys, collections
-old = {}
-for line in open("benchmarks/results/replay.jsonl"):
-    r = json.loads(line); old[r["key"]] = r
-new = [json.loads(l) for l in open(sys.argv[1])]
-rows = []
-within_old = within_new = n = 0
-for r in new:
-    o = old.get(r["key"])
-    if o is None: continue
-    g = old.get(r["key"].rsplit("|", 1)[0] + "|gdrc")
-    d = r["recovered"] - o["recovered"]
-    rows.append((r["env_id"], r["perturbation"].get("n_bins"), r["perturbation"]["omega"], r["perturbation"]["kind"], o["recovered"], r["recovered"], d, o["mae"], r["mae"]))
-    if r["perturbation"]["kind"] == "gcm" and g is not None:
-        n += 1
-        within_old += g["recovered"] >= o["recovered"] - 0.05
-        within_new += g["recovered"] >= r["recovered"] - 0.05
-changed = [x for x in rows if abs(x[6]) > 0.001]
-print(f"settings {len(rows)}, DRC recovered changed by >0.001 in {len(changed)}")
-for x in sorted(changed, key=lambda x: -abs(x[6]))[:20]:
-    print("  %s n_r=%s w=%s %s: %.3f -> %.3f (%+.3f), mae %.4f -> %.4f" % x)
-print(f"GDRC within 5 points of DRC: {within_old}/{n} with the old DRC, {within_new}/{n} with the clipped one")
-ups = [x[6] for x in rows if x[3]=="gcm"]
+
+import json
+import pathlib
 import statistics
-print("median change (gcm):", statistics.median(ups) if ups else None, "max", max(ups) if ups else None, "min", min(ups) if ups else None)
+import sys
+
+
+def load(path: str) -> dict[str, dict]:
+    return {r["key"]: r for r in map(json.loads, pathlib.Path(path).read_text().splitlines())}
+
+
+def main() -> None:
+    old, new = load("benchmarks/results/replay.jsonl"), load(sys.argv[1])
+    changes = []
+    for key, r in new.items():
+        if key in old and r["perturbation"]["kind"] == "gcm":
+            p = r["perturbation"]
+            changes.append((r["recovered"] - old[key]["recovered"], r["env_id"], p["n_bins"], p["omega"], old[key]["recovered"], r["recovered"]))
+    moved = [c for c in changes if abs(c[0]) > 0.001]
+    print(f"{len(changes)} GCM settings; DRC's recovered share moved by more than 0.1 point in {len(moved)}")
+    for d, env, n_r, omega, before, after in sorted(moved, key=lambda c: -abs(c[0]))[:20]:
+        print(f"  {env} n_r={n_r} w={omega}: {before:.3f} -> {after:.3f} ({d:+.3f})")
+    ds = [c[0] for c in changes]
+    print(f"median change {statistics.median(ds):+.4f}, min {min(ds):+.4f}, max {max(ds):+.4f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -8,7 +8,7 @@ import pytest
 from reward_critic.experiments import replay, rollouts
 from reward_critic.experiments.spec import Perturbation
 
-STEPS = 8000  # two rounds of 4000
+STEPS = 12000  # three rounds of 4000
 
 
 @pytest.fixture(scope="module")

@@ -32,22 +32,23 @@ def chosen_bins(ax: Axes, h: History) -> None:
     ax.legend(fontsize="small")
 
 
-def votes(ax: Axes, h: History) -> None:
+def _latest_bars(ax: Axes, h: History, field: str, empty: str, **labels: str) -> None:
+    """A bar per candidate of the latest record's ``field`` (votes, cross_entropy)."""
     last = h[-1] if len(h) else None
-    if last is None or not last.votes:
-        ax.text(0.5, 0.5, "no votes (not GDRC candidates)", ha="center", transform=ax.transAxes)
+    values = getattr(last, field) if last is not None else ()
+    if last is None or not values:
+        ax.text(0.5, 0.5, empty, ha="center", transform=ax.transAxes)
     else:
-        ax.bar([str(c) for c in last.candidates], last.votes)
-    ax.set(title="Votes per candidate (latest round)", xlabel="candidate bins")
+        ax.bar([str(c) for c in last.candidates], values)
+    ax.set(xlabel="candidate bins", **labels)
+
+
+def votes(ax: Axes, h: History) -> None:
+    _latest_bars(ax, h, "votes", "no votes (not GDRC candidates)", title="Votes per candidate (latest round)")
 
 
 def cross_entropy_latest(ax: Axes, h: History) -> None:
-    last = h[-1] if len(h) else None
-    if last is None or not last.cross_entropy:
-        ax.text(0.5, 0.5, "no cross-entropy yet", ha="center", transform=ax.transAxes)
-    else:
-        ax.bar([str(c) for c in last.candidates], last.cross_entropy)
-    ax.set(title="Cross-entropy per candidate (latest round)", xlabel="candidate bins", ylabel="nats")
+    _latest_bars(ax, h, "cross_entropy", "no cross-entropy yet", title="Cross-entropy per candidate (latest round)", ylabel="nats")
 
 
 def cross_entropy(ax: Axes, h: History) -> None:
