@@ -16,6 +16,7 @@
 //! is answered, replayed at start, and the log is removed once the session's
 //! state is stored.
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::fs::OpenOptions;
 use std::fs::{self, File};
@@ -65,7 +66,7 @@ pub struct SessionMeta {
 }
 
 #[derive(Serialize, Deserialize)]
-struct FileMeta {
+struct FileMeta<'a> {
     version: u32,
     session: SessionMeta,
     pending: usize,
@@ -73,8 +74,9 @@ struct FileMeta {
     #[serde(default)]
     received: u64,
     /// The session's per-round record (files from before it load with none).
+    /// Borrowed when writing: a store runs after every round and must not copy it.
     #[serde(default)]
-    history: History,
+    history: Cow<'a, History>,
 }
 
 /// How a decode error says the file's checksum did not match.
@@ -157,7 +159,7 @@ impl Store {
         }
         let views: Vec<(&str, TensorView)> =
             tensors.iter().map(|(n, b, d, len)| (*n, TensorView::new(*d, vec![*len], b).expect("sizes match"))).collect();
-        let history = rounds.history().clone();
+        let history = Cow::Borrowed(rounds.history());
         let file_meta = FileMeta { version: VERSION, session: meta.clone(), pending, received, history };
         let json = serde_json::to_string(&file_meta).expect("serialises");
         let sum = checksum(&json, tensors.iter().map(|(n, b, _, _)| (*n, b.as_slice())));
@@ -206,7 +208,7 @@ impl Store {
         if buffer.obs.len() != rows * c.obs_dim || buffer.actions.len() != rows * c.act_dim || meta.pending > rows {
             return Err("streaming buffer does not match the config".into());
         }
-        let rounds = Rounds::from_parts(critic, buffer, meta.pending, meta.received).with_history(meta.history);
+        let rounds = Rounds::from_parts(critic, buffer, meta.pending, meta.received).with_history(meta.history.into_owned());
         Ok(Loaded { meta: meta.session, rounds })
     }
 
