@@ -16,9 +16,12 @@ WORKDIR /src
 # deploy/trainer.Dockerfile starts with the same lines, so its build reuses these layers.
 ENV CARGO_PROFILE_RELEASE_DEBUG=0
 COPY Cargo.toml Cargo.lock rustfmt.toml ./
+# Every workspace member: cargo loads the whole workspace.
+COPY core core
 COPY proto proto
 COPY server server
 COPY clients/rust clients/rust
+COPY synthetic synthetic
 COPY tests tests
 RUN cargo build --release --locked -p reward-critic-server --bin reward-critic-server
 

@@ -12,9 +12,12 @@ FROM ${RUST_IMAGE} AS build
 WORKDIR /src
 ENV CARGO_PROFILE_RELEASE_DEBUG=0
 COPY Cargo.toml Cargo.lock rustfmt.toml ./
+# Every workspace member: cargo loads the whole workspace.
+COPY core core
 COPY proto proto
 COPY server server
 COPY clients/rust clients/rust
+COPY synthetic synthetic
 COPY tests tests
 RUN cargo build --release --locked -p reward-critic-server --bin reward-critic-server
 RUN apt-get update && apt-get install -y --no-install-recommends python3-venv && rm -rf /var/lib/apt/lists/*

@@ -5,9 +5,9 @@ use std::io::{Read, Write};
 use std::time::Duration;
 
 use reward_critic::critic::{Batch as CoreBatch, CriticConfig, Rounds};
-use reward_critic::synthetic::{mean_abs_error, share_within, KeyedGcmTask, Samples};
 use reward_critic_client::{config, pb, request, Batch, Client, ConnectOptions, Error, SessionConfig};
 use reward_critic_e2e::Server;
+use reward_critic_synthetic::{mean_abs_error, share_within, KeyedGcmTask, Samples};
 
 const OBS: usize = 5;
 const ACT: usize = 2;
@@ -41,25 +41,10 @@ fn drc_config(seed: u64) -> SessionConfig {
     }
 }
 
-/// The same config in the core's terms, for in-process reference runs.
+/// The same config in the core's terms, for in-process reference runs (the server's
+/// own conversion: client and server share one set of wire types).
 fn core_config(c: &SessionConfig) -> CriticConfig {
-    reward_critic::service::convert::config_from_pb(&reward_critic::service::pb::SessionConfig {
-        method: c.method.clone(),
-        obs_dim: c.obs_dim,
-        act_dim: c.act_dim,
-        n_bins: c.n_bins,
-        reward_range: c.reward_range.map(|r| reward_critic::service::pb::Range { lo: r.lo, hi: r.hi }),
-        candidates: c.candidates.clone(),
-        bins: c.bins.clone(),
-        hidden: c.hidden.clone(),
-        lr: c.lr,
-        train_steps: c.train_steps,
-        round_size: c.round_size,
-        replay: c.replay,
-        seed: c.seed,
-        ..Default::default()
-    })
-    .unwrap()
+    reward_critic_server::convert::config_from_pb(c).expect("a valid config")
 }
 
 fn bits(v: &[f32]) -> Vec<u32> {

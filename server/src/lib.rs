@@ -1,33 +1,41 @@
-//! reward-critic: reward correction for reinforcement learning under corrupted
-//! rewards, after the "distributional reward critic" paper (DRC and GDRC), with
-//! the RE, SR_W and SR baselines.
+//! reward-critic-server: the gRPC service around the critic core (the
+//! `reward-critic` crate): sessions, persistence, auth,
+//! limits, health, reflection and metrics. The layout follows tokio's
+//! mini-redis: [`server::run`] serves a bound listener until a shutdown signal;
+//! the binary only parses flags, sets up logging, binds and calls it.
 //!
-//! # Layout
-//! - [`critic`]: the algorithms. [`critic::Critic`] holds one session's critic:
-//!   config and validation, labels, the classifier ensemble (DRC/GDRC), range
-//!   estimate, selection and votes, baselines, and state save/load. No transport
-//!   code: embed it directly.
-//! - [`nn`]: the MLP-ensemble engine the critics train with (hand-written
-//!   forward/backward over `gemm`, and Adam).
-//!
-//! ```
-//! use reward_critic::critic::{Batch, Critic, CriticConfig, Method};
-//!
-//! let mut config = CriticConfig::new(Method::Drc, 2, 1);
-//! config.n_bins = Some(4);
-//! config.reward_range = Some((0.0, 1.0));
-//! config.hidden = Some(vec![16, 16]);
-//! let mut critic = Critic::new(config).unwrap();
-//! let (obs, actions, rewards) = (vec![0.1f32; 8], vec![1.0f32; 4], vec![0.3f32; 4]);
-//! let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None };
-//! let out = critic.train_round(&batch).unwrap();
-//! assert_eq!(out.rewards.len(), 4);
-//! let bytes = critic.to_bytes();
-//! let restored = Critic::from_bytes(&bytes).unwrap();
-//! assert_eq!(restored.correct(&batch).unwrap(), critic.correct(&batch).unwrap());
-//! ```
+//! - [`convert`]: wire messages <-> core types (arrays, configs, stats).
+//! - [`registry`]: the concurrent session map; runs training off the runtime.
+//! - [`store`]: the embedded session store (atomic files in `--data-dir`).
+//! - [`auth`]: bearer tokens and session ownership.
+//! - [`heap`]: returning freed session memory to the OS.
+//! - [`idle`]: closing connections that stay without a call.
+//! - [`handlers`]: the `RewardCritic` methods.
+//! - [`web`]: the HTTP listener: `/metrics` and the live session page.
+//! - [`server`]: wiring, TLS, health, graceful shutdown.
 
-pub mod critic;
-pub mod nn;
-pub mod service;
-pub mod synthetic;
+pub mod auth;
+pub mod convert;
+pub mod handlers;
+pub mod heap;
+pub mod idle;
+pub mod registry;
+pub mod server;
+pub mod store;
+pub mod web;
+
+/// Generated protobuf and gRPC code for `reward_critic.v1` (the `reward-critic-proto` crate).
+pub use reward_critic_proto::v1 as pb;
+
+/// Names of the Prometheus metrics.
+pub mod metric {
+    /// Requests by `method` and gRPC `code`.
+    pub const REQUESTS: &str = "reward_critic_requests_total";
+    /// Rewards returned by Correct and CorrectStream.
+    pub const SAMPLES_CORRECTED: &str = "reward_critic_samples_corrected_total";
+    pub const ROUNDS: &str = "reward_critic_training_rounds_total";
+    pub const ROUND_SECONDS: &str = "reward_critic_training_round_seconds";
+    /// Live sessions.
+    pub const SESSIONS: &str = "reward_critic_sessions";
+    pub const PERSIST_FAILURES: &str = "reward_critic_persist_failures_total";
+}

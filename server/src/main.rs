@@ -7,10 +7,10 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
-use reward_critic::service::auth::Auth;
-use reward_critic::service::metric;
-use reward_critic::service::registry::Limits;
-use reward_critic::service::server::{run, ServerConfig, Tls, WebConfig, SERVICE_NAME};
+use reward_critic_server::auth::Auth;
+use reward_critic_server::metric;
+use reward_critic_server::registry::Limits;
+use reward_critic_server::server::{run, ServerConfig, Tls, WebConfig, SERVICE_NAME};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum LogFormat {

@@ -6,10 +6,10 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use reward_critic::critic::{Batch, CriticConfig, Method, Rounds, Samples};
-use reward_critic::service::convert::{config_from_pb, tensor};
-use reward_critic::service::pb;
-use reward_critic::service::registry::Limits;
-use reward_critic::service::store::{Loaded, SessionMeta, Store};
+use reward_critic_server::convert::{config_from_pb, tensor};
+use reward_critic_server::pb;
+use reward_critic_server::registry::Limits;
+use reward_critic_server::store::{Loaded, SessionMeta, Store};
 
 fn streaming_session() -> (SessionMeta, Rounds) {
     let mut c = CriticConfig::new(Method::Drc, 3, 1);
@@ -148,6 +148,6 @@ fn random_configs_and_tensors_never_panic() {
         let t = pb::Tensor { shape, data: (0..rng.random_range(0..40)).map(|_| rng.random()).collect() };
         let rows = rng.random_range(0..6);
         let _ = tensor("obs", Some(&t), rows, rng.random_bool(0.5).then(|| rng.random_range(0..4)));
-        let _ = reward_critic::service::convert::batch_rows(Some(&t));
+        let _ = reward_critic_server::convert::batch_rows(Some(&t));
     }
 }

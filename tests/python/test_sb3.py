@@ -1,6 +1,5 @@
 """Stable-Baselines3 integration on real envs (MuJoCo Hopper, CartPole) and the real server."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch

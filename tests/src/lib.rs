@@ -130,3 +130,8 @@ impl Drop for Server {
         self.kill();
     }
 }
+
+/// The README's Rust examples, compiled (and, where not `no_run`, run) as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../../README.md")]
+pub struct ReadmeDoctests;

@@ -22,10 +22,8 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Code, Request, Status, Streaming};
 
-/// Generated protobuf types and the raw tonic client.
-pub mod pb {
-    tonic::include_proto!("reward_critic.v1");
-}
+/// Generated protobuf types and the raw tonic client (the `reward-critic-proto` crate).
+pub use reward_critic_proto::v1 as pb;
 
 pub use pb::{RoundRecord, Session, SessionConfig, SessionStats};
 

@@ -11,9 +11,9 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
-use crate::critic::select::{select, Votes};
-use crate::critic::{Batch, Bins, Critic, CriticConfig, Method, RangeEstimate, Selector};
+use crate::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
+use reward_critic::critic::select::{select, Votes};
+use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method, RangeEstimate, Selector};
 
 #[derive(Clone, Debug)]
 pub struct Setting {
@@ -247,7 +247,7 @@ pub fn run_lattice(setting: &Setting, size: Size) -> LatticeResult {
         outcome: drawn.score(&critic.correct(&batch(&drawn.eval)).unwrap().rewards),
         ceiling: drawn.ceiling(setting, size),
         observed: drawn.score(&drawn.eval.observed),
-        found: stats.regime == Some(crate::critic::Regime::Lattice),
+        found: stats.regime == Some(reward_critic::critic::Regime::Lattice),
         spacing: stats.lattice.map(|l| l.spacing),
     }
 }

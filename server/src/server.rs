@@ -14,14 +14,14 @@ use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
-use super::auth::Auth;
-use super::handlers::Handlers;
-use super::idle::{CountStreams, IdleIo};
-use super::pb::reward_critic_server::RewardCriticServer;
-use super::pb::FILE_DESCRIPTOR_SET;
-use super::registry::{Limits, Registry};
-use super::store::Store;
-use super::web::{self, Web};
+use crate::auth::Auth;
+use crate::handlers::Handlers;
+use crate::idle::{CountStreams, IdleIo};
+use crate::pb::reward_critic_server::RewardCriticServer;
+use crate::pb::FILE_DESCRIPTOR_SET;
+use crate::registry::{Limits, Registry};
+use crate::store::Store;
+use crate::web::{self, Web};
 
 /// The gRPC service name health reports on (besides the whole server, "").
 pub const SERVICE_NAME: &str = "reward_critic.v1.RewardCritic";

@@ -4,7 +4,7 @@
 //! the true discretization.
 
 use reward_critic::critic::{CriticConfig, Method, RangeEstimate, Selector};
-use reward_critic::synthetic::suite::{run, settings, Estimate, Setting, Size};
+use reward_critic_synthetic::suite::{run, settings, Estimate, Setting, Size};
 
 #[test]
 fn default_gdrc_stays_near_the_drc_ceiling_and_ahead_of_the_papers_settings() {

@@ -12,7 +12,7 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method};
-use reward_critic::synthetic::{draw, Gcm, SmoothReward};
+use reward_critic_synthetic::{draw, Gcm, SmoothReward};
 
 fn main() {
     let rounds: usize = std::env::args().nth(1).map_or(3, |a| a.parse().expect("rounds"));

@@ -10,12 +10,12 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use super::auth::Tenant;
-use super::convert::{batch_rows, config_from_pb, config_to_pb, record_to_pb, stats_to_pb, tensor, to_tensor};
-use super::metric;
-use super::pb::{self, reward_critic_server::RewardCritic};
-use super::registry::{Registry, ServiceError, Session};
-use crate::critic::{Batch, InvalidArgument, Outcome};
+use crate::auth::Tenant;
+use crate::convert::{batch_rows, config_from_pb, config_to_pb, record_to_pb, stats_to_pb, tensor, to_tensor};
+use crate::metric;
+use crate::pb::{self, reward_critic_server::RewardCritic};
+use crate::registry::{Registry, ServiceError, Session};
+use reward_critic::critic::{Batch, InvalidArgument, Outcome};
 
 pub struct Handlers {
     registry: Arc<Registry>,

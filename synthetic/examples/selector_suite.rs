@@ -11,7 +11,7 @@
 //! round's per-candidate cross-entropies and each candidate's final
 //! corrections, and replays every selector's votes on those records.
 
-use reward_critic::synthetic::suite::{run, run_lattice, settings, Noise, Setting, Size, ESTIMATES};
+use reward_critic_synthetic::suite::{run, run_lattice, settings, Noise, Setting, Size, ESTIMATES};
 
 /// Sizes from SUITE_ROUNDS, SUITE_ROWS, SUITE_HIDDEN (defaults 12 x 3000, 96 wide).
 fn size() -> Size {

@@ -1,10 +1,10 @@
 //! The paper's synthetic results (Theorem 1, Fig. 1, Theorem 2 / Fig. 2) and the
-//! baselines' behaviour, on tasks from `reward_critic::synthetic`.
+//! baselines' behaviour, on tasks from `reward_critic_synthetic`.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method};
-use reward_critic::synthetic::{mean_abs_error, share_within, Gcm, KeyedGcmTask, Samples};
+use reward_critic_synthetic::{mean_abs_error, share_within, Gcm, KeyedGcmTask, Samples};
 
 const OBS: usize = 5;
 const ACT: usize = 2;

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use sha2::{Digest, Sha256};
 
-use crate::critic::{Batch, Critic, History, Rounds, Samples};
+use reward_critic::critic::{Batch, Critic, History, Rounds, Samples};
 
 /// SHA-256 (hex) over the session metadata and each `(name, bytes)` tensor, in name order.
 fn checksum<'a>(meta_json: &str, tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> String {

@@ -3,7 +3,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Feature, Method, Regime, StateError};
-use reward_critic::synthetic::{draw, Gcm, KeyedGcmTask, Samples, SmoothReward};
+use reward_critic_synthetic::{draw, Gcm, KeyedGcmTask, Samples, SmoothReward};
 
 fn samples(rows: usize, seed: u64) -> Samples {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -8,7 +8,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use reward_critic::critic::{Batch, Critic, CriticConfig, Method};
-use reward_critic::synthetic::{draw, keys, share_within, Gcm, Samples, SmoothReward};
+use reward_critic_synthetic::{draw, keys, share_within, Gcm, Samples, SmoothReward};
 
 const N_R: u32 = 10;
 const DIM: usize = 8;

@@ -6,7 +6,7 @@ use rand::{Rng, RngExt};
 
 pub mod suite;
 
-use crate::critic::Discretization;
+use reward_critic::critic::Discretization;
 
 /// The generalized confusion matrix perturbation (`docs/algorithms.md`): `1 - omega`
 /// on the diagonal, each row's other `n - 1` entries uniform random numbers

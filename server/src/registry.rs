@@ -15,9 +15,9 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use tonic::Status;
 
-use super::metric;
-use super::store::{SaveError, SessionMeta, Skipped, Store};
-use crate::critic::{Batch, CriticConfig, InvalidArgument, Outcome, RoundRecord, Rounds, Stats};
+use crate::metric;
+use crate::store::{SaveError, SessionMeta, Skipped, Store};
+use reward_critic::critic::{Batch, CriticConfig, InvalidArgument, Outcome, RoundRecord, Rounds, Stats};
 
 /// Server-side limits.
 #[derive(Clone, Debug)]
@@ -488,7 +488,7 @@ impl Registry {
         // The last reference, unless a call still holds the session: its memory goes back now.
         drop(_training);
         drop(session);
-        super::heap::trim();
+        crate::heap::trim();
         Ok(())
     }
 
@@ -549,7 +549,7 @@ impl Registry {
         *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&next);
         let previous = std::mem::replace(&mut *write(&session.state), next);
         drop(previous); // outside the lock
-        super::heap::trim_at_most_every_second();
+        crate::heap::trim_at_most_every_second();
         Ok(outcome)
     }
 

@@ -22,9 +22,9 @@ use axum::{Json, Router};
 use metrics_exporter_prometheus::PrometheusHandle;
 use serde::Serialize;
 
-use super::auth::Auth;
-use super::registry::{Registry, ServiceError, Session};
-use crate::critic::{Method, RoundRecord, Stats};
+use crate::auth::Auth;
+use crate::registry::{Registry, ServiceError, Session};
+use reward_critic::critic::{Method, RoundRecord, Stats};
 
 const PAGE: &str = include_str!("web/index.html");
 /// Records per detail response; the page asks again for the rest.

@@ -51,7 +51,7 @@ impl Auth {
     pub fn check(&self, req: Request<()>) -> Result<Request<()>, Status> {
         self.admit(req).inspect_err(|refused| {
             // Refused calls never reach a handler: counted and logged here.
-            metrics::counter!(super::metric::REQUESTS, "method" => "(auth)", "code" => format!("{:?}", refused.code()))
+            metrics::counter!(crate::metric::REQUESTS, "method" => "(auth)", "code" => format!("{:?}", refused.code()))
                 .increment(1);
             tracing::warn!(reason = refused.message(), "refused a call without a valid token");
         })

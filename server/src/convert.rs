@@ -1,8 +1,8 @@
 //! Conversions between wire messages and the critic core. Every rejection is
 //! an `InvalidArgument` naming the field.
 
-use super::pb;
-use crate::critic::{
+use crate::pb;
+use reward_critic::critic::{
     BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, RoundRecord, Selector, Stats,
 };
 
