@@ -3,7 +3,8 @@
 
 use crate::pb;
 use reward_critic::critic::{
-    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, RoundRecord, Selector, Stats,
+    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, RoundRecord, Samples, Selector,
+    Stats,
 };
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
@@ -46,6 +47,28 @@ pub fn batch_rows(rewards: Option<&pb::Tensor>) -> Result<usize, InvalidArgument
         [n] => Ok(*n as usize),
         other => Err(invalid("rewards", format!("shape {other:?}, expected [B]"))),
     }
+}
+
+/// A Correct request's arrays decoded per the wire shapes the session's config
+/// gives (`rows` from the rewards). The samples' own check (finite values, the
+/// features' needs) is the core's [`Samples::check`], run once by the registry.
+/// `terminated`/`truncated` are not used by the critics; a length that does
+/// not match is still refused.
+///
+/// # Errors
+/// A tensor of the wrong shape or size, or flags of the wrong length.
+pub fn samples_from_pb(req: &pb::CorrectRequest, rows: usize, c: &CriticConfig) -> Result<Samples, InvalidArgument> {
+    for (field, v) in [("terminated", &req.terminated), ("truncated", &req.truncated)] {
+        if !v.is_empty() && v.len() != rows {
+            return Err(invalid(field, format!("{} flags for {rows} samples", v.len())));
+        }
+    }
+    Ok(Samples {
+        rewards: tensor("rewards", req.rewards.as_ref(), rows, None)?,
+        obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,
+        actions: tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?,
+        next_obs: req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?,
+    })
 }
 
 pub fn to_tensor(values: &[f32]) -> pb::Tensor {

@@ -1,6 +1,7 @@
-//! The `RewardCritic` gRPC methods. Each decodes its request, runs the
-//! registry operation on a blocking thread when it may train or touch disk,
-//! and counts itself in the request metrics.
+//! The `RewardCritic` gRPC methods. Each reads its request, calls the registry
+//! (Correct: one async call that decides where the work runs; create and delete
+//! touch disk, so they run on a blocking thread), and counts itself in the
+//! request metrics.
 
 use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -11,11 +12,11 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::auth::Tenant;
-use crate::convert::{batch_rows, config_from_pb, config_to_pb, record_to_pb, stats_to_pb, tensor, to_tensor};
+use crate::convert::{batch_rows, config_from_pb, config_to_pb, record_to_pb, samples_from_pb, stats_to_pb, to_tensor};
 use crate::metric;
 use crate::pb::{self, reward_critic_server::RewardCritic};
 use crate::registry::{Registry, ServiceError, Session};
-use reward_critic::critic::{Batch, InvalidArgument, Outcome};
+use reward_critic::critic::{InvalidArgument, Outcome};
 
 pub struct Handlers {
     registry: Arc<Registry>,
@@ -60,19 +61,6 @@ fn session_pb(s: &Session) -> pb::Session {
     }
 }
 
-fn flags(field: &str, v: &[bool], rows: usize) -> Result<(), InvalidArgument> {
-    if !v.is_empty() && v.len() != rows {
-        return Err(InvalidArgument::new(field, format!("{} flags for {rows} samples", v.len())));
-    }
-    Ok(())
-}
-
-/// Inference batches up to this many input values run on the async worker when
-/// the session is free (a forward pass of this size takes well under a
-/// millisecond); larger ones, and every training call, go to a blocking thread.
-/// Measured: the hop costs ~0.03-0.05 ms of a ~0.25 ms one-sample round trip.
-const INLINE_VALUES: usize = 16 * 1024;
-
 /// One Correct request, unary or from a stream.
 /// Sets its flag when dropped: when tonic drops a call's future (the client
 /// cancelled, its deadline passed, or shutdown's drain deadline aborted it), the
@@ -90,49 +78,9 @@ async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectReques
     let _stop_on_drop = StopOnDrop(stop.clone());
     let session = registry.get(&tenant, &req.session_id)?;
     let rows = batch_rows(req.rewards.as_ref()).map_err(ServiceError::from)?;
-    // Over the limit is refused before any array is decoded.
-    registry.check_rows(rows)?;
     let train = req.train;
-    if !train && rows * session.config.feature_dim() <= INLINE_VALUES {
-        let decoded = Decoded::new(&session, &req, rows).map_err(ServiceError::from)?;
-        if let Some(outcome) = registry.try_infer(&session, &decoded.batch()) {
-            return Ok(respond(rows, outcome?));
-        }
-        // A round holds the session: wait for it off the runtime, with the batch already decoded.
-        return blocking(move || Ok(respond(rows, registry.correct(&session, &decoded.batch(), false, &stop)?))).await;
-    }
-    blocking(move || {
-        let decoded = Decoded::new(&session, &req, rows)?;
-        Ok(respond(rows, registry.correct(&session, &decoded.batch(), train, &stop)?))
-    })
-    .await
-}
-
-/// The arrays of a request, decoded and checked against the session's shapes.
-struct Decoded {
-    obs: Vec<f32>,
-    actions: Vec<f32>,
-    rewards: Vec<f32>,
-    next_obs: Option<Vec<f32>>,
-}
-
-impl Decoded {
-    fn new(session: &Session, req: &pb::CorrectRequest, rows: usize) -> Result<Self, InvalidArgument> {
-        let c = &session.config;
-        let decoded = Decoded {
-            rewards: tensor("rewards", req.rewards.as_ref(), rows, None)?,
-            obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,
-            actions: tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?,
-            next_obs: req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?,
-        };
-        flags("terminated", &req.terminated, rows)?;
-        flags("truncated", &req.truncated, rows)?;
-        Ok(decoded)
-    }
-
-    fn batch(&self) -> Batch<'_> {
-        Batch { obs: &self.obs, actions: &self.actions, rewards: &self.rewards, next_obs: self.next_obs.as_deref() }
-    }
+    let outcome = registry.correct(session, rows, train, move |config| samples_from_pb(&req, rows, config), stop).await?;
+    Ok(respond(rows, outcome))
 }
 
 /// The answer, with `rounds`/`chosen_bins` of the critic that corrected (from the outcome,

@@ -17,7 +17,7 @@ use tonic::Status;
 
 use crate::metric;
 use crate::store::{SaveError, SessionMeta, Skipped, Store};
-use reward_critic::critic::{Batch, CriticConfig, InvalidArgument, Outcome, RoundRecord, Rounds, Stats};
+use reward_critic::critic::{Batch, Checked, CriticConfig, InvalidArgument, Outcome, RoundRecord, Rounds, Samples, Stats};
 
 /// Server-side limits.
 #[derive(Clone, Debug)]
@@ -146,6 +146,12 @@ pub struct Registry {
     /// Set at shutdown before the final stores: rounds stop, train calls are refused.
     closing: AtomicBool,
 }
+
+/// Inference batches up to this many input values run on the async worker when
+/// the session is free (a forward pass of this size takes well under a
+/// millisecond); larger ones, and every training call, go to a blocking thread.
+/// Measured: the hop costs ~0.03-0.05 ms of a ~0.25 ms one-sample round trip.
+const INLINE_VALUES: usize = 16 * 1024;
 
 /// A slot among the concurrent rounds, given back on drop.
 struct RoundSlot<'a>(&'a Registry);
@@ -492,7 +498,53 @@ impl Registry {
         Ok(())
     }
 
-    /// Corrects a batch (blocking: may train).
+    /// Corrects a batch: the one entry of Correct and CorrectStream, which owns
+    /// where the work runs. The limit on `rows` comes first; `decode` (wire to
+    /// samples) then runs where the work runs, and its samples are checked once.
+    /// Small inference runs inline on the async worker when the session is free;
+    /// training, large batches, and inference that finds a round's swap holding
+    /// the session go to a blocking thread.
+    ///
+    /// # Errors
+    /// As [`Registry::correct_blocking`], and `decode`'s rejections.
+    pub async fn correct(
+        self: &Arc<Self>,
+        session: Arc<Session>,
+        rows: usize,
+        train: bool,
+        decode: impl FnOnce(&CriticConfig) -> Result<Samples, InvalidArgument> + Send + 'static,
+        stop: Arc<AtomicBool>,
+    ) -> Result<Outcome, ServiceError> {
+        self.check_rows(rows)?;
+        session.touch();
+        if !train && rows * session.config.feature_dim() <= INLINE_VALUES {
+            let samples = decode(&session.config)?.check(&session.config)?;
+            match session.state.try_read() {
+                Ok(state) => return Ok(state.submit_readonly(&samples.batch())),
+                Err(std::sync::TryLockError::Poisoned(p)) => return Ok(p.into_inner().submit_readonly(&samples.batch())),
+                Err(std::sync::TryLockError::WouldBlock) => {}
+            }
+            return self.off_runtime(move |r| r.correct_blocking(&session, &samples.batch(), false, &stop)).await;
+        }
+        self.off_runtime(move |r| {
+            let samples = decode(&session.config)?.check(&session.config)?;
+            r.correct_blocking(&session, &samples.batch(), train, &stop)
+        })
+        .await
+    }
+
+    /// Runs registry work on a blocking thread.
+    async fn off_runtime<T: Send + 'static>(
+        self: &Arc<Self>,
+        work: impl FnOnce(&Registry) -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        let registry = self.clone();
+        tokio::task::spawn_blocking(move || work(&registry))
+            .await
+            .unwrap_or_else(|e| Err(ServiceError::Internal(format!("worker failed: {e}"))))
+    }
+
+    /// Corrects a checked batch (blocking: may train).
     ///
     /// A call that runs a round trains a copy of the session while inference
     /// keeps reading the committed state, stores the copy, and only then swaps
@@ -501,13 +553,17 @@ impl Registry {
     /// training steps and while waiting for a round slot).
     ///
     /// # Errors
-    /// INVALID_ARGUMENT for a bad batch, RESOURCE_EXHAUSTED over the batch limit,
-    /// UNAVAILABLE when the trained state cannot be stored, CANCELLED on `stop`.
-    pub fn correct(&self, session: &Session, batch: &Batch, train: bool, stop: &AtomicBool) -> Result<Outcome, ServiceError> {
-        self.check_batch(batch)?;
-        session.touch();
+    /// UNAVAILABLE when the trained state cannot be stored or the server is
+    /// closing, CANCELLED on `stop`, NOT_FOUND once the session was deleted.
+    pub fn correct_blocking(
+        &self,
+        session: &Session,
+        batch: &Checked,
+        train: bool,
+        stop: &AtomicBool,
+    ) -> Result<Outcome, ServiceError> {
         if !train {
-            return Ok(read(&session.state).submit_readonly(batch)?);
+            return Ok(read(&session.state).submit_readonly(batch));
         }
         let closing = || ServiceError::Unavailable("the server is shutting down; train again after it restarts".into());
         if self.closing.load(Ordering::SeqCst) {
@@ -536,7 +592,7 @@ impl Registry {
         let _slot = self.round_slot(&halt).ok_or_else(cancelled)?;
         let mut next = read(&session.state).clone();
         let started = Instant::now();
-        let outcome = next.submit_until(batch, true, &halt)?.ok_or_else(cancelled)?;
+        let outcome = next.submit_until(batch, true, &halt).ok_or_else(cancelled)?;
         metrics::counter!(metric::ROUNDS).increment(1);
         metrics::histogram!(metric::ROUND_SECONDS).record(started.elapsed().as_secs_f64());
         if halt() {
@@ -556,8 +612,7 @@ impl Registry {
     /// Streamed samples short of a round: logged (fsynced) under the read lock,
     /// so inference goes on meanwhile, then appended in place. The caller holds
     /// the session's training lock, so nothing else changes the state between.
-    fn append(&self, session: &Session, batch: &Batch) -> Result<Outcome, ServiceError> {
-        batch.validate(&session.config)?;
+    fn append(&self, session: &Session, batch: &Checked) -> Result<Outcome, ServiceError> {
         let refused =
             |e: std::io::Error| ServiceError::Unavailable(format!("cannot log the samples, so they were not taken: {e}"));
         if session.log_suspect.load(Ordering::SeqCst) {
@@ -566,43 +621,23 @@ impl Registry {
             session.log_suspect.store(false, Ordering::SeqCst);
         }
         let received = read(&session.state).received();
-        self.store.append_log(&session.meta.id, received, batch).map_err(|e| {
+        self.store.append_log(&session.meta.id, received, batch.batch()).map_err(|e| {
             self.store_ok.store(false, Ordering::SeqCst);
             session.log_suspect.store(true, Ordering::SeqCst);
             metrics::counter!(metric::PERSIST_FAILURES).increment(1);
             refused(e)
         })?;
         let mut state = write(&session.state);
-        let outcome = state.submit(batch, true)?;
+        let outcome = state.submit_until(batch, true, &|| false).expect("short of a round: nothing to stop");
         *session.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = Snapshot::of(&state);
         Ok(outcome)
     }
 
-    /// Inference without blocking: `None` when a round holds the session (then
-    /// use [`Registry::correct`] on a blocking thread).
-    pub fn try_infer(&self, session: &Session, batch: &Batch) -> Option<Result<Outcome, ServiceError>> {
-        if let Err(e) = self.check_batch(batch) {
-            return Some(Err(e));
-        }
-        session.touch();
-        let state = match session.state.try_read() {
-            Ok(s) => s,
-            Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
-            Err(std::sync::TryLockError::WouldBlock) => return None,
-        };
-        Some(state.submit_readonly(batch).map_err(ServiceError::from))
-    }
-
-    fn check_batch(&self, batch: &Batch) -> Result<(), ServiceError> {
-        self.check_rows(batch.len())
-    }
-
-    /// The batch-size limit on a row count: the handler calls it as soon as the rewards'
-    /// shape is read, before it decodes any array.
+    /// The batch-size limit on a row count, checked before any array is decoded.
     ///
     /// # Errors
     /// RESOURCE_EXHAUSTED above `--max-batch-samples`.
-    pub fn check_rows(&self, rows: usize) -> Result<(), ServiceError> {
+    fn check_rows(&self, rows: usize) -> Result<(), ServiceError> {
         if rows > self.limits.max_batch_samples {
             return Err(ServiceError::Exhausted(format!(
                 "rewards: batch of {rows} samples above the server's max batch samples ({})",

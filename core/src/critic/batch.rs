@@ -1,7 +1,24 @@
-//! A batch of samples and its checks against a session's config.
+//! A batch of samples and its one check against a session's config.
+//!
+//! [`Batch::check`] (or [`Samples::check`] for owned samples) is the only place
+//! that checks shapes and values; it returns a [`Checked`] batch, and the inner
+//! paths (training, inference, the streaming buffer) take only that. So a
+//! request is checked once, however many layers it passes through.
 
 use super::config::{CriticConfig, Feature};
 use super::error::{invalid, InvalidArgument};
+use super::rounds::Samples;
+
+/// How many batches [`Batch::check`] has checked in this process (feature
+/// `check-count`, for the test that counts one check per request).
+#[cfg(feature = "check-count")]
+static CHECKS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Batches checked so far in this process (feature `check-count`).
+#[cfg(feature = "check-count")]
+pub fn checks_run() -> u64 {
+    CHECKS.load(std::sync::atomic::Ordering::SeqCst)
+}
 
 /// Samples `(s, a, r~[, s'])` as row-major float32 arrays.
 #[derive(Clone, Copy, Debug)]
@@ -25,12 +42,19 @@ impl<'a> Batch<'a> {
         self.rewards.is_empty()
     }
 
-    /// Checks shapes and values against `config`.
+    /// Checks shapes and values against `config`: the one check a batch gets.
     ///
     /// # Errors
     /// Empty batch, a shape mismatch, a missing `next_obs`, or a NaN/Inf (naming
     /// the field, sample and element).
-    pub fn validate(&self, config: &CriticConfig) -> Result<(), InvalidArgument> {
+    pub fn check(self, config: &CriticConfig) -> Result<Checked<'a>, InvalidArgument> {
+        #[cfg(feature = "check-count")]
+        CHECKS.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        self.validate(config)?;
+        Ok(Checked(self))
+    }
+
+    fn validate(&self, config: &CriticConfig) -> Result<(), InvalidArgument> {
         let rows = self.len();
         if rows == 0 {
             return Err(invalid("rewards", "empty batch"));
@@ -68,6 +92,60 @@ impl<'a> Batch<'a> {
             }
         }
         x
+    }
+}
+
+/// A batch that passed [`Batch::check`] against its session's config. Only the
+/// check (and, inside the crate, samples taken from checked batches) makes one.
+#[derive(Clone, Copy, Debug)]
+pub struct Checked<'a>(Batch<'a>);
+
+impl<'a> Checked<'a> {
+    /// Samples that were checked when they arrived (the streaming buffer).
+    pub(crate) fn trusted(batch: Batch<'a>) -> Self {
+        Checked(batch)
+    }
+
+    pub fn batch(&self) -> &Batch<'a> {
+        &self.0
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+/// Owned samples that passed the check: what a server moves to the thread that
+/// trains, so the batch is not checked again there.
+#[derive(Clone, Debug)]
+pub struct CheckedSamples(Samples);
+
+impl CheckedSamples {
+    pub fn batch(&self) -> Checked<'_> {
+        Checked(self.0.as_batch())
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+impl Samples {
+    /// [`Batch::check`] for owned samples.
+    ///
+    /// # Errors
+    /// As [`Batch::check`].
+    pub fn check(self, config: &CriticConfig) -> Result<CheckedSamples, InvalidArgument> {
+        self.as_batch().check(config)?;
+        Ok(CheckedSamples(self))
     }
 }
 

@@ -19,7 +19,9 @@ mod rounds;
 pub mod select;
 mod state;
 
-pub use batch::Batch;
+#[cfg(feature = "check-count")]
+pub use batch::checks_run;
+pub use batch::{Batch, Checked, CheckedSamples};
 pub use config::{BinValue, Bins, CriticConfig, Feature, Loss, Method, RangeEstimate, Selector};
 pub use error::{InvalidArgument, StateError};
 pub use gdrc::{Grid, Regime};
@@ -196,23 +198,17 @@ impl Critic {
     /// # Errors
     /// When the batch does not fit the config.
     pub fn train_round_until(&mut self, batch: &Batch, stop: &dyn Fn() -> bool) -> Result<Option<Correction>, InvalidArgument> {
-        self.train_round_on(batch, batch.len(), stop)
+        let checked = batch.check(&self.config)?;
+        Ok(self.train_round_on(&checked, checked.len(), stop))
     }
 
-    /// A training round on `batch`, of which only the last `fresh` samples are new
-    /// (streaming with `replay` trains on older ones again). The network trains on
-    /// the whole batch; what accumulates across rounds (samples seen, GDRC's range
-    /// window and lattice pairs, SR's label counts) takes each sample once.
-    ///
-    /// # Errors
-    /// When the batch does not fit the config.
-    pub fn train_round_on(
-        &mut self,
-        batch: &Batch,
-        fresh: usize,
-        stop: &dyn Fn() -> bool,
-    ) -> Result<Option<Correction>, InvalidArgument> {
-        batch.validate(&self.config)?;
+    /// A training round on a checked batch, of which only the last `fresh`
+    /// samples are new (streaming with `replay` trains on older ones again). The
+    /// network trains on the whole batch; what accumulates across rounds (samples
+    /// seen, GDRC's range window and lattice pairs, SR's label counts) takes each
+    /// sample once. `None` when `stop()` ended the round.
+    pub fn train_round_on(&mut self, checked: &Checked, fresh: usize, stop: &dyn Fn() -> bool) -> Option<Correction> {
+        let batch = checked.batch();
         let fresh = fresh.min(batch.len());
         let x = batch.features(&self.config);
         let corrected = match &mut self.model {
@@ -227,10 +223,10 @@ impl Critic {
             Model::Classifier(c) => c.fit_round(&x, batch.rewards, fresh, stop),
             Model::Lattice(g) => g.fit_round(&x, batch.rewards, fresh, stop),
         };
-        let Some(Corrected { rewards, held, unsure }) = corrected else { return Ok(None) };
+        let Corrected { rewards, held, unsure } = corrected?;
         self.samples_seen += fresh as u64;
         self.rounds += 1;
-        Ok(Some(Correction { rewards, corrected: true, held, unsure }))
+        Some(Correction { rewards, corrected: true, held, unsure })
     }
 
     /// Inference only with the current critic; nothing is stored. Before the
@@ -239,9 +235,14 @@ impl Critic {
     /// # Errors
     /// When the batch does not fit the config.
     pub fn correct(&self, batch: &Batch) -> Result<Correction, InvalidArgument> {
-        batch.validate(&self.config)?;
+        Ok(self.correct_checked(&batch.check(&self.config)?))
+    }
+
+    /// [`Critic::correct`] of a checked batch.
+    pub fn correct_checked(&self, checked: &Checked) -> Correction {
+        let batch = checked.batch();
         if self.rounds == 0 {
-            return Ok(Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0, unsure: 0 });
+            return Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0, unsure: 0 };
         }
         let x = batch.features(&self.config);
         let Corrected { rewards, held, unsure } = match &self.model {
@@ -251,7 +252,7 @@ impl Critic {
             Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
             Model::Lattice(g) => g.correct(&x, batch.rewards),
         };
-        Ok(Correction { rewards, corrected: true, held, unsure })
+        Correction { rewards, corrected: true, held, unsure }
     }
 
     /// DRC/GDRC diagnostics: the batch corrected by every candidate critic, in
@@ -260,7 +261,7 @@ impl Critic {
     /// # Errors
     /// When the batch does not fit the config.
     pub fn correct_by_each_candidate(&self, batch: &Batch) -> Result<Option<Vec<Vec<f32>>>, InvalidArgument> {
-        batch.validate(&self.config)?;
+        batch.check(&self.config)?;
         Ok(match &self.model {
             Model::Classifier(c) => c.correct_by_each(&batch.features(&self.config), batch.rewards),
             Model::Lattice(g) => (self.rounds > 0).then(|| vec![g.correct(&batch.features(&self.config), batch.rewards).rewards]),

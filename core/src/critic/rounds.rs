@@ -9,7 +9,7 @@
 //!   corrected by the current critic.
 //! - `train = false`: inference only; nothing is stored.
 
-use super::{Batch, Correction, Critic, CriticConfig, Feature, History, InvalidArgument, RoundRecord};
+use super::{Batch, Checked, Correction, Critic, CriticConfig, Feature, History, InvalidArgument, RoundRecord};
 
 /// Owned samples, row-major, oldest first.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -32,6 +32,11 @@ impl Samples {
 
     pub fn is_empty(&self) -> bool {
         self.rewards.is_empty()
+    }
+
+    /// All the samples as a batch (unchecked: see [`Samples::check`]).
+    pub fn as_batch(&self) -> Batch<'_> {
+        Batch { obs: &self.obs, actions: &self.actions, rewards: &self.rewards, next_obs: self.next_obs.as_deref() }
     }
 
     fn push(&mut self, b: &Batch) {
@@ -62,17 +67,17 @@ impl Samples {
         self.rewards.drain(..drop);
     }
 
-    /// The `n` most recent samples as a batch.
-    fn tail(&self, n: usize) -> Batch<'_> {
+    /// The `n` most recent samples as a batch (each was checked when it arrived).
+    fn tail(&self, n: usize) -> Checked<'_> {
         let (rows, from) = (self.len(), self.len() - n.min(self.len()));
         let rows_of = |v: &'_ [f32]| -> usize { v.len().checked_div(rows).unwrap_or(0) };
         let (ow, aw) = (rows_of(&self.obs), rows_of(&self.actions));
-        Batch {
+        Checked::trusted(Batch {
             obs: &self.obs[from * ow..],
             actions: &self.actions[from * aw..],
             next_obs: self.next_obs.as_deref().map(|v| &v[from * rows_of(v)..]),
             rewards: &self.rewards[from..],
-        }
+        })
     }
 }
 
@@ -167,44 +172,34 @@ impl Rounds {
     }
 
     /// Inference only (`train = false`), through a shared reference.
-    ///
-    /// # Errors
-    /// When the batch does not fit the config.
-    pub fn submit_readonly(&self, batch: &Batch) -> Result<Outcome, InvalidArgument> {
-        Ok(self.outcome(self.critic.correct(batch)?, false))
+    pub fn submit_readonly(&self, batch: &Checked) -> Outcome {
+        self.outcome(self.critic.correct_checked(batch), false)
     }
 
-    /// Corrects a batch, training first as the session's semantics say. A
-    /// rejected batch changes nothing.
+    /// Checks a batch and corrects it, training first as the session's semantics
+    /// say. A rejected batch changes nothing.
     ///
     /// # Errors
     /// When the batch does not fit the config.
     pub fn submit(&mut self, batch: &Batch, train: bool) -> Result<Outcome, InvalidArgument> {
-        Ok(self.submit_until(batch, train, &|| false)?.expect("never stopped"))
+        let checked = batch.check(self.critic.config())?;
+        Ok(self.submit_until(&checked, train, &|| false).expect("never stopped"))
     }
 
-    /// [`Rounds::submit`] whose round gives up once `stop()` says so (`Ok(None)`);
-    /// the state is then partly updated: submit to a copy and drop it.
-    ///
-    /// # Errors
-    /// When the batch does not fit the config.
-    pub fn submit_until(
-        &mut self,
-        batch: &Batch,
-        train: bool,
-        stop: &dyn Fn() -> bool,
-    ) -> Result<Option<Outcome>, InvalidArgument> {
-        let config = self.critic.config();
-        batch.validate(config)?;
+    /// [`Rounds::submit`] of a checked batch, whose round gives up once `stop()`
+    /// says so (`None`); the state is then partly updated: submit to a copy and
+    /// drop it.
+    pub fn submit_until(&mut self, batch: &Checked, train: bool, stop: &dyn Fn() -> bool) -> Option<Outcome> {
         if !train {
-            return self.submit_readonly(batch).map(Some);
+            return Some(self.submit_readonly(batch));
         }
+        let config = self.critic.config();
         let Some(round_size) = config.round_size else {
             let correction = recorded_round(&mut self.critic, &mut self.history, batch, batch.len(), stop)?;
-            return Ok(correction.map(|correction| self.outcome(correction, true)));
+            return Some(self.outcome(correction, true));
         };
         let replay = config.replay;
-        self.buffer.push(batch);
+        self.buffer.push(batch.batch());
         self.pending += batch.len();
         self.received += batch.len() as u64;
         let mut trained = false;
@@ -212,14 +207,12 @@ impl Rounds {
             let window = replay.unwrap_or(self.pending);
             // The replayed samples were counted by earlier rounds; the pending ones are new.
             let fresh = self.pending.min(window);
-            if recorded_round(&mut self.critic, &mut self.history, &self.buffer.tail(window), fresh, stop)?.is_none() {
-                return Ok(None);
-            }
+            recorded_round(&mut self.critic, &mut self.history, &self.buffer.tail(window), fresh, stop)?;
             self.pending = 0;
             trained = true;
         }
         self.buffer.keep_last(replay.unwrap_or(0).max(self.pending));
-        Ok(Some(self.outcome(self.critic.correct(batch)?, trained)))
+        Some(self.outcome(self.critic.correct_checked(batch), trained))
     }
 }
 
@@ -228,16 +221,14 @@ impl Rounds {
 fn recorded_round(
     critic: &mut Critic,
     history: &mut History,
-    batch: &Batch,
+    batch: &Checked,
     fresh: usize,
     stop: &dyn Fn() -> bool,
-) -> Result<Option<Correction>, InvalidArgument> {
+) -> Option<Correction> {
     let started = std::time::Instant::now();
     let correction = critic.train_round_on(batch, fresh, stop)?;
-    if let Some(c) = &correction {
-        history.push(RoundRecord::new(&critic.stats(), batch.rewards, &c.rewards, started.elapsed().as_secs_f64()));
-    }
-    Ok(correction)
+    history.push(RoundRecord::new(&critic.stats(), batch.batch().rewards, &correction.rewards, started.elapsed().as_secs_f64()));
+    Some(correction)
 }
 
 #[cfg(test)]
