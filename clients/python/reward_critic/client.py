@@ -8,10 +8,11 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, TypeVar, overload
+from typing import Any, Protocol, TypeVar, cast, overload
 
 import grpc
 import numpy as np
+import numpy.typing as npt
 
 from ._pb import reward_critic_pb2 as pb
 from ._pb import reward_critic_pb2_grpc as pb_grpc
@@ -19,7 +20,7 @@ from .errors import RewardCriticError, Unavailable, from_rpc_error
 
 T = TypeVar("T")
 
-ArrayLike = Any  # numpy arrays, or anything np.asarray takes
+ArrayLike = npt.ArrayLike  # numpy arrays, or anything np.asarray takes
 
 
 def _tensor(values: ArrayLike, rows: int | None = None) -> pb.Tensor:
@@ -36,7 +37,7 @@ def _tensor(values: ArrayLike, rows: int | None = None) -> pb.Tensor:
     return pb.Tensor(shape=shape, data=a.tobytes())
 
 
-def _array(t: pb.Tensor) -> np.ndarray:
+def _array(t: pb.Tensor) -> npt.NDArray[np.float32]:
     # A writable float32 copy: np.frombuffer over the message's bytes would be read-only.
     return np.frombuffer(t.data, dtype="<f4").astype(np.float32, copy=True)
 
@@ -113,7 +114,6 @@ class RoundRecord:
 
     @classmethod
     def from_pb(cls, r: pb.RoundRecord) -> RoundRecord:
-        opt = lambda name: getattr(r, name) if r.HasField(name) else None  # noqa: E731
         return cls(
             round=r.round,
             samples=r.samples,
@@ -124,14 +124,14 @@ class RoundRecord:
             candidates=tuple(r.candidates),
             cross_entropy=tuple(r.cross_entropy),
             votes=tuple(r.votes),
-            chosen_bins=opt("chosen_bins"),
-            round_choice=opt("round_choice"),
+            chosen_bins=r.chosen_bins if r.HasField("chosen_bins") else None,
+            round_choice=r.round_choice if r.HasField("round_choice") else None,
             changed=r.changed,
             mean_abs_change=r.mean_abs_change,
-            train_loss=opt("train_loss"),
+            train_loss=r.train_loss if r.HasField("train_loss") else None,
             regime=r.regime or None,
-            lattice_spacing=opt("lattice_spacing"),
-            lattice_confidence=opt("lattice_confidence"),
+            lattice_spacing=r.lattice_spacing if r.HasField("lattice_spacing") else None,
+            lattice_confidence=r.lattice_confidence if r.HasField("lattice_confidence") else None,
         )
 
 
@@ -156,20 +156,20 @@ class History(Sequence[RoundRecord]):
         span = f"rounds {self.records[0].round}-{self.records[-1].round}" if self.records else "empty"
         return f"History({len(self)} records, {span})"
 
-    def column(self, name: str) -> np.ndarray:
+    def column(self, name: str) -> npt.NDArray[np.float64]:
         """One scalar field over the records (``round``, ``seconds``, ``changed``, ``chosen_bins``, ...)."""
         values = [getattr(r, name) for r in self.records]
         return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
 
     @property
-    def rounds(self) -> np.ndarray:
+    def rounds(self) -> npt.NDArray[np.float64]:
         return self.column("round")
 
-    def reward_range(self) -> np.ndarray:
+    def reward_range(self) -> npt.NDArray[np.float64]:
         """``[n, 2]`` (lo, hi) per record; NaN before a range was known."""
         return np.array([r.reward_range if r.reward_range else (np.nan, np.nan) for r in self.records], dtype=np.float64).reshape(-1, 2)
 
-    def cross_entropy(self) -> tuple[tuple[int, ...], np.ndarray]:
+    def cross_entropy(self) -> tuple[tuple[int, ...], npt.NDArray[np.float64]]:
         """The latest record's candidates, and ``[n, len(candidates)]`` cross-entropy per record (NaN where a
         record had no such candidate)."""
         candidates = self.records[-1].candidates if self.records else ()
@@ -185,7 +185,7 @@ class History(Sequence[RoundRecord]):
 class Correction:
     """The full answer to one correct call."""
 
-    rewards: np.ndarray
+    rewards: npt.NDArray[np.float32]
     corrected: bool
     trained: bool
     rounds: int
@@ -196,7 +196,16 @@ class Correction:
     unsure: int = 0
 
 
-def _request(session_id: str, obs, actions, rewards, next_obs, train, terminated, truncated) -> pb.CorrectRequest:
+def _request(
+    session_id: str,
+    obs: ArrayLike,
+    actions: ArrayLike,
+    rewards: ArrayLike,
+    next_obs: ArrayLike | None,
+    train: bool,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+) -> pb.CorrectRequest:
     r = np.asarray(rewards, dtype="<f4").reshape(-1)
     rows = r.shape[0]
     req = pb.CorrectRequest(
@@ -237,6 +246,8 @@ class Session:
         self.created_unix: int = msg.created_unix
         #: The answer to the latest :meth:`correct` call (``corrected``, ``trained``, ...).
         self.last: Correction | None = None
+        #: The statistics the server sent with ``msg`` (:meth:`stats` fetches fresh ones).
+        self.last_stats: SessionStats = SessionStats.from_pb(msg.stats)
 
     def __repr__(self) -> str:
         return f"Session(id={self.id!r}, method={self.config.method!r})"
@@ -259,7 +270,7 @@ class Session:
         *,
         terminated: ArrayLike | None = None,
         truncated: ArrayLike | None = None,
-    ) -> np.ndarray:
+    ) -> npt.NDArray[np.float32]:
         """Corrected rewards, float32 ``[B]``.
 
         :param obs: ``[B, obs_dim]`` observations (each row flattened).
@@ -293,7 +304,7 @@ class Session:
     def delete(self) -> None:
         self._client.delete_session(self.id)
 
-    def correct_stream(self, batches: Iterable[dict[str, Any]], train: bool = True) -> Iterator[np.ndarray]:
+    def correct_stream(self, batches: Iterable[dict[str, Any]], train: bool = True) -> Iterator[npt.NDArray[np.float32]]:
         """Corrects many batches over one stream (for remote jobs), pipelined; yields in order.
 
         Each batch is a dict with ``obs``, ``actions``, ``rewards`` and optionally
@@ -334,7 +345,17 @@ class CorrectStream:
         client = session._client
         self._responses = client._stub.CorrectStream(requests(), metadata=client._metadata)
 
-    def correct(self, obs, actions, rewards, next_obs=None, train: bool = True, *, terminated=None, truncated=None) -> np.ndarray:
+    def correct(
+        self,
+        obs: ArrayLike,
+        actions: ArrayLike,
+        rewards: ArrayLike,
+        next_obs: ArrayLike | None = None,
+        train: bool = True,
+        *,
+        terminated: ArrayLike | None = None,
+        truncated: ArrayLike | None = None,
+    ) -> npt.NDArray[np.float32]:
         with self._lock:
             self._queue.put(_request(self._session.id, obs, actions, rewards, next_obs, train, terminated, truncated))
             try:
@@ -355,6 +376,18 @@ class CorrectStream:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _Stub(Protocol):
+    """The generated ``RewardCriticStub``'s attributes, typed (grpcio-tools writes no stub types)."""
+
+    CreateSession: grpc.UnaryUnaryMultiCallable[pb.CreateSessionRequest, pb.Session]
+    GetSession: grpc.UnaryUnaryMultiCallable[pb.GetSessionRequest, pb.Session]
+    ListSessions: grpc.UnaryUnaryMultiCallable[pb.ListSessionsRequest, pb.ListSessionsResponse]
+    DeleteSession: grpc.UnaryUnaryMultiCallable[pb.DeleteSessionRequest, pb.DeleteSessionResponse]
+    Correct: grpc.UnaryUnaryMultiCallable[pb.CorrectRequest, pb.CorrectResponse]
+    CorrectStream: grpc.StreamStreamMultiCallable[pb.CorrectRequest, pb.CorrectResponse]
+    GetHistory: grpc.UnaryUnaryMultiCallable[pb.GetHistoryRequest, pb.GetHistoryResponse]
 
 
 class Client:
@@ -383,7 +416,7 @@ class Client:
     ) -> None:
         #: ``host:port`` this client talks to.
         self.address = address
-        options = [("grpc.max_send_message_length", -1), ("grpc.max_receive_message_length", -1)]
+        options: list[tuple[str, int | str]] = [("grpc.max_send_message_length", -1), ("grpc.max_receive_message_length", -1)]
         if tls_domain:
             options.append(("grpc.ssl_target_name_override", tls_domain))
         if tls or root_certificates is not None:
@@ -393,8 +426,9 @@ class Client:
             self._channel = grpc.secure_channel(address, grpc.ssl_channel_credentials(root_certificates=roots), options=options)
         else:
             self._channel = grpc.insecure_channel(address, options=options)
-        self._stub = pb_grpc.RewardCriticStub(self._channel)
-        self._metadata = [("authorization", f"Bearer {token}")] if token else []
+        # The generated stub is untyped; _Stub gives its attributes their types.
+        self._stub = cast(_Stub, pb_grpc.RewardCriticStub(self._channel))
+        self._metadata: tuple[tuple[str, str], ...] = (("authorization", f"Bearer {token}"),) if token else ()
         self.timeout = timeout
         self.retries = max(1, retries)
 
@@ -503,9 +537,7 @@ class Client:
         return self._session(msg)
 
     def _session(self, msg: pb.Session) -> Session:
-        s = Session(self, msg)
-        s.last_stats = SessionStats.from_pb(msg.stats)  # type: ignore[attr-defined]
-        return s
+        return Session(self, msg)
 
     def get_session(self, session_id: str) -> Session:
         """Reattaches to a session (also after a server restart).

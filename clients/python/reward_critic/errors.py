@@ -48,7 +48,7 @@ class Unavailable(RewardCriticError):
     """The server is unreachable, loading or shutting down; safe calls are retried."""
 
 
-_BY_CODE = {
+_BY_CODE: dict[grpc.StatusCode | None, type[RewardCriticError]] = {
     grpc.StatusCode.INVALID_ARGUMENT: InvalidArgument,
     grpc.StatusCode.NOT_FOUND: NotFound,
     grpc.StatusCode.UNAUTHENTICATED: Unauthenticated,
@@ -65,7 +65,7 @@ def _bad_request_field(e: grpc.RpcError) -> str | None:
     from grpc_status import rpc_status
 
     try:
-        status = rpc_status.from_call(e)  # type: ignore[arg-type]
+        status = rpc_status.from_call(e)  # type: ignore[arg-type]  # a raised RpcError is also a grpc.Call
     except (ValueError, AttributeError):
         return None
     for detail in status.details if status is not None else ():

@@ -9,7 +9,7 @@ which would otherwise leak the truth to anything reading ``info``. Each draws fr
 
 from __future__ import annotations
 
-from typing import Any, SupportsFloat
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -75,7 +75,7 @@ class RewardPerturbation(gym.Wrapper):
         self._seeded = seed is not None
         self.rng = np.random.default_rng(seed)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         if seed is not None and not self._seeded:
             self.rng = np.random.default_rng(seed)
             self._seeded = True
@@ -84,7 +84,7 @@ class RewardPerturbation(gym.Wrapper):
     def perturb(self, reward: float) -> float:
         raise NotImplementedError
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         clean = {k: v for k, v in info.items() if "reward" not in k}
         clean["true_reward"] = float(reward)
@@ -130,7 +130,7 @@ class GCMPerturbation(RewardPerturbation):
             which = matrix_seed if matrix_seed is not None else (seed if seed is not None else 0)
             self.matrix = gcm_matrix(self.n_bins, omega, np.random.default_rng(which))
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         if seed is not None and not self._seeded:
             self.rng = np.random.default_rng([seed, _NOISE_STREAM])
             self._seeded = True

@@ -16,18 +16,23 @@ Discrete actions are one-hot encoded for the critic; Box actions are flattened.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+import numpy.typing as npt
 from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 from tqdm.auto import tqdm
 
 from .client import Session
 
 
-def action_features(actions: np.ndarray, space: spaces.Space) -> np.ndarray:
+def action_features(actions: np.ndarray, space: spaces.Space[Any]) -> npt.NDArray[np.float32]:
     """``[N, act_dim]`` critic features of actions: one-hot for Discrete, flattened otherwise."""
     a = np.asarray(actions)
     if isinstance(space, spaces.Discrete):
@@ -44,12 +49,12 @@ def action_features(actions: np.ndarray, space: spaces.Space) -> np.ndarray:
     raise TypeError(f"reward_critic: unsupported action space {space}")
 
 
-def action_dim(space: spaces.Space) -> int:
+def action_dim(space: spaces.Space[Any]) -> int:
     """The ``act_dim`` a session needs for this action space."""
-    return action_features(space.sample()[None] if not isinstance(space, spaces.Discrete) else np.array([space.start]), space).shape[1]
+    return int(action_features(space.sample()[None] if not isinstance(space, spaces.Discrete) else np.array([space.start]), space).shape[1])
 
 
-def _flat_obs(obs: Any, n: int) -> np.ndarray:
+def _flat_obs(obs: Any, n: int) -> npt.NDArray[np.float32]:
     if isinstance(obs, dict):
         raise TypeError("reward_critic: Dict observation spaces are not supported; flatten them first")
     return np.asarray(obs, dtype=np.float32).reshape(n, -1)
@@ -59,7 +64,7 @@ def _uses_next_obs(session: Session) -> bool:
     return "next_obs" in list(session.config.features)
 
 
-def _next_obs(new_obs: np.ndarray, dones: np.ndarray, infos: list[dict]) -> np.ndarray:
+def _next_obs(new_obs: VecEnvObs, dones: np.ndarray, infos: list[dict[str, Any]]) -> npt.NDArray[np.float32]:
     """The true next observations: SB3 VecEnvs reset done envs and keep the terminal one in infos."""
     nxt = np.array(new_obs, dtype=np.float32, copy=True)
     for i, done in enumerate(dones):
@@ -110,6 +115,8 @@ class RewardCorrectionCallback(BaseCallback):
 
     :param session: a session without ``round_size`` (one round per rollout).
     """
+
+    model: OnPolicyAlgorithm  # PPO, A2C: the algorithms with a rollout buffer
 
     def __init__(self, session: Session, verbose: int = 0) -> None:
         super().__init__(verbose)
@@ -173,14 +180,14 @@ class VecRewardCorrection(VecEnvWrapper):
             raise ValueError("VecRewardCorrection trains per step: create the session with round_size=...")
         self.session = session
         self.training = training
-        self._obs: np.ndarray | None = None
+        self._obs: VecEnvObs | None = None
         self._actions: np.ndarray | None = None
-        self._original: np.ndarray | None = None
+        self._original: npt.NDArray[np.float32] | None = None
         #: Rewards seen, changed by the correction, held by the session's margin, and changed
         #: with low confidence (the new bin less than twice as likely as the observed one).
         self.seen = self.changed = self.held = self.unsure = 0
 
-    def reset(self):
+    def reset(self) -> VecEnvObs:
         obs = self.venv.reset()
         self._obs = obs
         return obs
@@ -189,11 +196,12 @@ class VecRewardCorrection(VecEnvWrapper):
         self._actions = np.array(actions, copy=True)
         self.venv.step_async(actions)
 
-    def step_wait(self):
+    def step_wait(self) -> VecEnvStepReturn:
         new_obs, rewards, dones, infos = self.venv.step_wait()
         n = self.num_envs
         nxt = _flat_obs(_next_obs(new_obs, dones, infos), n) if _uses_next_obs(self.session) else None
         observed = np.asarray(rewards, dtype=np.float32)
+        assert self._actions is not None, "step_async sets the actions before step_wait"
         corrected = self.session.correct(
             _flat_obs(self._obs, n), action_features(self._actions, self.action_space), observed, next_obs=nxt, train=self.training
         )
@@ -208,11 +216,12 @@ class VecRewardCorrection(VecEnvWrapper):
         self._obs = new_obs
         return new_obs, corrected.astype(np.float32), dones, infos
 
-    def get_original_reward(self) -> np.ndarray:
+    def get_original_reward(self) -> npt.NDArray[np.float32]:
         """The observed rewards of the latest step."""
         if self._original is None:
             raise RuntimeError("get_original_reward() before the first step")
-        return self._original.copy()
+        # cast: numpy's stubs type copy() with typing.Self, which a Python 3.10 target lacks
+        return cast(npt.NDArray[np.float32], self._original.copy())
 
 
 class ReplayRelabelCallback(BaseCallback):
@@ -234,6 +243,8 @@ class ReplayRelabelCallback(BaseCallback):
     :param verbose: 1 shows a progress bar while a large buffer is relabelled.
     """
 
+    model: OffPolicyAlgorithm  # DQN, DDPG, SAC, TD3: the algorithms with a replay buffer
+
     def __init__(self, session: Session, every: int = 1000, window: int = 20_000, relabel_batch: int = 50_000, verbose: int = 0) -> None:
         super().__init__(verbose)
         if session.round_size is not None:
@@ -242,17 +253,22 @@ class ReplayRelabelCallback(BaseCallback):
         self.every = int(every)
         self.window = int(window)
         self.relabel_batch = int(relabel_batch)
-        self._observed: np.ndarray | None = None
+        self._observed: npt.NDArray[np.float32] | None = None
         self._pos = 0  # replay-buffer position up to which _observed is filled
-        self._buffer: Any = None  # the replay buffer _observed mirrors
+        self._buffer: ReplayBuffer | None = None  # the replay buffer _observed mirrors
         self._last_round = 0
 
-    def _stored(self) -> int:
+    def _replay_buffer(self) -> ReplayBuffer:
         b = self.model.replay_buffer
+        assert b is not None, "the algorithm creates its replay buffer before learning"
+        return b
+
+    def _stored(self) -> int:
+        b = self._replay_buffer()
         return b.buffer_size if b.full else b.pos
 
     def _on_training_start(self) -> None:
-        b = self.model.replay_buffer
+        b = self._replay_buffer()
         if self._observed is None or self._observed.shape != b.rewards.shape or self._buffer is not b:
             # A new buffer: rows already stored count as observed.
             self._observed = np.array(b.rewards, copy=True)
@@ -268,13 +284,14 @@ class ReplayRelabelCallback(BaseCallback):
     def _capture_new(self) -> None:
         """Copies the observed rewards of rows stored since the last call. Called every
         step, and SB3 stores one row per step, so the position difference is exact."""
-        b = self.model.replay_buffer
+        b = self._replay_buffer()
+        assert self._observed is not None, "_on_training_start fills _observed"
         while self._pos != b.pos:
             self._observed[self._pos] = b.rewards[self._pos]
             self._pos = (self._pos + 1) % b.buffer_size
 
-    def _rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        b = self.model.replay_buffer
+    def _rows(self, rows: np.ndarray) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32] | None]:
+        b = self._replay_buffer()
         n = len(rows) * b.n_envs
         obs = _flat_obs(b.observations[rows], n)
         acts = action_features(b.actions[rows], self.model.action_space)
@@ -291,10 +308,11 @@ class ReplayRelabelCallback(BaseCallback):
         if self.model.num_timesteps - self._last_round < self.every:
             return True
         self._last_round = self.model.num_timesteps
-        b = self.model.replay_buffer
+        b = self._replay_buffer()
         stored = self._stored()
         if stored == 0:
             return True
+        assert self._observed is not None, "_on_training_start fills _observed"
         newest = (b.pos - 1) % b.buffer_size
         recent = np.arange(newest - min(self.window // b.n_envs, stored) + 1, newest + 1) % b.buffer_size
         obs, acts, nxt = self._rows(recent)
@@ -309,19 +327,22 @@ class ReplayRelabelCallback(BaseCallback):
             obs, acts, nxt = self._rows(rows)
             observed = self._observed[rows]
             corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
-            held += self.session.last.held
-            unsure += self.session.last.unsure
+            last = self.session.last
+            assert last is not None, "correct() sets session.last"
+            held += last.held
+            unsure += last.unsure
             b.rewards[rows] = corrected.reshape(observed.shape)
         _record(self.logger, self.session, self._observed[:stored], b.rewards[:stored], held, unsure)
         _record_stats(self.logger, self.session)
         return True
 
-    def observed_rewards(self) -> np.ndarray:
+    def observed_rewards(self) -> npt.NDArray[np.float32]:
         """The observed rewards of the stored transitions (``[stored, n_envs]``)."""
         if self._observed is None:
             raise RuntimeError("observed_rewards() before training started (call learn() first)")
         self._capture_new()
-        return self._observed[: self._stored()].copy()
+        # cast: numpy's stubs type copy() with typing.Self, which a Python 3.10 target lacks
+        return cast(npt.NDArray[np.float32], self._observed[: self._stored()].copy())
 
 
 __all__ = ["ReplayRelabelCallback", "RewardCorrectionCallback", "VecRewardCorrection", "action_dim", "action_features"]

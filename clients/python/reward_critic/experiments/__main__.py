@@ -13,13 +13,19 @@ import json
 import os
 import sys
 import traceback
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from tqdm.auto import tqdm
 
 from ..errors import RewardCriticError
 
+if TYPE_CHECKING:
+    from ..client import Client
+    from .spec import RunSpec
 
-def _client(args: argparse.Namespace):
+
+def _client(args: argparse.Namespace) -> Client:
     from ..client import Client
 
     token = None
@@ -57,7 +63,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise ValueError(f"unknown method {unknown[0]!r}; one of {METHODS}")
     torch.set_num_threads(args.torch_threads)
     specs = runs_of(args.presets, seeds=args.seeds, steps=args.steps, methods=args.methods, eval_episodes=args.eval_episodes, omegas=args.omegas)
-    keys: dict[str, object] = {}
+    keys: dict[str, RunSpec] = {}
     for s in specs:
         try:
             keys.setdefault(runner.run_key(s), s)  # the same run named twice runs once
@@ -218,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
 
     args = ap.parse_args(argv)
     try:
-        return args.func(args)
+        func: Callable[[argparse.Namespace], int] = args.func
+        return func(args)
     except ValueError as e:  # bad preset, method or perturbation: say which, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2

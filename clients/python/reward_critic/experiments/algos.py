@@ -20,7 +20,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
-ALGOS = {"dqn": DQN, "ddpg": DDPG, "ppo": PPO}
+ALGOS: dict[str, type[BaseAlgorithm]] = {"dqn": DQN, "ddpg": DDPG, "ppo": PPO}
 OFF_POLICY = {"dqn", "ddpg"}
 
 
@@ -43,6 +43,8 @@ def make_model(algo: str, env_id: str, venv: VecEnv, seed: int, overrides: dict[
     kw = {**defaults(algo, env_id), **overrides}
     sigma = kw.pop("action_noise_sigma", None)
     if sigma is not None:
-        n = int(np.prod(venv.action_space.shape))
+        shape = venv.action_space.shape
+        assert shape is not None, "action noise needs a Box action space"
+        n = int(np.prod(shape))
         kw["action_noise"] = NormalActionNoise(np.zeros(n), sigma * np.ones(n))
     return ALGOS[algo]("MlpPolicy", venv, seed=seed, verbose=0, **kw)

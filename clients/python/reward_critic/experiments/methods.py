@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .. import perturb
 from .spec import RunSpec
@@ -26,11 +27,12 @@ KNOWN_MATRIX = ("sr_w", "drc_w")
 OFF_POLICY_STREAM = {"round_size": 1000, "replay": 4000}
 
 
-def confusion_matrix(spec: RunSpec) -> np.ndarray:
+def confusion_matrix(spec: RunSpec) -> npt.NDArray[np.float64]:
     """The true confusion matrix of ``spec``'s perturbation (rows: true bin)."""
     p = spec.perturbation
     if p.kind == "gcm":
         # GCMPerturbation draws its matrix from default_rng(seed) first thing: the same here.
+        assert p.n_bins is not None, "Perturbation requires n_bins for gcm"
         return perturb.gcm_matrix(int(p.n_bins), p.omega, np.random.default_rng(spec.seed))
     if p.kind == "flip":
         # Bin 0 holds -1 (never the true reward), bin 1 holds +1, flipped with probability omega.

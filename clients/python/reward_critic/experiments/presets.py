@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from collections.abc import Sequence
+from typing import Any
 
 from .spec import Perturbation, RunSpec
 
@@ -27,8 +28,8 @@ class Preset:
     seeds: tuple[int, ...]
     steps: int
     eval_episodes: int = 20
-    algo_kwargs: dict = dataclasses.field(default_factory=dict)
-    session_kwargs: dict = dataclasses.field(default_factory=dict)
+    algo_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    session_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def runs(
         self,
@@ -224,6 +225,6 @@ def expand(names: Sequence[str]) -> list[str]:
     return out
 
 
-def runs_of(names: Sequence[str], **overrides) -> list[RunSpec]:
+def runs_of(names: Sequence[str], **overrides: Any) -> list[RunSpec]:
     """The runs of several presets (or groups), in order; ``overrides`` as :meth:`Preset.runs`."""
     return [r for n in expand(names) for r in PRESETS[n].runs(**overrides)]

@@ -19,13 +19,14 @@ import json
 import os
 import pathlib
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from ..client import Client
+from ..client import Client, Session
 from . import rollouts
 from .spec import Perturbation
 
@@ -65,10 +66,12 @@ def perturbed(setting: Setting, rewards: np.ndarray) -> np.ndarray:
 def tolerance(setting: Setting) -> float:
     p = setting.perturbation
     lo, hi = p.range_for(setting.env_id)
-    return 0.05 * (hi - lo) / (p.n_bins if p.kind == "gcm" else 10)
+    bins = p.n_bins if p.kind == "gcm" else 10
+    assert bins is not None, "Perturbation requires n_bins for gcm"
+    return 0.05 * (hi - lo) / bins
 
 
-def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_dim: int):
+def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_dim: int) -> Session:
     p = setting.perturbation
     if method == "drc":
         return client.create_session(obs_dim, act_dim, method="drc", n_bins=p.n_bins, reward_range=p.range_for(setting.env_id), seed=setting.seed)
@@ -155,7 +158,7 @@ def settings(envs: Sequence[str], seeds: Sequence[int], steps: int, perturbation
     return [Setting(e, s, steps, p) for e, s, p in itertools.product(envs, seeds, perturbations)]
 
 
-def run(client: Client, todo: Sequence[Setting], methods: Sequence[str], out: pathlib.Path, log=print) -> int:
+def run(client: Client, todo: Sequence[Setting], methods: Sequence[str], out: pathlib.Path, log: Callable[[str], object] = print) -> int:
     """Runs every (setting, method) not yet in ``out``; returns how many ran."""
     done = done_keys(out)
     ran = 0
@@ -173,9 +176,13 @@ def run(client: Client, todo: Sequence[Setting], methods: Sequence[str], out: pa
     return ran
 
 
-def table(records: Sequence[dict[str, Any]]) -> dict[tuple, dict[str, dict[str, float]]]:
+#: A setting in :func:`table`: ``(env, seed, kind, n_bins, omega)``.
+_Key = tuple[str, int, str, int | None, float]
+
+
+def table(records: Sequence[dict[str, Any]]) -> dict[_Key, dict[str, dict[str, float]]]:
     """``{(env, seed, kind, n_bins, omega): {method: {recovered, mae}}}``."""
-    out: dict[tuple, dict[str, dict[str, float]]] = {}
+    out: dict[_Key, dict[str, dict[str, float]]] = {}
     for r in records:
         p = r["perturbation"]
         out.setdefault((r["env_id"], r["seed"], p["kind"], p["n_bins"], p["omega"]), {})[r["method"]] = dict(recovered=r["recovered"], mae=r["mae"])

@@ -31,6 +31,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .. import plot as rc_plot
 from ..client import History, RoundRecord
@@ -105,7 +106,7 @@ def _variant(spec: dict[str, Any]) -> str:
 def method_label(r: dict[str, Any]) -> str:
     """The run's method, with GDRC's bins told apart: runs recorded before the lattice
     default (their session has no ``bins``) were the paper's candidate ensemble."""
-    method = r["spec"]["method"]
+    method: str = r["spec"]["method"]
     if method == "gdrc" and r.get("session_config", {}).get("bins", "candidates") != "lattice":
         return "gdrc_candidates"
     return method
@@ -214,11 +215,12 @@ def _curve(points: Sequence[Sequence[float]], edges: np.ndarray) -> np.ndarray:
         return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
-def _nanmean(curves: Sequence[np.ndarray]) -> np.ndarray:
+def _nanmean(curves: Sequence[np.ndarray]) -> npt.NDArray[np.float64]:
     """Mean over runs, bin by bin, of the runs with data in that bin."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # bins no run reached stay NaN
-        return np.nanmean(curves, axis=0)
+        mean: npt.NDArray[np.float64] = np.nanmean(curves, axis=0)
+        return mean
 
 
 def _line(ax: Any, x: np.ndarray, y: np.ndarray, **kw: Any) -> None:
@@ -245,9 +247,12 @@ def _critic_run(g: Group) -> dict[str, Any] | None:
 
 def _history(r: dict[str, Any]) -> History:
     fields = {f.name for f in dataclasses.fields(RoundRecord)}
-    return History(
-        RoundRecord(**{k: tuple(v) if isinstance(v, list) else v for k, v in rec.items() if k in fields}) for rec in r["history"]
-    )
+
+    def record(rec: dict[str, Any]) -> RoundRecord:
+        kw: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in rec.items() if k in fields}
+        return RoundRecord(**kw)
+
+    return History(record(rec) for rec in r["history"])
 
 
 def plot(g: Group, plots: pathlib.Path) -> list[pathlib.Path]:
@@ -317,10 +322,10 @@ def plot(g: Group, plots: pathlib.Path) -> list[pathlib.Path]:
         observed = []
         for m in g.methods:
             runs = g.cells[w].get(m, [])
-            pts = [[[x["step"], x["mae_corrected"]] for x in r["windows"]] for r in runs]
+            run_pts = [[[x["step"], x["mae_corrected"]] for x in r["windows"]] for r in runs]
             observed += [[x["step"], x["mae_observed"]] for r in runs for x in r["windows"]]
-            if any(pts):
-                _line(ax, mids, _nanmean([_curve(p, edges) for p in pts]), label=m)
+            if any(run_pts):
+                _line(ax, mids, _nanmean([_curve(p, edges) for p in run_pts]), label=m)
         if observed:
             _line(ax, mids, _curve(observed, edges), color="grey", ls=":", label="observed")
         # Log scale: SR_W's inverted matrix can err by 100x the others at high omega.
@@ -339,7 +344,7 @@ def _true_bins(g: Group) -> int | None:
     return None
 
 
-def write(records: Sequence[dict[str, Any]], out: str | os.PathLike) -> list[pathlib.Path]:
+def write(records: Sequence[dict[str, Any]], out: str | os.PathLike[str]) -> list[pathlib.Path]:
     """Writes ``results.md``, ``summary.csv`` and ``plots/*.png`` under ``out``; returns the paths."""
     out = pathlib.Path(out)
     plots = out / "plots"

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from typing import Any
 
 
-def load(path: str | os.PathLike) -> list[dict[str, Any]]:
+def load(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     """Every complete record of ``path`` (none if it does not exist)."""
     p = pathlib.Path(path)
     if not p.exists():
@@ -32,11 +32,11 @@ def _records(p: pathlib.Path) -> Iterator[dict[str, Any]]:
             continue  # a line torn by a crash mid-write
 
 
-def done_keys(path: str | os.PathLike) -> set[str]:
+def done_keys(path: str | os.PathLike[str]) -> set[str]:
     return {r["key"] for r in load(path)}
 
 
-def append(path: str | os.PathLike, record: dict[str, Any]) -> None:
+def append(path: str | os.PathLike[str], record: dict[str, Any]) -> None:
     p = pathlib.Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     # A torn line left by a crash must not swallow this record: start on a fresh line.

@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import pathlib
 from dataclasses import dataclass
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -52,12 +53,12 @@ class _Recorder(gym.Wrapper):
         self.rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]] = []
         self._obs: np.ndarray | None = None
 
-    def reset(self, **kw):
+    def reset(self, **kw: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kw)
         self._obs = obs
         return obs, info
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         row = (np.asarray(self._obs, np.float32), np.asarray(action, np.float32).ravel(), np.asarray(obs, np.float32), float(reward), bool(terminated or truncated))
         self.rows.append(row)

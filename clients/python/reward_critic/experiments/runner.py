@@ -16,9 +16,8 @@ What a run records besides the final evaluation:
 
 from __future__ import annotations
 
-import dataclasses
-
 import contextlib
+import dataclasses
 import sys
 import time
 from typing import Any
@@ -28,6 +27,7 @@ import numpy as np
 from google.protobuf.json_format import MessageToDict
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from tqdm.auto import tqdm
 
 from ..client import Client, Session
@@ -147,7 +147,9 @@ def run(spec: RunSpec, client: Client, progress: bool = True) -> dict[str, Any]:
     venv = make_vec_env(spec.env, n_envs=1, seed=spec.seed, wrapper_class=lambda e: spec.perturbation.wrap(e, spec.seed))
     with contextlib.ExitStack() as cleanup:
         cleanup.callback(venv.close)
-        obs_dim = int(np.prod(venv.observation_space.shape))
+        obs_shape = venv.observation_space.shape
+        assert obs_shape is not None, "the paper's envs have Box observations"
+        obs_dim = int(np.prod(obs_shape))
         session = client.create_session(obs_dim=obs_dim, act_dim=action_dim(venv.action_space), seed=spec.seed, **methods.session_kwargs(spec, off_policy))
         cleanup.callback(_delete_quietly, session)
         return _train_and_evaluate(spec, venv, session, off_policy, progress)
@@ -171,6 +173,7 @@ def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: 
         hook = RewardCorrectionCallback(session)
     model = algos.make_model(spec.algo, spec.env, venv, spec.seed, spec.algo_kwargs)
     if not off_policy:
+        assert isinstance(model, OnPolicyAlgorithm), "algos other than OFF_POLICY are on-policy (PPO)"
         window = model.n_steps
     with tqdm(total=spec.steps, desc=f"{spec.env} {spec.method} s{spec.seed}", leave=False, disable=not progress, unit="step") as bar:
         recorder = RunRecorder(session, methods.recovery_tolerance(spec), window, hook, bar)

@@ -55,6 +55,7 @@ class Perturbation:
     def known_discretization(self, env_id: str) -> tuple[int, tuple[float, float]] | None:
         """``(n_bins, (lo, hi))`` a known-discretization method (drc, sr_w, sr) may use, or None."""
         if self.kind == "gcm":
+            assert self.n_bins is not None, "__post_init__ requires n_bins for gcm"
             return int(self.n_bins), self.range_for(env_id)
         if self.kind == "flip":
             return 2, perturb.PAPER_REWARD_RANGES["CartPole"]
@@ -62,12 +63,14 @@ class Perturbation:
 
     def range_for(self, env_id: str) -> tuple[float, float]:
         if self.reward_range is not None:
-            return tuple(self.reward_range)
+            lo, hi = self.reward_range
+            return lo, hi
         return perturb.preset_range_for(env_id)
 
-    def wrap(self, env: gym.Env, seed: int) -> gym.Env:
+    def wrap(self, env: gym.Env, seed: int) -> perturb.RewardPerturbation:
         """``env`` with this perturbation; ``seed`` fixes the GCM matrix and the noise stream."""
         if self.kind == "gcm":
+            assert self.n_bins is not None, "__post_init__ requires n_bins for gcm"
             return perturb.GCMPerturbation(env, n_bins=int(self.n_bins), omega=self.omega, reward_range=self.reward_range, seed=seed)
         if self.kind == "flip":
             return perturb.FlipPerturbation(env, omega=self.omega, seed=seed)

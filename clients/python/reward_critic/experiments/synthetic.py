@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ..client import Client
 from ..perturb import gcm_matrix
@@ -35,14 +36,14 @@ class Task:
     def __init__(self, n_r: int, omega: float, dim: int, seed: int) -> None:
         self.n_r, self.dim = n_r, dim
         rng = np.random.default_rng(seed)
-        self.w = rng.normal(size=(dim, 16)) * 2.0 / np.sqrt(dim)
+        self.w: npt.NDArray[np.float64] = rng.normal(size=(dim, 16)) * 2.0 / np.sqrt(dim)
         self.v = rng.normal(size=16)
         self.reference = np.sort(self._z(rng.uniform(-1, 1, size=(100_000, dim))))
         self.matrix = gcm_matrix(n_r, omega, rng)
         self.width = (HI - LO) / n_r
         self.rng = np.random.default_rng(seed + 1)
 
-    def _z(self, x: np.ndarray) -> np.ndarray:
+    def _z(self, x: np.ndarray) -> npt.NDArray[np.float64]:
         return np.tanh(x @ self.w) @ self.v
 
     def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
