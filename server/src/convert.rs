@@ -36,7 +36,7 @@ pub fn tensor(field: &str, t: Option<&pb::Tensor>, rows: usize, width: Option<us
     if t.data.len() != 4 * count {
         return Err(invalid(field, format!("{} data bytes, expected {} (float32 x {count})", t.data.len(), 4 * count)));
     }
-    Ok(t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+    Ok(t.to_f32())
 }
 
 /// Rows of a batch: the length of its rewards.
@@ -72,7 +72,7 @@ pub fn samples_from_pb(req: &pb::CorrectRequest, rows: usize, c: &CriticConfig) 
 }
 
 pub fn to_tensor(values: &[f32]) -> pb::Tensor {
-    pb::Tensor { shape: vec![values.len() as u64], data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+    pb::Tensor::from_f32(values, vec![values.len() as u64])
 }
 
 fn parse_feature(s: &str) -> Result<Feature, InvalidArgument> {
@@ -321,7 +321,7 @@ mod tests {
 
     #[test]
     fn tensors_check_shape_and_bytes() {
-        let t = pb::Tensor { shape: vec![2, 1], data: [1.0f32, -2.5].iter().flat_map(|v| v.to_le_bytes()).collect() };
+        let t = pb::Tensor::from_f32(&[1.0, -2.5], vec![2, 1]);
         assert_eq!(tensor("obs", Some(&t), 2, Some(1)).unwrap(), vec![1.0, -2.5]);
         assert_eq!(tensor("obs", Some(&t), 3, Some(1)).unwrap_err().field, "obs");
         let short = pb::Tensor { shape: vec![2, 1], data: vec![0; 7] };

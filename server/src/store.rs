@@ -2,14 +2,20 @@
 //! written atomically (temp file, fsync, rename, fsync of the directory), so a
 //! crash leaves either the old state or the new one, never a torn file.
 //!
-//! A file is a safetensors buffer: tensor `critic` (the critic's own state,
-//! `Critic::to_bytes`, as U8), the streaming buffer's arrays, metadata
-//! `reward_critic.session` with the id, owner, creation time, counters and the
-//! per-round history (older files have none and load with it empty), and
-//! `reward_critic.sha256`: a SHA-256 over that metadata and every tensor (name
-//! and bytes, in name order). A file whose checksum does not match is renamed
-//! `<id>.rcs.corrupt` (kept for inspection, never loaded). Files written before
-//! the checksum have none and load as they are.
+//! A file (version 3) is one safetensors buffer:
+//! - float32 tensors under two prefixes: `critic.` (the critic's state,
+//!   [`Critic::to_parts`]: parameters, Adam's moments, windows) and `buffer.`
+//!   (the streaming buffer: `obs`, `actions`, `rewards`, `next_obs`);
+//! - one metadata document, `reward_critic.session`: JSON with the version, the
+//!   id, owner and creation time, counters, the per-round history and the
+//!   critic's own document (`critic`);
+//! - `reward_critic.sha256`: a SHA-256 over that document and every tensor
+//!   (name and bytes, in name order). A file whose checksum does not match is
+//!   renamed `<id>.rcs.corrupt` (kept for inspection, never loaded).
+//!
+//! Older files still load: version 2 held the critic as a nested safetensors
+//! buffer (tensor `critic`, U8) under the same checksum; version 1 had no
+//! checksum. The next store of such a session writes version 3.
 //!
 //! Beside it, `<id>.wal` logs streamed `train=true` samples that are not yet in
 //! the file (see [`Store::append_log`]): each record is fsynced before its call
@@ -28,7 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use sha2::{Digest, Sha256};
 
-use reward_critic::critic::{Batch, Critic, History, Rounds, Samples};
+use reward_critic::critic::{f32_bytes, Batch, Critic, History, Rounds, Samples, TensorSource};
 
 /// SHA-256 (hex) over the session metadata and each `(name, bytes)` tensor, in name order.
 fn checksum<'a>(meta_json: &str, tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> String {
@@ -52,8 +58,9 @@ const CHECKSUM_KEY: &str = "reward_critic.sha256";
 const LOG_MAGIC: &[u8; 4] = b"RCW1";
 /// The sample log's length field for an absent `next_obs`.
 const NO_NEXT_OBS: u64 = u64::MAX;
-/// 2: files carry the checksum and must; version 1 files (before checksums) load unchecked.
-const VERSION: u32 = 2;
+/// 3: one document, prefixed tensors. 2 (the critic nested as bytes) and 1 (2 without
+/// the checksum) are read.
+const VERSION: u32 = 3;
 const EXT: &str = "rcs";
 
 /// Everything about a session that is not its critic.
@@ -77,6 +84,9 @@ struct FileMeta<'a> {
     /// Borrowed when writing: a store runs after every round and must not copy it.
     #[serde(default)]
     history: Cow<'a, History>,
+    /// The critic's state document (version 3; its tensors are under `critic.`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    critic: Option<serde_json::Value>,
 }
 
 /// How a decode error says the file's checksum did not match.
@@ -106,10 +116,6 @@ pub struct Store {
     dir: PathBuf,
     /// Whether streamed samples are logged before their call is answered.
     sample_log: bool,
-}
-
-fn f32_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
 fn remove_if_present(path: &Path) -> std::io::Result<()> {
@@ -144,30 +150,35 @@ impl Store {
     /// Encodes a session.
     pub fn encode(meta: &SessionMeta, rounds: &Rounds) -> Vec<u8> {
         let (critic, buffer, pending) = rounds.parts();
-        let received = rounds.received();
-        let mut tensors: Vec<(&str, Vec<u8>, Dtype, usize)> = vec![
-            ("critic", critic.to_bytes(), Dtype::U8, 0),
-            ("buffer.obs", f32_bytes(&buffer.obs), Dtype::F32, 0),
-            ("buffer.actions", f32_bytes(&buffer.actions), Dtype::F32, 0),
-            ("buffer.rewards", f32_bytes(&buffer.rewards), Dtype::F32, 0),
-        ];
+        let state = critic.to_parts();
+        let mut tensors: Vec<(String, &[f32])> =
+            state.tensors.iter().map(|(name, v)| (format!("critic.{name}"), v.as_ref())).collect();
+        tensors.extend([
+            ("buffer.obs".to_string(), buffer.obs.as_slice()),
+            ("buffer.actions".to_string(), buffer.actions.as_slice()),
+            ("buffer.rewards".to_string(), buffer.rewards.as_slice()),
+        ]);
         if let Some(next) = &buffer.next_obs {
-            tensors.push(("buffer.next_obs", f32_bytes(next), Dtype::F32, 0));
+            tensors.push(("buffer.next_obs".to_string(), next.as_slice()));
         }
-        for t in &mut tensors {
-            t.3 = if t.2 == Dtype::U8 { t.1.len() } else { t.1.len() / 4 };
-        }
-        let views: Vec<(&str, TensorView)> =
-            tensors.iter().map(|(n, b, d, len)| (*n, TensorView::new(*d, vec![*len], b).expect("sizes match"))).collect();
-        let history = Cow::Borrowed(rounds.history());
-        let file_meta = FileMeta { version: VERSION, session: meta.clone(), pending, received, history };
+        let file_meta = FileMeta {
+            version: VERSION,
+            session: meta.clone(),
+            pending,
+            received: rounds.received(),
+            history: Cow::Borrowed(rounds.history()),
+            critic: Some(state.meta),
+        };
         let json = serde_json::to_string(&file_meta).expect("serialises");
-        let sum = checksum(&json, tensors.iter().map(|(n, b, _, _)| (*n, b.as_slice())));
+        let sum = checksum(&json, tensors.iter().map(|(n, v)| (n.as_str(), f32_bytes(v))));
+        let views = tensors
+            .iter()
+            .map(|(n, v)| (n.as_str(), TensorView::new(Dtype::F32, vec![v.len()], f32_bytes(v)).expect("sizes match")));
         let info = HashMap::from([(META_KEY.to_string(), json), (CHECKSUM_KEY.to_string(), sum)]);
         safetensors::serialize(views, Some(info)).expect("serialises")
     }
 
-    /// Decodes a session file.
+    /// Decodes a session file (this version or an older one).
     ///
     /// # Errors
     /// A description of what is wrong with the bytes.
@@ -176,32 +187,33 @@ impl Store {
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
         let json = header.metadata().as_ref().and_then(|m| m.get(META_KEY)).ok_or("session metadata missing")?;
         let meta: FileMeta = serde_json::from_str(json).map_err(|e| format!("session metadata: {e}"))?;
-        match (meta.version, header.metadata().as_ref().and_then(|m| m.get(CHECKSUM_KEY))) {
-            (VERSION, Some(want)) => {
+        let stored_sum = header.metadata().as_ref().and_then(|m| m.get(CHECKSUM_KEY));
+        match (meta.version, stored_sum) {
+            (2 | VERSION, Some(want)) => {
                 let tensors = st.tensors();
                 let got = checksum(json, tensors.iter().map(|(n, v)| (n.as_str(), v.data())));
                 if &got != want {
                     return Err(format!("{CORRUPT}: checksum {got} does not match the stored {want}"));
                 }
             }
-            (VERSION, None) => return Err(format!("{CORRUPT}: the checksum is missing")),
+            (2 | VERSION, None) => return Err(format!("{CORRUPT}: the checksum is missing")),
             (1, _) => {} // written before checksums
             (v, _) => return Err(format!("unsupported session file version {v}")),
         }
-        let critic = Critic::from_bytes(st.tensor("critic").map_err(|e| e.to_string())?.data()).map_err(|e| e.to_string())?;
-        let floats = |name: &str| -> Result<Vec<f32>, String> {
-            let view = st.tensor(name).map_err(|e| format!("{name}: {e}"))?;
-            Ok(view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
-        };
-        let next_obs = match st.tensor("buffer.next_obs") {
-            Ok(_) => Some(floats("buffer.next_obs")?),
-            Err(_) => None,
-        };
+        let critic = match (meta.version, meta.critic) {
+            (VERSION, Some(doc)) => Critic::from_parts(doc, &TensorSource::new(&st, "critic.")),
+            (VERSION, None) => return Err("the critic's state document is missing".into()),
+            // Versions 1 and 2: the critic's own safetensors buffer, nested as a U8 tensor.
+            _ => Critic::from_bytes(st.tensor("critic").map_err(|e| e.to_string())?.data()),
+        }
+        .map_err(|e| e.to_string())?;
+        let tensors = TensorSource::new(&st, "buffer.");
+        let floats = |name: &str| tensors.require(name).map_err(|e| e.to_string());
         let buffer = Samples {
-            obs: floats("buffer.obs")?,
-            actions: floats("buffer.actions")?,
-            next_obs,
-            rewards: floats("buffer.rewards")?,
+            obs: floats("obs")?,
+            actions: floats("actions")?,
+            next_obs: tensors.get("next_obs").map_err(|e| e.to_string())?,
+            rewards: floats("rewards")?,
         };
         let c = critic.config();
         let rows = buffer.rewards.len();
@@ -284,7 +296,7 @@ impl Store {
         // An absent next_obs is not an empty one (obs_dim 0).
         rec.extend_from_slice(&batch.next_obs.map_or(NO_NEXT_OBS, |n| n.len() as u64).to_le_bytes());
         for f in floats {
-            rec.extend(f.iter().flat_map(|v| v.to_le_bytes()));
+            rec.extend_from_slice(f32_bytes(f));
         }
         let sum = Sha256::digest(&rec);
         rec.extend_from_slice(&sum[..8]);
@@ -325,8 +337,7 @@ impl Store {
             }
             let mut cursor = at + 44;
             let mut take = |n: usize| {
-                let v: Vec<f32> =
-                    bytes[cursor..cursor + 4 * n].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                let v: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[cursor..cursor + 4 * n]);
                 cursor += 4 * n;
                 v
             };

@@ -17,7 +17,7 @@ use tonic::{Code, Request};
 const OBS: usize = 5;
 
 fn tensor(values: &[f32], shape: Vec<u64>) -> pb::Tensor {
-    pb::Tensor { shape, data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+    pb::Tensor::from_f32(values, shape)
 }
 
 fn request(session_id: &str, rows: usize, train: bool) -> CorrectRequest {

@@ -154,19 +154,15 @@ pub struct Corrected {
     pub chosen_bins: Option<u32>,
 }
 
-fn tensor(values: &[f32], shape: Vec<u64>) -> pb::Tensor {
-    pb::Tensor { shape, data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
-}
-
 /// The request for `batch` on `session_id`.
 pub fn request(session_id: &str, batch: &Batch, train: bool) -> pb::CorrectRequest {
     let rows = batch.rewards.len() as u64;
     pb::CorrectRequest {
         session_id: session_id.to_string(),
-        obs: Some(tensor(batch.obs, vec![rows, batch.obs_dim as u64])),
-        actions: Some(tensor(batch.actions, vec![rows, batch.act_dim as u64])),
-        rewards: Some(tensor(batch.rewards, vec![rows])),
-        next_obs: batch.next_obs.map(|n| tensor(n, vec![rows, batch.obs_dim as u64])),
+        obs: Some(pb::Tensor::from_f32(batch.obs, vec![rows, batch.obs_dim as u64])),
+        actions: Some(pb::Tensor::from_f32(batch.actions, vec![rows, batch.act_dim as u64])),
+        rewards: Some(pb::Tensor::from_f32(batch.rewards, vec![rows])),
+        next_obs: batch.next_obs.map(|n| pb::Tensor::from_f32(n, vec![rows, batch.obs_dim as u64])),
         terminated: Vec::new(),
         truncated: Vec::new(),
         train,
@@ -178,7 +174,7 @@ fn corrected(r: pb::CorrectResponse) -> Result<Corrected, Error> {
     if t.data.len() % 4 != 0 {
         return Err(Error::BadResponse("rewards are not float32".into()));
     }
-    let rewards = t.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    let rewards = t.to_f32();
     Ok(Corrected { rewards, corrected: r.corrected, trained: r.trained, rounds: r.rounds, chosen_bins: r.chosen_bins })
 }
 

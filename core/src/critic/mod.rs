@@ -30,6 +30,7 @@ pub use labels::Discretization;
 pub use lattice::{Lattice, PairSource};
 pub use range::RangeWindow;
 pub use rounds::{Outcome, Rounds, Samples};
+pub use state::{f32_bytes, StateParts, TensorSource};
 
 use classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
 use confusion::ConfusionCorrector;

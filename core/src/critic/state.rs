@@ -1,13 +1,20 @@
-//! A critic's full state as bytes: one safetensors file whose tensors are the
-//! parameters, Adam's moments and the range window, and whose metadata entry
-//! `reward_critic.state` is JSON with the config, counters, votes and the rest.
-//! Restoring gives a critic whose corrections and next training step are
-//! bit-identical to the original's.
+//! A critic's full state: named float32 tensors (the parameters, Adam's moments,
+//! the range window, the lattice pairs) and one JSON document (the config,
+//! counters, votes and the rest). [`Critic::to_bytes`] writes them as a
+//! safetensors buffer of their own, with the document as metadata entry
+//! `reward_critic.state`; a container such as the server's session file writes
+//! them under a prefix beside its own ([`Critic::to_parts`],
+//! [`Critic::from_parts`]). Restoring gives a critic whose corrections and next
+//! training step are bit-identical to the original's.
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 
 use safetensors::{tensor::TensorView, Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
+
+#[cfg(not(target_endian = "little"))]
+compile_error!("states are stored as little-endian float32 by a plain cast: little-endian targets only");
 
 use super::classifier::RangeSource;
 use super::error::StateError;
@@ -55,28 +62,60 @@ struct Meta {
 /// `pairs.fit_residual` came later: files without it load with that window empty.
 const PAIR_TENSORS: [&str; 4] = ["pairs.consecutive", "pairs.neighbour", "pairs.fit_order", "pairs.fit_residual"];
 
-fn to_le(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+/// A state's parts: the JSON document and the named float32 tensors (the
+/// networks' borrowed from the critic, so a store writes them without copying).
+pub struct StateParts<'a> {
+    pub meta: serde_json::Value,
+    pub tensors: Vec<(&'static str, Cow<'a, [f32]>)>,
 }
 
-fn from_le(view: &TensorView, name: &str) -> Result<Vec<f32>, StateError> {
-    if view.dtype() != Dtype::F32 {
-        return Err(StateError::Format(format!("tensor {name} is {:?}, expected F32", view.dtype())));
+/// A safetensors buffer's float32 tensors under a name prefix (`""` for none).
+pub struct TensorSource<'a, 'data> {
+    st: &'a SafeTensors<'data>,
+    prefix: &'a str,
+}
+
+impl<'a, 'data> TensorSource<'a, 'data> {
+    pub fn new(st: &'a SafeTensors<'data>, prefix: &'a str) -> Self {
+        TensorSource { st, prefix }
     }
-    Ok(view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+
+    /// The tensor `name` (under the prefix) as float32; `None` when absent.
+    ///
+    /// # Errors
+    /// A tensor of another dtype.
+    pub fn get(&self, name: &str) -> Result<Option<Vec<f32>>, StateError> {
+        let full = format!("{}{name}", self.prefix);
+        let Ok(view) = self.st.tensor(&full) else { return Ok(None) };
+        if view.dtype() != Dtype::F32 {
+            return Err(StateError::Format(format!("tensor {full} is {:?}, expected F32", view.dtype())));
+        }
+        // pod_collect_to_vec copies, so the buffer's alignment does not matter.
+        Ok(Some(bytemuck::pod_collect_to_vec(view.data())))
+    }
+
+    /// [`TensorSource::get`] of a tensor that must be there.
+    ///
+    /// # Errors
+    /// A missing tensor, or one of another dtype.
+    pub fn require(&self, name: &str) -> Result<Vec<f32>, StateError> {
+        self.get(name)?.ok_or_else(|| StateError::Format(format!("tensor {}{name} missing", self.prefix)))
+    }
 }
 
-fn save_net(tensors: &mut Vec<(&'static str, Vec<u8>, usize)>, net: &Ensemble, adam: &Adam) {
-    tensors.push(("params", to_le(net.params()), net.params().len()));
-    tensors.push(("adam.m", to_le(&adam.m), adam.m.len()));
-    tensors.push(("adam.v", to_le(&adam.v), adam.v.len()));
+/// Float32 values as the little-endian bytes a safetensors F32 tensor holds.
+pub fn f32_bytes(v: &[f32]) -> &[u8] {
+    bytemuck::cast_slice(v)
 }
 
-fn load_net(st: &SafeTensors, net: &mut Ensemble, adam: &mut Adam, step: u64) -> Result<(), StateError> {
-    let get = |name: &str| -> Result<Vec<f32>, StateError> {
-        let view = st.tensor(name).map_err(|e| StateError::Format(format!("tensor {name}: {e}")))?;
-        from_le(&view, name)
-    };
+fn save_net<'a>(tensors: &mut Vec<(&'static str, Cow<'a, [f32]>)>, net: &'a Ensemble, adam: &'a Adam) {
+    tensors.push(("params", Cow::Borrowed(net.params())));
+    tensors.push(("adam.m", Cow::Borrowed(&adam.m)));
+    tensors.push(("adam.v", Cow::Borrowed(&adam.v)));
+}
+
+fn load_net(st: &TensorSource, net: &mut Ensemble, adam: &mut Adam, step: u64) -> Result<(), StateError> {
+    let get = |name: &str| st.require(name);
     net.set_params(get("params")?).map_err(StateError::Format)?;
     let (m, v) = (get("adam.m")?, get("adam.v")?);
     if m.len() != adam.m.len() || v.len() != adam.v.len() {
@@ -91,6 +130,35 @@ fn load_net(st: &SafeTensors, net: &mut Ensemble, adam: &mut Adam, step: u64) ->
 impl Critic {
     /// The full state as a safetensors buffer.
     pub fn to_bytes(&self) -> Vec<u8> {
+        let parts = self.to_parts();
+        let views: Vec<(&str, TensorView)> = parts
+            .tensors
+            .iter()
+            .map(|(name, v)| (*name, TensorView::new(Dtype::F32, vec![v.len()], f32_bytes(v)).expect("sizes match")))
+            .collect();
+        let info = HashMap::from([(META_KEY.to_string(), parts.meta.to_string())]);
+        safetensors::serialize(views, Some(info)).expect("state serialises")
+    }
+
+    /// Restores a critic saved by [`Critic::to_bytes`].
+    ///
+    /// # Errors
+    /// A buffer that is not a state of this format (truncated, corrupt, other
+    /// version) or whose tensors do not fit its config.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Critic, StateError> {
+        let st = SafeTensors::deserialize(bytes).map_err(|e| StateError::Format(e.to_string()))?;
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| StateError::Format(e.to_string()))?;
+        let json = header
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(META_KEY))
+            .ok_or_else(|| StateError::Format(format!("metadata {META_KEY} missing")))?;
+        let meta = serde_json::from_str(json).map_err(|e| StateError::Format(format!("metadata: {e}")))?;
+        Critic::from_parts(meta, &TensorSource::new(&st, ""))
+    }
+
+    /// The state's parts, for a container that stores them under its own names.
+    pub fn to_parts(&self) -> StateParts<'_> {
         let mut meta = Meta {
             version: VERSION,
             config: self.config.clone(),
@@ -109,7 +177,7 @@ impl Critic {
             grid: None,
             regime: None,
         };
-        let mut tensors: Vec<(&'static str, Vec<u8>, usize)> = Vec::new();
+        let mut tensors: Vec<(&'static str, Cow<[f32]>)> = Vec::new();
         match &self.model {
             Model::None => {}
             Model::Re(re) => {
@@ -134,16 +202,13 @@ impl Critic {
                 meta.cross_entropy = c.cross_entropy.clone();
                 meta.round_choice = c.round_choice;
                 if let RangeSource::Estimated { window, .. } = &c.range_source {
-                    let w: Vec<f32> = window.rewards().collect();
-                    tensors.push(("range.window", to_le(&w), w.len()));
+                    tensors.push(("range.window", window.rewards().collect()));
                 }
             }
             Model::Lattice(g) => {
-                let w: Vec<f32> = g.rewards.rewards().collect();
-                tensors.push(("range.window", to_le(&w), w.len()));
+                tensors.push(("range.window", g.rewards.rewards().collect()));
                 for (name, diffs) in PAIR_TENSORS.iter().zip(&g.pairs.diffs) {
-                    let d: Vec<f32> = diffs.iter().copied().collect();
-                    tensors.push((name, to_le(&d), d.len()));
+                    tensors.push((name, diffs.iter().copied().collect()));
                 }
                 if let Some(c) = &g.critic {
                     save_net(&mut tensors, &c.ensemble, &c.adam);
@@ -157,28 +222,17 @@ impl Critic {
                 meta.regime = g.regime;
             }
         }
-        let views: Vec<(&str, TensorView)> = tensors
-            .iter()
-            .map(|(name, bytes, len)| (*name, TensorView::new(Dtype::F32, vec![*len], bytes).expect("sizes match")))
-            .collect();
-        let info = HashMap::from([(META_KEY.to_string(), serde_json::to_string(&meta).expect("state serialises"))]);
-        safetensors::serialize(views, Some(info)).expect("state serialises")
+        StateParts { meta: serde_json::to_value(&meta).expect("state serialises"), tensors }
     }
 
-    /// Restores a critic saved by [`Critic::to_bytes`].
+    /// Restores a critic from its parts: the document of [`Critic::to_parts`] and
+    /// the tensors under the names it gave them.
     ///
     /// # Errors
-    /// A buffer that is not a state of this format (truncated, corrupt, other
-    /// version) or whose tensors do not fit its config.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Critic, StateError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| StateError::Format(e.to_string()))?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| StateError::Format(e.to_string()))?;
-        let json = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(META_KEY))
-            .ok_or_else(|| StateError::Format(format!("metadata {META_KEY} missing")))?;
-        let meta: Meta = serde_json::from_str(json).map_err(|e| StateError::Format(format!("metadata: {e}")))?;
+    /// A document of another version or shape, or tensors that are missing or do
+    /// not fit its config.
+    pub fn from_parts(meta: serde_json::Value, st: &TensorSource) -> Result<Critic, StateError> {
+        let meta: Meta = serde_json::from_value(meta).map_err(|e| StateError::Format(format!("metadata: {e}")))?;
         if meta.version != VERSION {
             return Err(StateError::Version(meta.version));
         }
@@ -188,7 +242,7 @@ impl Critic {
         match &mut critic.model {
             Model::None => {}
             Model::Re(re) => {
-                load_net(&st, &mut re.net, &mut re.adam, meta.adam_step)?;
+                load_net(st, &mut re.net, &mut re.adam, meta.adam_step)?;
                 re.loss = meta.train_loss;
             }
             Model::Confusion(c) => {
@@ -205,7 +259,7 @@ impl Critic {
                 }
             }
             Model::Classifier(c) => {
-                load_net(&st, &mut c.ensemble, &mut c.adam, meta.adam_step)?;
+                load_net(st, &mut c.ensemble, &mut c.adam, meta.adam_step)?;
                 if meta.votes.len() != c.votes.votes.len() {
                     return Err(StateError::Format("votes do not match the candidates".into()));
                 }
@@ -214,26 +268,25 @@ impl Critic {
                 c.cross_entropy = meta.cross_entropy;
                 c.round_choice = meta.round_choice;
                 if let RangeSource::Estimated { window, .. } = &mut c.range_source {
-                    let view = st.tensor("range.window").map_err(|e| StateError::Format(format!("range.window: {e}")))?;
-                    *window = RangeWindow::from_rewards(critic.config.range_window, &from_le(&view, "range.window")?);
+                    *window = RangeWindow::from_rewards(critic.config.range_window, &st.require("range.window")?);
                 }
             }
             Model::Lattice(g) => {
-                let get = |name: &str| -> Result<Vec<f32>, StateError> {
-                    let view = st.tensor(name).map_err(|e| StateError::Format(format!("{name}: {e}")))?;
-                    from_le(&view, name)
-                };
-                g.rewards = RangeWindow::from_rewards(critic.config.range_window, &get("range.window")?);
+                g.rewards = RangeWindow::from_rewards(critic.config.range_window, &st.require("range.window")?);
                 for (i, name) in PAIR_TENSORS.iter().enumerate() {
-                    let absent_in_older_file = *name == "pairs.fit_residual" && st.tensor(name).is_err();
-                    g.pairs.set(i, &if absent_in_older_file { Vec::new() } else { get(name)? });
+                    let window = match st.get(name)? {
+                        Some(w) => w,
+                        None if *name == "pairs.fit_residual" => Vec::new(), // absent in older files
+                        None => return Err(StateError::Format(format!("tensor {name} missing"))),
+                    };
+                    g.pairs.set(i, &window);
                 }
                 g.lattice = meta.lattice;
                 g.regime = meta.regime;
                 g.grid = meta.grid;
                 if let Some(grid) = meta.grid {
                     let mut c = g.critic_for(&grid);
-                    load_net(&st, &mut c.ensemble, &mut c.adam, meta.adam_step)?;
+                    load_net(st, &mut c.ensemble, &mut c.adam, meta.adam_step)?;
                     if meta.votes.len() != c.votes.votes.len() {
                         return Err(StateError::Format("votes do not match the grid".into()));
                     }

@@ -1,0 +1,87 @@
+//! The session file's format: version 3 is one safetensors buffer with the
+//! critic's tensors under `critic.`, the streaming buffer's under `buffer.`, one
+//! metadata document and its checksum; files of version 2 (the critic nested as
+//! a U8 tensor) written by the previous release still load, to the same session.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use reward_critic::critic::{Batch, CriticConfig, Method, Rounds, Samples};
+use reward_critic_server::store::{Loaded, SessionMeta, Store};
+use safetensors::{Dtype, SafeTensors};
+
+/// The session `tests/fixtures/session_v2.rcs` holds: written by the release
+/// before version 3 from exactly this construction.
+fn fixture_session() -> (SessionMeta, Rounds) {
+    let mut c = CriticConfig::new(Method::Gdrc, 3, 1);
+    c.hidden = Some(vec![8]);
+    c.train_steps = Some(2);
+    c.round_size = Some(50);
+    c.replay = Some(80);
+    let mut rounds = Rounds::new(c).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for n in [60, 30, 20] {
+        let obs: Vec<f32> = (0..3 * n).map(|_| rng.random()).collect();
+        let actions: Vec<f32> = (0..n).map(|_| rng.random()).collect();
+        let rewards: Vec<f32> = (0..n).map(|_| (4.0 * rng.random::<f32>()).floor() * 0.5).collect();
+        rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None }, true).unwrap();
+    }
+    (SessionMeta { id: "v2".into(), owner: "abc".into(), created_unix: 1_765_000_000 }, rounds)
+}
+
+/// Everything a session is, but the history's wall times.
+type Meaning = (SessionMeta, Vec<u8>, Samples, usize, u64, Vec<(u64, u64, u64)>);
+
+fn meaning(meta: &SessionMeta, r: &Rounds) -> Meaning {
+    let (critic, buffer, pending) = r.parts();
+    let rounds: Vec<_> = r.history().page(0, usize::MAX).0.iter().map(|x| (x.round, x.samples, x.samples_seen)).collect();
+    (meta.clone(), critic.to_bytes(), buffer.clone(), pending, r.received(), rounds)
+}
+
+fn loaded(l: &Loaded) -> Meaning {
+    meaning(&l.meta, &l.rounds)
+}
+
+const V2: &[u8] = include_bytes!("fixtures/session_v2.rcs");
+
+#[test]
+fn a_version_2_file_loads_to_the_same_session_and_is_rewritten_as_version_3() {
+    let (meta, rounds) = fixture_session();
+    let old = Store::decode(V2).unwrap();
+    assert_eq!(loaded(&old), meaning(&meta, &rounds));
+    assert_eq!(old.rounds.history().len(), 2);
+    let again = Store::decode(&Store::encode(&old.meta, &old.rounds)).unwrap();
+    assert_eq!(loaded(&again), meaning(&meta, &rounds));
+    assert_eq!(again.rounds.history(), old.rounds.history());
+}
+
+#[test]
+fn a_damaged_version_2_file_is_refused_as_corrupt() {
+    let mut damaged = V2.to_vec();
+    let last = damaged.len() - 1; // the last byte of the tensor data
+    damaged[last] ^= 0x40;
+    let err = Store::decode(&damaged).err().expect("refused");
+    assert!(err.starts_with("corrupt"), "{err}");
+}
+
+#[test]
+fn version_3_is_prefixed_float_tensors_one_document_and_its_checksum() {
+    let (meta, rounds) = fixture_session();
+    let bytes = Store::encode(&meta, &rounds);
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
+    names.sort();
+    assert!(names.iter().all(|n| n.starts_with("critic.") || n.starts_with("buffer.")), "{names:?}");
+    for want in ["critic.params", "critic.adam.m", "critic.range.window", "buffer.obs", "buffer.rewards"] {
+        assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
+    }
+    assert!(st.tensors().iter().all(|(_, v)| v.dtype() == Dtype::F32));
+    let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+    let info = header.metadata().as_ref().unwrap();
+    let mut keys: Vec<_> = info.keys().cloned().collect();
+    keys.sort();
+    assert_eq!(keys, ["reward_critic.session", "reward_critic.sha256"]);
+    let doc: serde_json::Value = serde_json::from_str(&info["reward_critic.session"]).unwrap();
+    assert_eq!(doc["version"], 3);
+    assert_eq!(doc["critic"]["rounds"], 2, "the critic's document is inside the session's");
+    assert_eq!(loaded(&Store::decode(&bytes).unwrap()), meaning(&meta, &rounds));
+}
