@@ -42,7 +42,9 @@ fn every_config() -> Vec<CriticConfig> {
     candidates.bins = Bins::Candidates;
     let mut margin = config(Method::Drc);
     margin.margin = 0.3;
-    ALL.into_iter().map(config).chain([drc_w, candidates, margin]).collect()
+    let mut drc_w_mixture = drc_w.clone();
+    drc_w_mixture.decoder = reward_critic::critic::MatrixDecoder::Mixture;
+    ALL.into_iter().map(config).chain([drc_w, drc_w_mixture, candidates, margin]).collect()
 }
 
 #[test]
@@ -197,6 +199,10 @@ fn bad_configs_name_their_field() {
     drc_w_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
     drc_w_margin.margin = 0.2;
     assert_eq!(field_of(drc_w_margin), "margin");
+    // The decoder choice needs a matrix to decode with.
+    let mut mixture_without_matrix = config(Method::Drc);
+    mixture_without_matrix.decoder = reward_critic::critic::MatrixDecoder::Mixture;
+    assert_eq!(field_of(mixture_without_matrix), "decoder");
     let mut gdrc_matrix_margin = config(Method::Gdrc);
     gdrc_matrix_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
     gdrc_matrix_margin.margin = 0.2;

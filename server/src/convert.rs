@@ -3,8 +3,8 @@
 
 use crate::pb;
 use reward_critic::critic::{
-    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, Method, RangeEstimate, Regime, RoundRecord, Samples, Selector,
-    Stats,
+    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, MatrixDecoder, Method, RangeEstimate, Regime, RoundRecord,
+    Samples, Selector, Stats,
 };
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
@@ -172,6 +172,11 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
         other => return Err(invalid("sr_bin_value", format!("unknown value {other:?}; expected center or upper_edge"))),
     };
     out.margin = c.margin;
+    out.decoder = match c.decoder.as_str() {
+        "" | "likelihood" => MatrixDecoder::Likelihood,
+        "mixture" => MatrixDecoder::Mixture,
+        other => return Err(invalid("decoder", format!("unknown value {other:?}; expected likelihood or mixture"))),
+    };
     out.round_size = c.round_size.map(|v| v as usize);
     out.replay = c.replay.map(|v| v as usize);
     out.seed = c.seed;
@@ -230,6 +235,13 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         replay: c.replay.map(|v| v as u64),
         seed: c.seed,
         margin: c.margin,
+        // Echoed only where it applies (drc with a matrix), as the config in effect.
+        decoder: match (c.confusion_matrix.is_some() && c.method == Method::Drc, c.decoder) {
+            (false, _) => "",
+            (true, MatrixDecoder::Likelihood) => "likelihood",
+            (true, MatrixDecoder::Mixture) => "mixture",
+        }
+        .into(),
     }
 }
 

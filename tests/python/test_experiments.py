@@ -40,7 +40,8 @@ def test_quick_preset_records_every_run_with_its_curves(quick_results):
         assert r["windows"] and r["windows"][-1]["step"] >= spec["steps"], "a reconstruction record per round, to the end"
         assert r["session_config"]["method"] == SERVER_METHOD.get(spec["method"], spec["method"])
         if spec["method"] in KNOWN_MATRIX:  # the true matrix reached the server
-            assert len(r["session_config"]["confusion_matrix"]) == r["session_config"]["n_bins"] ** 2
+            n = r["session_config"]["n_bins"]
+            assert len(r["session_config"]["confusion_matrix"]) == n and all(len(row) == n for row in r["session_config"]["confusion_matrix"])
         if spec["method"] == "none":  # pass-through: the corrected rewards are the observed ones
             assert all(w["mae_corrected"] == pytest.approx(w["mae_observed"]) for w in r["windows"])
         if spec["method"] == "gdrc":  # bins on the lattice: one critic once a lattice shows, none before

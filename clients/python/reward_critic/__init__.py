@@ -12,7 +12,16 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from .client import Client, Correction, CorrectStream, History, RoundRecord, Session, SessionStats
+from .client import (
+    Client,
+    Correction,
+    CorrectStream,
+    History,
+    RoundRecord,
+    Session,
+    SessionConfig,
+    SessionStats,
+)
 from .errors import (
     InvalidArgument,
     NotFound,
@@ -48,6 +57,7 @@ __all__ = [
     "RewardCriticError",
     "RoundRecord",
     "Session",
+    "SessionConfig",
     "SessionStats",
     "Unauthenticated",
     "Unavailable",

@@ -43,6 +43,83 @@ def _array(t: pb.Tensor) -> npt.NDArray[np.float32]:
 
 
 @dataclasses.dataclass(frozen=True)
+class SessionConfig:
+    """A session's settings in effect, as the server echoes them (``Session.config``).
+
+    Settings the server resolves (``hidden``, ``train_steps``, ``vote_decay``, ...) hold
+    the values in use; ``None`` means unset (no ``n_bins`` for gdrc, no streaming rounds).
+    """
+
+    method: str
+    obs_dim: int
+    act_dim: int
+    features: tuple[str, ...]
+    n_bins: int | None
+    reward_range: tuple[float, float] | None
+    candidates: tuple[int, ...]
+    #: ``n_bins x n_bins`` rows (true bin), or ``None``.
+    confusion_matrix: tuple[tuple[float, ...], ...] | None
+    hidden: tuple[int, ...]
+    lr: float | None
+    train_steps: int | None
+    loss: str
+    selector: str
+    vote_decay: float | None
+    range_percentiles: tuple[float, float] | None
+    range_window: int | None
+    sr_key_step: float | None
+    sr_bin_value: str
+    round_size: int | None
+    replay: int | None
+    seed: int
+    range_estimate: str
+    bins: str
+    margin: float
+    #: drc with a ``confusion_matrix``: ``"likelihood"`` or ``"mixture"``; ``""`` otherwise.
+    decoder: str
+
+    def __getitem__(self, key: str) -> Any:
+        return getattr(self, key)
+
+    @classmethod
+    def from_pb(cls, c: pb.SessionConfig) -> SessionConfig:
+        n = int(np.sqrt(len(c.confusion_matrix)))
+        matrix = tuple(tuple(c.confusion_matrix[i * n : (i + 1) * n]) for i in range(n)) if n else None
+        has_percentiles = c.HasField("range_percentile_low") and c.HasField("range_percentile_high")
+        return cls(
+            method=c.method,
+            obs_dim=c.obs_dim,
+            act_dim=c.act_dim,
+            features=tuple(c.features),
+            n_bins=c.n_bins if c.HasField("n_bins") else None,
+            reward_range=(c.reward_range.lo, c.reward_range.hi) if c.HasField("reward_range") else None,
+            candidates=tuple(c.candidates),
+            confusion_matrix=matrix,
+            hidden=tuple(c.hidden),
+            lr=c.lr if c.HasField("lr") else None,
+            train_steps=c.train_steps if c.HasField("train_steps") else None,
+            loss=c.loss,
+            selector=c.selector,
+            vote_decay=c.vote_decay if c.HasField("vote_decay") else None,
+            range_percentiles=(c.range_percentile_low, c.range_percentile_high) if has_percentiles else None,
+            range_window=c.range_window if c.HasField("range_window") else None,
+            sr_key_step=c.sr_key_step if c.HasField("sr_key_step") else None,
+            sr_bin_value=c.sr_bin_value,
+            round_size=c.round_size if c.HasField("round_size") else None,
+            replay=c.replay if c.HasField("replay") else None,
+            seed=c.seed,
+            range_estimate=c.range_estimate,
+            bins=c.bins,
+            margin=c.margin,
+            decoder=c.decoder,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as plain Python values (JSON-ready)."""
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
 class SessionStats:
     """Live statistics of a session (also readable as ``stats["rounds"]``)."""
 
@@ -242,7 +319,8 @@ class Session:
     def __init__(self, client: Client, msg: pb.Session) -> None:
         self._client = client
         self.id: str = msg.id
-        self.config: pb.SessionConfig = msg.config
+        #: The settings in effect.
+        self.config: SessionConfig = SessionConfig.from_pb(msg.config)
         self.created_unix: int = msg.created_unix
         #: The answer to the latest :meth:`correct` call (``corrected``, ``trained``, ...).
         self.last: Correction | None = None
@@ -258,7 +336,7 @@ class Session:
 
     @property
     def round_size(self) -> int | None:
-        return self.config.round_size if self.config.HasField("round_size") else None
+        return self.config.round_size
 
     def correct(
         self,
@@ -472,6 +550,7 @@ class Client:
         sr_bin_value: str | None = None,
         bins: str | None = None,
         margin: float | None = None,
+        decoder: str | None = None,
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
         (``hidden`` 256x256 and ``train_steps`` 40 for drc/gdrc, 64x64 and 80 for re;
@@ -494,6 +573,8 @@ class Client:
             the bin it moves to beats the observed bin's by at least this much, in nats (0.405:
             a probability ratio of 1.5; 0: always the mode); kept rewards are counted in
             ``Correction.held``. A reward outside the critic's bins always moves.
+        :param decoder: drc with a ``confusion_matrix``: ``"likelihood"`` (default) or
+            ``"mixture"`` (better on continuous states at high noise; see the README).
         :raises InvalidArgument: naming the bad setting.
         """
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
@@ -533,6 +614,8 @@ class Client:
             c.bins = bins
         if margin is not None:
             c.margin = float(margin)
+        if decoder is not None:
+            c.decoder = decoder
         msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c))
         return self._session(msg)
 

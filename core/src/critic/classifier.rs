@@ -64,14 +64,47 @@ pub enum Decode {
     /// `ln C`, `n x n` row-major, entries floored at [`LOG_FLOOR`] so a zero
     /// entry rules a row out without making it `-inf * 0 = NaN`.
     Likelihood(Vec<f32>),
+    /// The heaviest true bin of the mixture of rows of a known confusion matrix
+    /// that best explains it: `p ~ pi C`, `pi` fitted by EM from uniform
+    /// (`pi <- pi * C (p / (pi C))`, which keeps zero entries exact), then its
+    /// argmax. Holds `C`, `n x n` row-major.
+    Mixture(Vec<f64>),
 }
 
 const LOG_FLOOR: f64 = 1e-9;
+
+/// SQUAREM cycles of [`Decode::Mixture`] at most (three EM steps each), and the
+/// length of an EM step that ends it early.
+const MIXTURE_CYCLES: usize = 20;
+const MIXTURE_TOLERANCE: f64 = 1e-7;
+
+/// Which decoder a DRC critic with a known confusion matrix uses (diagnostics:
+/// [`crate::critic::Critic::correct_decoded`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DecodeRule {
+    Mode,
+    Likelihood,
+    Mixture,
+}
 
 impl Decode {
     /// Likelihood decoding with the known confusion matrix `c` (rows: true bin).
     pub fn likelihood(c: &[Vec<f64>]) -> Self {
         Decode::Likelihood(c.iter().flatten().map(|&v| v.max(LOG_FLOOR).ln() as f32).collect())
+    }
+
+    /// Mixture (EM) decoding with the known confusion matrix `c` (rows: true bin).
+    pub fn mixture(c: &[Vec<f64>]) -> Self {
+        Decode::Mixture(c.iter().flatten().copied().collect())
+    }
+
+    /// `rule` with the known confusion matrix `c`.
+    pub fn with_matrix(rule: DecodeRule, c: &[Vec<f64>]) -> Self {
+        match rule {
+            DecodeRule::Mode => Decode::Mode,
+            DecodeRule::Likelihood => Decode::likelihood(c),
+            DecodeRule::Mixture => Decode::mixture(c),
+        }
     }
 
     /// The true bin for one row of logits.
@@ -93,8 +126,99 @@ impl Decode {
                 }
                 best.0
             }
+            Decode::Mixture(c) => {
+                softmax(logits, probs);
+                mixture_argmax(c, probs)
+            }
         }
     }
+}
+
+/// The argmax of the EM estimate of `pi` in `p ~ pi C` (`c`: `n x n` row-major).
+/// Plain EM crawls where rows are alike (high omega), so its steps are
+/// accelerated by SQUAREM (Varadhan and Roland 2008, scheme S3): two EM steps,
+/// an extrapolation along them, projected back onto the simplex, and one EM
+/// step from there, which keeps every iterate a distribution.
+fn mixture_argmax(c: &[f64], p: &[f32]) -> usize {
+    let n = p.len();
+    let mut em = MixtureEm { c, p, q: vec![0.0; n] };
+    let mut pi = vec![1.0 / n as f64; n];
+    let (mut pi1, mut pi2) = (vec![0.0; n], vec![0.0; n]);
+    for _ in 0..MIXTURE_CYCLES {
+        em.step(&pi, &mut pi1);
+        em.step(&pi1, &mut pi2);
+        let (mut rr, mut vv) = (0.0, 0.0);
+        for k in 0..n {
+            let r = pi1[k] - pi[k];
+            let v = pi2[k] - 2.0 * pi1[k] + pi[k];
+            rr += r * r;
+            vv += v * v;
+        }
+        if rr < MIXTURE_TOLERANCE * MIXTURE_TOLERANCE {
+            std::mem::swap(&mut pi, &mut pi2);
+            break;
+        }
+        // alpha = -|r| / |v|, at most -1 (alpha -1 is two plain EM steps).
+        let alpha = if vv > 0.0 { (-(rr / vv).sqrt()).min(-1.0) } else { -1.0 };
+        let mut total = 0.0;
+        for k in 0..n {
+            let r = pi1[k] - pi[k];
+            let v = pi2[k] - 2.0 * pi1[k] + pi[k];
+            pi1[k] = (pi[k] - 2.0 * alpha * r + alpha * alpha * v).max(0.0);
+            total += pi1[k];
+        }
+        if total > 0.0 {
+            pi1.iter_mut().for_each(|x| *x /= total);
+        } else {
+            pi1.copy_from_slice(&pi2);
+        }
+        em.step(&pi1, &mut pi);
+    }
+    argmax_f64(&pi)
+}
+
+/// One EM step of the mixture weights: `next_y = pi_y * sum_k C[y][k] p_k / (pi C)_k`.
+struct MixtureEm<'a> {
+    c: &'a [f64],
+    p: &'a [f32],
+    q: Vec<f64>,
+}
+
+impl MixtureEm<'_> {
+    fn step(&mut self, pi: &[f64], next: &mut [f64]) {
+        let n = self.p.len();
+        self.q.iter_mut().for_each(|v| *v = 0.0);
+        for (row, &w) in self.c.chunks_exact(n).zip(pi) {
+            for (qk, &cyk) in self.q.iter_mut().zip(row) {
+                *qk += w * cyk;
+            }
+        }
+        // Bins the mixture gives no mass add nothing (zero entries of C stay exact).
+        for ((ny, row), &w) in next.iter_mut().zip(self.c.chunks_exact(n)).zip(pi) {
+            let ratio: f64 = row
+                .iter()
+                .zip(self.p)
+                .zip(&self.q)
+                .filter(|(_, &qk)| qk > 0.0)
+                .map(|((&cyk, &pk), &qk)| cyk * pk as f64 / qk)
+                .sum();
+            *ny = w * ratio;
+        }
+        let total: f64 = next.iter().sum();
+        if total > 0.0 {
+            next.iter_mut().for_each(|v| *v /= total);
+        }
+    }
+}
+
+fn argmax_f64(v: &[f64]) -> usize {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best
 }
 
 impl Classifier {
@@ -202,11 +326,16 @@ impl Classifier {
 
     /// Corrects `rewards` with the most-voted critic; `None` before the first round.
     pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Option<Corrected> {
+        self.correct_with(x, rewards, &self.decode)
+    }
+
+    /// [`Classifier::correct`] with another decoder (diagnostics).
+    pub fn correct_with(&self, x: &[f32], rewards: &[f32], decode: &Decode) -> Option<Corrected> {
         let leader = self.leader();
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
-        Some(correct_rows(ws.output(leader), &disc, &self.decode, self.margin, self.clip_outliers, rewards))
+        Some(correct_rows(ws.output(leader), &disc, decode, self.margin, self.clip_outliers, rewards))
     }
 }
 
@@ -359,6 +488,63 @@ mod tests {
             assert_eq!(likelihood.bin(&logits_of(&row), &mut probs), y, "row {y}");
         }
         assert_eq!(Decode::Mode.bin(&logits_of(&[0.2, 0.3, 0.5]), &mut probs), 2);
+    }
+
+    #[test]
+    fn mixture_decoding_finds_the_row_where_the_mode_does_not() {
+        let c = vec![vec![0.8, 0.1, 0.1], vec![0.2, 0.3, 0.5], vec![0.1, 0.1, 0.8]];
+        let mut probs = vec![0.0; 3];
+        for (y, row) in c.iter().enumerate() {
+            let row: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+            assert_eq!(Decode::mixture(&c).bin(&logits_of(&row), &mut probs), y, "row {y}");
+        }
+    }
+
+    /// A GCM matrix as the synthetic tasks draw it: `1 - omega` on the diagonal,
+    /// `omega` spread over the rest by uniform weights.
+    fn gcm(n: usize, omega: f64, seed: u64) -> Vec<Vec<f64>> {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|i| {
+                let raw: Vec<f64> = (0..n).map(|j| if i == j { 0.0 } else { rng.random::<f64>() }).collect();
+                let sum: f64 = raw.iter().sum();
+                (0..n).map(|j| if i == j { 1.0 - omega } else { omega * raw[j] / sum }).collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn on_blends_of_two_rows_the_mixture_names_the_heavier_and_the_likelihood_may_not() {
+        // A critic near a bin edge predicts a blend of two rows: 55% of row a, 45% of row b.
+        let c = gcm(17, 0.5, 3);
+        let (likelihood, mixture) = (Decode::likelihood(&c), Decode::mixture(&c));
+        let mut probs = vec![0.0; 17];
+        let (mut by_likelihood, mut by_mixture, mut pairs) = (0, 0, 0);
+        for a in 0..17 {
+            for b in (0..17).filter(|&b| b != a) {
+                let p: Vec<f32> = (0..17).map(|k| (0.55 * c[a][k] + 0.45 * c[b][k]) as f32).collect();
+                by_likelihood += usize::from(likelihood.bin(&logits_of(&p), &mut probs) == a);
+                by_mixture += usize::from(mixture.bin(&logits_of(&p), &mut probs) == a);
+                pairs += 1;
+            }
+        }
+        assert_eq!(by_mixture, pairs, "the mixture named the heavier row in {by_mixture} of {pairs} blends");
+        assert!(by_likelihood < pairs, "the likelihood named it in all {pairs} (the case this test documents is gone)");
+    }
+
+    #[test]
+    fn mixture_decoding_keeps_zero_entries_exact() {
+        // CartPole's flip matrix: the likelihood charges bin 0's zero entry 20.7 nats
+        // (the floor), so it answers 1 unless p(1) < 0.056; the mixture weighs the rows.
+        let c = [vec![1.0, 0.0], vec![0.3, 0.7]];
+        let (likelihood, mixture) = (Decode::likelihood(&c), Decode::mixture(&c));
+        let mut probs = vec![0.0; 2];
+        assert_eq!(mixture.bin(&logits_of(&[0.3, 0.7]), &mut probs), 1);
+        assert_eq!(mixture.bin(&logits_of(&[0.99, 0.01]), &mut probs), 0);
+        assert_eq!(mixture.bin(&logits_of(&[0.9, 0.1]), &mut probs), 0, "mostly row 0: 0.9 = w + 0.3 (1 - w)");
+        assert_eq!(likelihood.bin(&logits_of(&[0.9, 0.1]), &mut probs), 1, "the floor decides");
+        assert!(probs.iter().all(|p| p.is_finite()));
     }
 
     #[test]

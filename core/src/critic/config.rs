@@ -117,6 +117,18 @@ pub enum BinValue {
     UpperEdge,
 }
 
+/// DRC with a known confusion matrix: how the critic's predicted distribution
+/// over observed bins names the true bin (`docs/algorithms.md`, "Decoding").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MatrixDecoder {
+    /// `argmax_y sum_k p_k ln C[y][k]`.
+    #[default]
+    Likelihood,
+    /// The heaviest row of the mixture `p ~ pi C` (`pi` by EM).
+    Mixture,
+}
+
 /// Every setting of a critic session. Optional fields left `None` take the
 /// method's default (see the accessors).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -186,6 +198,10 @@ pub struct CriticConfig {
     /// (`Correction::held`). 0: always the mode (the paper).
     #[serde(default)]
     pub margin: f32,
+    /// DRC with a `confusion_matrix`: its decoder. Not written while default, so
+    /// that a server from before the setting reads the state.
+    #[serde(default, skip_serializing_if = "is_default_decoder")]
+    pub decoder: MatrixDecoder,
     /// Streaming: run a round once this many new training samples arrived.
     #[serde(default)]
     pub round_size: Option<usize>,
@@ -194,6 +210,10 @@ pub struct CriticConfig {
     pub replay: Option<usize>,
     #[serde(default)]
     pub seed: u64,
+}
+
+fn is_default_decoder(d: &MatrixDecoder) -> bool {
+    *d == MatrixDecoder::default()
 }
 
 fn default_features() -> Vec<Feature> {
@@ -250,6 +270,7 @@ impl CriticConfig {
             sr_key_step: default_sr_key_step(),
             sr_bin_value: BinValue::default(),
             margin: 0.0,
+            decoder: MatrixDecoder::default(),
             round_size: None,
             replay: None,
             seed: 0,
@@ -402,8 +423,11 @@ impl CriticConfig {
                 return Err(invalid("margin", "must be a non-negative number (nats)"));
             }
             if self.confusion_matrix.is_some() {
-                return Err(invalid("margin", "likelihood decoding (a confusion_matrix) has no margin"));
+                return Err(invalid("margin", "decoding with a confusion_matrix has no margin"));
             }
+        }
+        if self.decoder != MatrixDecoder::default() && !(self.method == Method::Drc && self.confusion_matrix.is_some()) {
+            return Err(invalid("decoder", "only used by drc with a confusion_matrix"));
         }
         Ok(())
     }

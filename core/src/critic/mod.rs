@@ -22,7 +22,7 @@ mod state;
 #[cfg(feature = "check-count")]
 pub use batch::checks_run;
 pub use batch::{Batch, Checked, CheckedSamples};
-pub use config::{BinValue, Bins, CriticConfig, Feature, Loss, Method, RangeEstimate, Selector};
+pub use config::{BinValue, Bins, CriticConfig, Feature, Loss, MatrixDecoder, Method, RangeEstimate, Selector};
 pub use error::{InvalidArgument, StateError};
 pub use gdrc::{Grid, Regime};
 pub use history::{History, RoundRecord, HISTORY_LIMIT};
@@ -32,6 +32,7 @@ pub use range::RangeWindow;
 pub use rounds::{Outcome, Rounds, Samples};
 pub use state::{f32_bytes, StateParts, TensorSource};
 
+pub use classifier::DecodeRule;
 use classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
 use confusion::ConfusionCorrector;
 use gdrc::LatticeGdrc;
@@ -140,7 +141,11 @@ impl Critic {
             Method::Sr => Model::Confusion(ConfusionCorrector::estimated(disc(), config.sr_key_step, config.sr_bin_value)),
             Method::Drc => {
                 let d = disc();
-                let decode = config.confusion_matrix.as_deref().map_or(Decode::Mode, Decode::likelihood);
+                let decode = match (&config.confusion_matrix, config.decoder) {
+                    (None, _) => Decode::Mode,
+                    (Some(c), MatrixDecoder::Likelihood) => Decode::likelihood(c),
+                    (Some(c), MatrixDecoder::Mixture) => Decode::mixture(c),
+                };
                 Model::Classifier(Classifier::new(
                     input,
                     config.hidden_widths(),
@@ -254,6 +259,20 @@ impl Critic {
             Model::Lattice(g) => g.correct(&x, batch.rewards),
         };
         Correction { rewards, corrected: true, held, unsure }
+    }
+
+    /// DRC with a known confusion matrix, diagnostics: the batch corrected as
+    /// [`Critic::correct`] would with decoder `rule` instead of the config's
+    /// (`None` for other methods, without a matrix, or before the first round).
+    ///
+    /// # Errors
+    /// When the batch does not fit the config.
+    #[doc(hidden)]
+    pub fn correct_decoded(&self, batch: &Batch, rule: DecodeRule) -> Result<Option<Vec<f32>>, InvalidArgument> {
+        batch.check(&self.config)?;
+        let (Model::Classifier(c), Some(matrix)) = (&self.model, &self.config.confusion_matrix) else { return Ok(None) };
+        let decode = Decode::with_matrix(rule, matrix);
+        Ok(c.correct_with(&batch.features(&self.config), batch.rewards, &decode).map(|c| c.rewards))
     }
 
     /// DRC/GDRC diagnostics: the batch corrected by every candidate critic, in

@@ -24,7 +24,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from google.protobuf.json_format import MessageToDict
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
@@ -185,7 +184,7 @@ def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: 
         "key": run_key(spec),
         "spec": spec.to_dict(),
         "resolved": resolved(spec),
-        "session_config": MessageToDict(session.config, preserving_proto_field_name=True),
+        "session_config": session.config.to_dict(),
         "eval_returns": returns,
         "eval_mean": float(np.mean(returns)),
         "episodes": recorder.episodes,
