@@ -33,7 +33,7 @@ fn config(method: Method) -> CriticConfig {
 
 const ALL: [Method; 6] = [Method::None, Method::Re, Method::SrW, Method::Sr, Method::Drc, Method::Gdrc];
 
-/// Every method's config, and DRC with a known confusion matrix (likelihood decoding).
+/// Every method's config, and DRC with a known confusion matrix (both decoders).
 fn every_config() -> Vec<CriticConfig> {
     let mut drc_w = config(Method::Drc);
     // At omega 0.9 rows peak off the diagonal, so likelihood and mode decoding differ.
@@ -42,9 +42,9 @@ fn every_config() -> Vec<CriticConfig> {
     candidates.bins = Bins::Candidates;
     let mut margin = config(Method::Drc);
     margin.margin = 0.3;
-    let mut drc_w_mixture = drc_w.clone();
-    drc_w_mixture.decoder = reward_critic::critic::MatrixDecoder::Mixture;
-    ALL.into_iter().map(config).chain([drc_w, drc_w_mixture, candidates, margin]).collect()
+    let mut drc_w_likelihood = drc_w.clone();
+    drc_w_likelihood.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
+    ALL.into_iter().map(config).chain([drc_w, drc_w_likelihood, candidates, margin]).collect()
 }
 
 #[test]
@@ -199,10 +199,10 @@ fn bad_configs_name_their_field() {
     drc_w_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
     drc_w_margin.margin = 0.2;
     assert_eq!(field_of(drc_w_margin), "margin");
-    // The decoder choice needs a matrix to decode with.
-    let mut mixture_without_matrix = config(Method::Drc);
-    mixture_without_matrix.decoder = reward_critic::critic::MatrixDecoder::Mixture;
-    assert_eq!(field_of(mixture_without_matrix), "decoder");
+    // A decoder without a matrix to decode with is ignored: one value, so equal sessions have equal states.
+    let mut likelihood_without_matrix = config(Method::Drc);
+    likelihood_without_matrix.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
+    assert_eq!(Critic::new(likelihood_without_matrix).unwrap().config().decoder, reward_critic::critic::MatrixDecoder::Mixture);
     let mut gdrc_matrix_margin = config(Method::Gdrc);
     gdrc_matrix_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
     gdrc_matrix_margin.margin = 0.2;
@@ -228,9 +228,11 @@ fn bad_configs_name_their_field() {
     // Serde: unknown fields are refused, defaults fill the rest.
     assert!(serde_json::from_str::<CriticConfig>(r#"{"method":"gdrc","obs_dim":3,"act_dim":1,"typo":1}"#).is_err());
     let parsed: CriticConfig = serde_json::from_str(r#"{"method":"gdrc","obs_dim":3,"act_dim":1}"#).unwrap();
-    // A stored config without `bins` predates the lattice and keeps the paper's candidates.
+    // A stored config without `bins` predates the lattice and keeps the paper's candidates;
+    // one without `decoder` predates the mixture and keeps the likelihood.
     let mut legacy = CriticConfig::new(Method::Gdrc, 3, 1);
     legacy.bins = Bins::Candidates;
+    legacy.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
     assert_eq!(parsed, legacy);
     assert_eq!(parsed.candidates, vec![2, 4, 6, 8, 10, 12, 14, 16, 18]);
 }
@@ -293,4 +295,27 @@ fn a_session_stores_its_resolved_network_settings_not_unset() {
     let mut sr = config(Method::Sr);
     sr.hidden = None;
     assert_eq!(Critic::new(sr).unwrap().config().hidden, None);
+}
+
+#[test]
+fn a_drc_state_from_before_the_decoder_setting_keeps_decoding_by_likelihood() {
+    let mut c = config(Method::Drc);
+    c.confusion_matrix = Some(Gcm::new(4, 0.9, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
+    assert_eq!(c.decoder, reward_critic::critic::MatrixDecoder::Mixture, "new sessions decode by mixture");
+    let mut likelihood = c.clone();
+    likelihood.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
+    let mut critic = Critic::new(likelihood).unwrap();
+    critic.train_round(&batch(&samples(200, 3))).unwrap();
+    // The same state as a server before the setting wrote it: no `decoder` in the config.
+    let bytes = critic.to_bytes();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut doc: serde_json::Value = serde_json::from_str(&header.metadata().as_ref().unwrap()["reward_critic.state"]).unwrap();
+    assert!(doc["config"].as_object_mut().unwrap().remove("decoder").is_some(), "the setting is stored");
+    let info = std::collections::HashMap::from([("reward_critic.state".to_string(), doc.to_string())]);
+    let older = safetensors::serialize(st.tensors(), Some(info)).unwrap();
+    let restored = Critic::from_bytes(&older).unwrap();
+    assert_eq!(restored.config().decoder, reward_critic::critic::MatrixDecoder::Likelihood);
+    let probe = samples(300, 4);
+    assert_eq!(bits(&restored.correct(&batch(&probe)).unwrap().rewards), bits(&critic.correct(&batch(&probe)).unwrap().rewards));
 }

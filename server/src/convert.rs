@@ -58,17 +58,18 @@ pub fn batch_rows(rewards: Option<&pb::Tensor>) -> Result<usize, InvalidArgument
 /// # Errors
 /// A tensor of the wrong shape or size, or flags of the wrong length.
 pub fn samples_from_pb(req: &pb::CorrectRequest, rows: usize, c: &CriticConfig) -> Result<Samples, InvalidArgument> {
+    let samples = Samples {
+        rewards: tensor("rewards", req.rewards.as_ref(), rows, None)?,
+        obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,
+        actions: tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?,
+        next_obs: req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?,
+    };
     for (field, v) in [("terminated", &req.terminated), ("truncated", &req.truncated)] {
         if !v.is_empty() && v.len() != rows {
             return Err(invalid(field, format!("{} flags for {rows} samples", v.len())));
         }
     }
-    Ok(Samples {
-        rewards: tensor("rewards", req.rewards.as_ref(), rows, None)?,
-        obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,
-        actions: tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?,
-        next_obs: req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?,
-    })
+    Ok(samples)
 }
 
 pub fn to_tensor(values: &[f32]) -> pb::Tensor {
@@ -173,10 +174,14 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
     };
     out.margin = c.margin;
     out.decoder = match c.decoder.as_str() {
-        "" | "likelihood" => MatrixDecoder::Likelihood,
+        "" => MatrixDecoder::default(),
         "mixture" => MatrixDecoder::Mixture,
-        other => return Err(invalid("decoder", format!("unknown value {other:?}; expected likelihood or mixture"))),
+        "likelihood" => MatrixDecoder::Likelihood,
+        other => return Err(invalid("decoder", format!("unknown value {other:?}; expected mixture or likelihood"))),
     };
+    if !c.decoder.is_empty() && !out.uses_decoder() {
+        return Err(invalid("decoder", "only used by drc with a confusion_matrix"));
+    }
     out.round_size = c.round_size.map(|v| v as usize);
     out.replay = c.replay.map(|v| v as usize);
     out.seed = c.seed;
@@ -236,7 +241,7 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         seed: c.seed,
         margin: c.margin,
         // Echoed only where it applies (drc with a matrix), as the config in effect.
-        decoder: match (c.confusion_matrix.is_some() && c.method == Method::Drc, c.decoder) {
+        decoder: match (c.uses_decoder(), c.decoder) {
             (false, _) => "",
             (true, MatrixDecoder::Likelihood) => "likelihood",
             (true, MatrixDecoder::Mixture) => "mixture",

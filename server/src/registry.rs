@@ -149,7 +149,8 @@ pub struct Registry {
 
 /// Inference batches up to this many input values run on the async worker when
 /// the session is free (a forward pass of this size takes well under a
-/// millisecond); larger ones, and every training call, go to a blocking thread.
+/// millisecond); larger ones, every training call, and sessions whose decoder
+/// costs more than the pass (`CriticConfig::decodes_slowly`) go to a blocking thread.
 /// Measured: the hop costs ~0.03-0.05 ms of a ~0.25 ms one-sample round trip.
 const INLINE_VALUES: usize = 16 * 1024;
 
@@ -517,7 +518,7 @@ impl Registry {
     ) -> Result<Outcome, ServiceError> {
         self.check_rows(rows)?;
         session.touch();
-        if !train && rows * session.config.feature_dim() <= INLINE_VALUES {
+        if !train && rows * session.config.feature_dim() <= INLINE_VALUES && !session.config.decodes_slowly() {
             let samples = decode(&session.config)?.check(&session.config)?;
             match session.state.try_read() {
                 Ok(state) => return Ok(state.submit_readonly(&samples.batch())),

@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use sha2::{Digest, Sha256};
 
-use reward_critic::critic::{f32_bytes, Batch, Critic, History, Rounds, Samples, TensorSource};
+use reward_critic::critic::{f32_bytes, Batch, Critic, Feature, History, Rounds, Samples, TensorSource};
 
 /// SHA-256 (hex) over the session metadata and each `(name, bytes)` tensor, in name order.
 fn checksum<'a>(meta_json: &str, tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> String {
@@ -217,8 +217,18 @@ impl Store {
         };
         let c = critic.config();
         let rows = buffer.rewards.len();
-        if buffer.obs.len() != rows * c.obs_dim || buffer.actions.len() != rows * c.act_dim || meta.pending > rows {
+        let needs_next = c.features.contains(&Feature::NextObs);
+        if buffer.obs.len() != rows * c.obs_dim
+            || buffer.actions.len() != rows * c.act_dim
+            || buffer.next_obs.as_ref().map(Vec::len) != needs_next.then_some(rows * c.obs_dim)
+            || meta.pending > rows
+        {
             return Err("streaming buffer does not match the config".into());
+        }
+        // The buffer's samples are trusted by every later round (they were checked when
+        // they arrived), so a file's are checked as a request's would be.
+        if rows > 0 {
+            buffer.as_batch().check(c).map_err(|e| format!("streaming buffer: {e}"))?;
         }
         let rounds = Rounds::from_parts(critic, buffer, meta.pending, meta.received).with_history(meta.history.into_owned());
         Ok(Loaded { meta: meta.session, rounds })

@@ -5,7 +5,7 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, CriticConfig, Method, Rounds, Samples};
+use reward_critic::critic::{Batch, CriticConfig, Feature, Method, Rounds, Samples};
 use reward_critic_server::store::{Loaded, SessionMeta, Store};
 use safetensors::{Dtype, SafeTensors};
 
@@ -84,4 +84,60 @@ fn version_3_is_prefixed_float_tensors_one_document_and_its_checksum() {
     assert_eq!(doc["version"], 3);
     assert_eq!(doc["critic"]["rounds"], 2, "the critic's document is inside the session's");
     assert_eq!(loaded(&Store::decode(&bytes).unwrap()), meaning(&meta, &rounds));
+}
+
+/// A streaming session with `next_obs` features as a version 1 file (no
+/// checksum), its buffer changed by `damage`: what an old or hand-edited file can hold.
+fn version_1_with(damage: impl Fn(&mut Vec<(String, Vec<f32>)>)) -> Vec<u8> {
+    let mut c = CriticConfig::new(Method::Drc, 3, 1);
+    c.features = vec![Feature::Obs, Feature::Action, Feature::NextObs];
+    c.n_bins = Some(4);
+    c.reward_range = Some((0.0, 2.0));
+    c.hidden = Some(vec![8]);
+    c.train_steps = Some(2);
+    c.round_size = Some(50);
+    let mut rounds = Rounds::new(c).unwrap();
+    let (obs, actions, rewards) = (vec![0.5f32; 30], vec![0.1f32; 10], vec![1.0f32; 10]);
+    rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: Some(&obs) }, true).unwrap();
+    let meta = SessionMeta { id: "old".into(), owner: String::new(), created_unix: 1 };
+    let bytes = Store::encode(&meta, &rounds);
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+    let mut doc: serde_json::Value = serde_json::from_str(&header.metadata().as_ref().unwrap()["reward_critic.session"]).unwrap();
+    doc.as_object_mut().unwrap().remove("critic");
+    doc["version"] = 1.into();
+    // The critic as version 1 nested it: its own safetensors buffer, as U8.
+    let critic_state = rounds.critic().to_bytes();
+    let mut buffer: Vec<(String, Vec<f32>)> = st
+        .tensors()
+        .into_iter()
+        .filter(|(n, _)| n.starts_with("buffer."))
+        .map(|(n, v)| (n, v.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()))
+        .collect();
+    damage(&mut buffer);
+    let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = Vec::new();
+    let bytes_of: Vec<(String, Vec<u8>)> =
+        buffer.iter().map(|(n, v)| (n.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect())).collect();
+    for (n, b) in &bytes_of {
+        views.push((n.clone(), safetensors::tensor::TensorView::new(Dtype::F32, vec![b.len() / 4], b).unwrap()));
+    }
+    views.push((
+        "critic".into(),
+        safetensors::tensor::TensorView::new(Dtype::U8, vec![critic_state.len()], &critic_state).unwrap(),
+    ));
+    let info = std::collections::HashMap::from([("reward_critic.session".to_string(), doc.to_string())]);
+    safetensors::serialize(views, Some(info)).unwrap()
+}
+
+#[test]
+fn a_file_whose_buffer_does_not_fit_is_refused_not_trusted() {
+    assert!(Store::decode(&version_1_with(|_| {})).is_ok(), "the undamaged version 1 file loads");
+    let no_next_obs = version_1_with(|b| b.retain(|(n, _)| n != "buffer.next_obs"));
+    let short_next_obs =
+        version_1_with(|b| b.iter_mut().filter(|(n, _)| n == "buffer.next_obs").for_each(|(_, v)| v.truncate(6)));
+    let nan = version_1_with(|b| b.iter_mut().filter(|(n, _)| n == "buffer.obs").for_each(|(_, v)| v[4] = f32::NAN));
+    for (case, bytes) in [("no next_obs", no_next_obs), ("short next_obs", short_next_obs), ("a NaN", nan)] {
+        let err = Store::decode(&bytes).err().unwrap_or_else(|| panic!("{case}: loaded"));
+        assert!(err.contains("streaming buffer"), "{case}: {err}");
+    }
 }

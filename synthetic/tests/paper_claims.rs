@@ -3,7 +3,7 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method};
+use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, MatrixDecoder, Method};
 use reward_critic_synthetic::{mean_abs_error, share_within, Gcm, KeyedGcmTask, Samples};
 
 const OBS: usize = 5;
@@ -209,28 +209,35 @@ fn none_passes_through_and_nothing_corrects_before_its_first_round() {
 }
 
 #[test]
-fn drc_with_known_confusion_decodes_by_likelihood_where_the_mode_is_wrong() {
+fn drc_with_known_confusion_decodes_right_where_the_mode_is_wrong() {
     // The paper's GCM at omega 0.9 on 17 bins: the diagonal holds 0.1, and in most
     // rows some off-diagonal entry is larger, so a perfect critic's mode is the
-    // wrong bin there. Likelihood decoding with the known matrix needs only
-    // distinct rows.
+    // wrong bin there. Both decoders with the known matrix (likelihood, and the
+    // default mixture) need only distinct rows.
     let (n_r, omega, lo, hi) = (17, 0.9, 0.0, 17.0);
     let task = || Task::new(40, n_r, omega, lo, hi, 5);
     let matrix = task().gcm.matrix;
     let mode_right = (0..n_r as usize).filter(|&y| (0..n_r as usize).all(|k| matrix[y][k] <= matrix[y][y])).count();
     assert!(mode_right < n_r as usize / 2, "this seed should break the mode in most rows ({mode_right} of {n_r} fine)");
 
-    let exact_share = |with_matrix: bool| {
+    let exact_share = |decoder: Option<MatrixDecoder>| {
         let mut c = small(Method::Drc);
         c.n_bins = Some(n_r);
         c.reward_range = Some((lo, hi));
-        c.confusion_matrix = with_matrix.then(|| matrix.clone());
+        if let Some(d) = decoder {
+            c.confusion_matrix = Some(matrix.clone());
+            c.decoder = d;
+        }
         let mut critic = Critic::new(c).unwrap();
         let (corrected, eval) = train_and_eval(&mut critic, &mut task(), 15, 4000);
         share_within(&corrected, &eval.true_rewards, 1e-3)
     };
-    let (mode, likelihood) = (exact_share(false), exact_share(true));
-    eprintln!("rows whose mode is right: {mode_right}/{n_r}; recovered exactly: mode {mode:.3}, likelihood {likelihood:.3}");
-    assert!(likelihood >= 0.9, "likelihood decoding recovered {likelihood:.3}");
-    assert!(likelihood > mode + 0.3, "likelihood {likelihood:.3} vs mode {mode:.3}");
+    let mode = exact_share(None);
+    let likelihood = exact_share(Some(MatrixDecoder::Likelihood));
+    let mixture = exact_share(Some(MatrixDecoder::Mixture));
+    eprintln!("rows whose mode is right: {mode_right}/{n_r}; recovered exactly: mode {mode:.3}, likelihood {likelihood:.3}, mixture {mixture:.3}");
+    for (name, share) in [("likelihood", likelihood), ("mixture", mixture)] {
+        assert!(share >= 0.9, "{name} decoding recovered {share:.3}");
+        assert!(share > mode + 0.3, "{name} {share:.3} vs mode {mode:.3}");
+    }
 }

@@ -117,6 +117,15 @@ impl<'a> Checked<'a> {
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
+
+    /// Whether the batch's shapes are `config`'s (O(1), no values read): the inner
+    /// paths assert it, so a batch checked against another config fails loudly.
+    pub(crate) fn fits(&self, config: &CriticConfig) -> bool {
+        let (b, rows) = (&self.0, self.0.len());
+        b.obs.len() == rows * config.obs_dim
+            && b.actions.len() == rows * config.act_dim
+            && (!config.features.contains(&Feature::NextObs) || b.next_obs.is_some_and(|n| n.len() == rows * config.obs_dim))
+    }
 }
 
 /// Owned samples that passed the check: what a server moves to the thread that

@@ -77,6 +77,10 @@ const LOG_FLOOR: f64 = 1e-9;
 /// length of an EM step that ends it early.
 const MIXTURE_CYCLES: usize = 20;
 const MIXTURE_TOLERANCE: f64 = 1e-7;
+/// The largest SQUAREM step length |alpha|, and how often a step that would zero a
+/// weight is halved before the plain EM steps are taken instead.
+const MIXTURE_MAX_STEP: f64 = 1e3;
+const MIXTURE_HALVINGS: usize = 8;
 
 /// Which decoder a DRC critic with a known confusion matrix uses (diagnostics:
 /// [`crate::critic::Critic::correct_decoded`]).
@@ -93,9 +97,10 @@ impl Decode {
         Decode::Likelihood(c.iter().flatten().map(|&v| v.max(LOG_FLOOR).ln() as f32).collect())
     }
 
-    /// Mixture (EM) decoding with the known confusion matrix `c` (rows: true bin).
+    /// Mixture (EM) decoding with the known confusion matrix `c` (rows: true bin;
+    /// the tiny negative entries validation tolerates count as zero).
     pub fn mixture(c: &[Vec<f64>]) -> Self {
-        Decode::Mixture(c.iter().flatten().copied().collect())
+        Decode::Mixture(c.iter().flatten().map(|&v| v.max(0.0)).collect())
     }
 
     /// `rule` with the known confusion matrix `c`.
@@ -137,13 +142,14 @@ impl Decode {
 /// The argmax of the EM estimate of `pi` in `p ~ pi C` (`c`: `n x n` row-major).
 /// Plain EM crawls where rows are alike (high omega), so its steps are
 /// accelerated by SQUAREM (Varadhan and Roland 2008, scheme S3): two EM steps,
-/// an extrapolation along them, projected back onto the simplex, and one EM
-/// step from there, which keeps every iterate a distribution.
+/// an extrapolation along them (its length halved toward the plain steps while
+/// it would zero a weight), and one EM step from there, which keeps every
+/// iterate a distribution.
 fn mixture_argmax(c: &[f64], p: &[f32]) -> usize {
     let n = p.len();
     let mut em = MixtureEm { c, p, q: vec![0.0; n] };
     let mut pi = vec![1.0 / n as f64; n];
-    let (mut pi1, mut pi2) = (vec![0.0; n], vec![0.0; n]);
+    let (mut pi1, mut pi2, mut extrapolated) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     for _ in 0..MIXTURE_CYCLES {
         em.step(&pi, &mut pi1);
         em.step(&pi1, &mut pi2);
@@ -158,21 +164,35 @@ fn mixture_argmax(c: &[f64], p: &[f32]) -> usize {
             std::mem::swap(&mut pi, &mut pi2);
             break;
         }
-        // alpha = -|r| / |v|, at most -1 (alpha -1 is two plain EM steps).
-        let alpha = if vv > 0.0 { (-(rr / vv).sqrt()).min(-1.0) } else { -1.0 };
-        let mut total = 0.0;
-        for k in 0..n {
-            let r = pi1[k] - pi[k];
-            let v = pi2[k] - 2.0 * pi1[k] + pi[k];
-            pi1[k] = (pi[k] - 2.0 * alpha * r + alpha * alpha * v).max(0.0);
-            total += pi1[k];
+        // alpha = -|r| / |v|, capped, and at most -1 (alpha -1 is the plain two EM steps).
+        let mut alpha = if vv > 0.0 { (-(rr / vv).sqrt()).clamp(-MIXTURE_MAX_STEP, -1.0) } else { -1.0 };
+        // Extrapolate; EM multiplies, so a weight pushed to zero could never come back:
+        // halve the step toward the plain one (alpha -1) while it would zero a weight the
+        // EM steps kept, and take the plain steps if that does not help.
+        let mut inside = false;
+        for _ in 0..MIXTURE_HALVINGS {
+            inside = true;
+            for k in 0..n {
+                let r = pi1[k] - pi[k];
+                let v = pi2[k] - 2.0 * pi1[k] + pi[k];
+                extrapolated[k] = pi[k] - 2.0 * alpha * r + alpha * alpha * v;
+                inside &= extrapolated[k].is_finite() && (extrapolated[k] > 0.0 || pi2[k] <= 0.0);
+            }
+            if inside {
+                break;
+            }
+            alpha = (alpha - 1.0) / 2.0;
         }
+        if !inside {
+            extrapolated.copy_from_slice(&pi2);
+        }
+        let total: f64 = extrapolated.iter().map(|x| x.max(0.0)).sum();
         if total > 0.0 {
-            pi1.iter_mut().for_each(|x| *x /= total);
+            extrapolated.iter_mut().for_each(|x| *x = x.max(0.0) / total);
         } else {
-            pi1.copy_from_slice(&pi2);
+            extrapolated.copy_from_slice(&pi2);
         }
-        em.step(&pi1, &mut pi);
+        em.step(&extrapolated, &mut pi);
     }
     argmax_f64(&pi)
 }

@@ -122,11 +122,19 @@ pub enum BinValue {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum MatrixDecoder {
-    /// `argmax_y sum_k p_k ln C[y][k]`.
+    /// The heaviest row of the mixture `p ~ pi C` (`pi` by EM). The default: better
+    /// on continuous states at every omega (`benchmarks/README.md`).
     #[default]
-    Likelihood,
-    /// The heaviest row of the mixture `p ~ pi C` (`pi` by EM).
     Mixture,
+    /// `argmax_y sum_k p_k ln C[y][k]`: what every session used before the setting.
+    Likelihood,
+}
+
+impl MatrixDecoder {
+    /// What a stored state without the setting decoded with.
+    fn stored_before_the_setting() -> Self {
+        MatrixDecoder::Likelihood
+    }
 }
 
 /// Every setting of a critic session. Optional fields left `None` take the
@@ -198,9 +206,10 @@ pub struct CriticConfig {
     /// (`Correction::held`). 0: always the mode (the paper).
     #[serde(default)]
     pub margin: f32,
-    /// DRC with a `confusion_matrix`: its decoder. Not written while default, so
-    /// that a server from before the setting reads the state.
-    #[serde(default, skip_serializing_if = "is_default_decoder")]
+    /// DRC with a `confusion_matrix`: its decoder (elsewhere ignored, and set to the
+    /// default by `Critic::new`). A state stored before the setting existed decoded
+    /// by likelihood, and loads so.
+    #[serde(default = "MatrixDecoder::stored_before_the_setting")]
     pub decoder: MatrixDecoder,
     /// Streaming: run a round once this many new training samples arrived.
     #[serde(default)]
@@ -210,10 +219,6 @@ pub struct CriticConfig {
     pub replay: Option<usize>,
     #[serde(default)]
     pub seed: u64,
-}
-
-fn is_default_decoder(d: &MatrixDecoder) -> bool {
-    *d == MatrixDecoder::default()
 }
 
 fn default_features() -> Vec<Feature> {
@@ -304,6 +309,17 @@ impl CriticConfig {
             Method::Gdrc if self.bins == Bins::Lattice => mlp(super::gdrc::MAX_BINS as u64),
             Method::Gdrc => self.candidates.iter().fold(0u64, |acc, &n| acc.saturating_add(mlp(n as u64))),
         }
+    }
+
+    /// Whether `decoder` applies: DRC with a known confusion matrix.
+    pub fn uses_decoder(&self) -> bool {
+        self.method == Method::Drc && self.confusion_matrix.is_some()
+    }
+
+    /// Whether decoding costs more than the forward pass: the mixture decoder runs
+    /// up to 60 EM steps of `n_bins^2` per reward (~30 us a reward at 17 bins).
+    pub fn decodes_slowly(&self) -> bool {
+        self.uses_decoder() && self.decoder == MatrixDecoder::Mixture
     }
 
     /// Width of the critic's input vector.
@@ -425,9 +441,6 @@ impl CriticConfig {
             if self.confusion_matrix.is_some() {
                 return Err(invalid("margin", "decoding with a confusion_matrix has no margin"));
             }
-        }
-        if self.decoder != MatrixDecoder::default() && !(self.method == Method::Drc && self.confusion_matrix.is_some()) {
-            return Err(invalid("decoder", "only used by drc with a confusion_matrix"));
         }
         Ok(())
     }

@@ -105,6 +105,11 @@ impl Critic {
     /// When the config is invalid (the error names the field).
     pub fn new(mut config: CriticConfig) -> Result<Self, InvalidArgument> {
         config.validate()?;
+        // A decoder only applies to DRC with a matrix; elsewhere one value, so that
+        // equal sessions have equal states.
+        if !config.uses_decoder() {
+            config.decoder = MatrixDecoder::default();
+        }
         // Store the resolved network settings, not "unset": a later change of a default
         // must not change a restored session.
         if matches!(config.method, Method::Re | Method::Drc | Method::Gdrc) {
@@ -213,7 +218,11 @@ impl Critic {
     /// network trains on the whole batch; what accumulates across rounds (samples
     /// seen, GDRC's range window and lattice pairs, SR's label counts) takes each
     /// sample once. `None` when `stop()` ended the round.
+    ///
+    /// # Panics
+    /// When `checked` was checked against a config of other shapes.
     pub fn train_round_on(&mut self, checked: &Checked, fresh: usize, stop: &dyn Fn() -> bool) -> Option<Correction> {
+        assert!(checked.fits(&self.config), "a batch checked against another config");
         let batch = checked.batch();
         let fresh = fresh.min(batch.len());
         let x = batch.features(&self.config);
@@ -245,7 +254,11 @@ impl Critic {
     }
 
     /// [`Critic::correct`] of a checked batch.
+    ///
+    /// # Panics
+    /// When `checked` was checked against a config of other shapes.
     pub fn correct_checked(&self, checked: &Checked) -> Correction {
+        assert!(checked.fits(&self.config), "a batch checked against another config");
         let batch = checked.batch();
         if self.rounds == 0 {
             return Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0, unsure: 0 };
