@@ -42,9 +42,9 @@ fn every_config() -> Vec<CriticConfig> {
     candidates.bins = Bins::Candidates;
     let mut margin = config(Method::Drc);
     margin.margin = 0.3;
-    let mut drc_w_likelihood = drc_w.clone();
-    drc_w_likelihood.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
-    ALL.into_iter().map(config).chain([drc_w, drc_w_likelihood, candidates, margin]).collect()
+    let mut drc_w_mixture = drc_w.clone();
+    drc_w_mixture.decoder = reward_critic::critic::MatrixDecoder::Mixture;
+    ALL.into_iter().map(config).chain([drc_w, drc_w_mixture, candidates, margin]).collect()
 }
 
 #[test]
@@ -200,9 +200,9 @@ fn bad_configs_name_their_field() {
     drc_w_margin.margin = 0.2;
     assert_eq!(field_of(drc_w_margin), "margin");
     // A decoder without a matrix to decode with is ignored: one value, so equal sessions have equal states.
-    let mut likelihood_without_matrix = config(Method::Drc);
-    likelihood_without_matrix.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
-    assert_eq!(Critic::new(likelihood_without_matrix).unwrap().config().decoder, reward_critic::critic::MatrixDecoder::Mixture);
+    let mut mixture_without_matrix = config(Method::Drc);
+    mixture_without_matrix.decoder = reward_critic::critic::MatrixDecoder::Mixture;
+    assert_eq!(Critic::new(mixture_without_matrix).unwrap().config().decoder, reward_critic::critic::MatrixDecoder::Likelihood);
     let mut gdrc_matrix_margin = config(Method::Gdrc);
     gdrc_matrix_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
     gdrc_matrix_margin.margin = 0.2;
@@ -301,7 +301,7 @@ fn a_session_stores_its_resolved_network_settings_not_unset() {
 fn a_drc_state_from_before_the_decoder_setting_keeps_decoding_by_likelihood() {
     let mut c = config(Method::Drc);
     c.confusion_matrix = Some(Gcm::new(4, 0.9, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
-    assert_eq!(c.decoder, reward_critic::critic::MatrixDecoder::Mixture, "new sessions decode by mixture");
+    assert_eq!(c.decoder, reward_critic::critic::MatrixDecoder::Likelihood, "the default");
     let mut likelihood = c.clone();
     likelihood.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
     let mut critic = Critic::new(likelihood).unwrap();

@@ -224,18 +224,18 @@ def test_a_margin_keeps_the_rewards_the_critic_is_unsure_of_and_counts_them(clie
 def test_the_config_is_typed_and_echoes_the_settings_in_effect(client):
     flip = [[0.7, 0.3], [0.3, 0.7]]
     common = dict(method="drc", n_bins=2, reward_range=(-2, 2), confusion_matrix=flip, hidden=(16,), train_steps=5)
-    s = client.create_session(3, 1, decoder="likelihood", **common)
+    s = client.create_session(3, 1, decoder="mixture", **common)
     assert isinstance(s.config, rc.SessionConfig)
-    assert s.config.decoder == "likelihood" and s.config.confusion_matrix == ((0.7, 0.3), (0.3, 0.7))
+    assert s.config.decoder == "mixture" and s.config.confusion_matrix == ((0.7, 0.3), (0.3, 0.7))
     assert s.config.hidden == (16,) and s.config.train_steps == 5 and s.config.round_size is None
     assert s.config.features == ("obs", "action") and s.config["n_bins"] == 2
     assert client.get_session(s.id).config == s.config, "the same settings come back from the store's echo"
     assert json.loads(json.dumps(s.config.to_dict()))["confusion_matrix"] == flip
-    assert client.create_session(3, 1, **common).config.decoder == "mixture", "the default, echoed"
+    assert client.create_session(3, 1, **common).config.decoder == "likelihood", "the default, echoed"
     # gdrc resolves its own settings; the decoder does not apply there.
     g = client.create_session(3, 1, method="gdrc", hidden=(16,), train_steps=5)
     assert g.config.bins == "lattice" and g.config.n_bins is None and g.config.decoder == ""
-    for bad in (dict(method="drc", n_bins=2, reward_range=(-2, 2), decoder="likelihood"), dict(common, decoder="median")):
+    for bad in (dict(method="drc", n_bins=2, reward_range=(-2, 2), decoder="mixture"), dict(common, decoder="median")):
         with pytest.raises(rc.InvalidArgument) as refused:
             client.create_session(3, 1, **bad)
         assert refused.value.field == "decoder"

@@ -573,9 +573,9 @@ class Client:
             the bin it moves to beats the observed bin's by at least this much, in nats (0.405:
             a probability ratio of 1.5; 0: always the mode); kept rewards are counted in
             ``Correction.held``. A reward outside the critic's bins always moves.
-        :param decoder: drc with a ``confusion_matrix``: ``"mixture"`` (default; better on
-            continuous states) or ``"likelihood"`` (slightly better where states repeat at
-            high noise); see the README.
+        :param decoder: drc with a ``confusion_matrix``: ``"likelihood"`` (default) or
+            ``"mixture"`` (better on synthetic continuous states, not in the Pendulum loop);
+            see the README.
         :raises InvalidArgument: naming the bad setting.
         """
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))

@@ -122,12 +122,13 @@ pub enum BinValue {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum MatrixDecoder {
-    /// The heaviest row of the mixture `p ~ pi C` (`pi` by EM). The default: better
-    /// on continuous states at every omega (`benchmarks/README.md`).
+    /// `argmax_y sum_k p_k ln C[y][k]`. The default: the synthetic suite favours the
+    /// mixture on continuous states, but Pendulum in the loop favours this one at 4
+    /// seeds (`benchmarks/README.md`), so it stays.
     #[default]
-    Mixture,
-    /// `argmax_y sum_k p_k ln C[y][k]`: what every session used before the setting.
     Likelihood,
+    /// The heaviest row of the mixture `p ~ pi C` (`pi` by EM).
+    Mixture,
 }
 
 impl MatrixDecoder {

@@ -3,8 +3,8 @@
 Known-discretization methods (drc, drc_w, sr_w, sr) get the perturbation's own bins: the
 GCM's ``n_r`` and range, or CartPole's {-1, +1} centred in two bins of (-2, 2). ``sr_w``
 and ``drc_w`` also get the true confusion matrix: ``drc_w`` is a ``drc`` session that
-decodes each reward's bin under that matrix (the server's default decoder, the mixture)
-instead of taking the mode.
+decodes each reward's bin under that matrix (the server's default decoder, the
+likelihood) instead of taking the mode.
 ``gdrc``, ``re`` and ``none`` get nothing: they know nothing of the perturbation.
 """
 
