@@ -19,7 +19,7 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Critic, CriticConfig, DecodeRule, Discretization, Method};
+use reward_critic::critic::{Batch, Critic, CriticConfig, Discretization, MatrixDecoder, Method};
 use reward_critic_synthetic::{draw, keys, share_within, Gcm, Samples, SmoothReward};
 
 const OBS: usize = 5;
@@ -70,7 +70,7 @@ fn run(s: &Setting) -> String {
         let out = critic.correct_decoded(&batch, rule).unwrap().unwrap();
         (share_within(&out, &eval.true_rewards, 1e-3), t.elapsed().as_secs_f64() * 1e3)
     };
-    let (mode, likelihood, mixture) = (timed(DecodeRule::Mode), timed(DecodeRule::Likelihood), timed(DecodeRule::Mixture));
+    let (mode, likelihood, mixture) = (timed(None), timed(Some(MatrixDecoder::Likelihood)), timed(Some(MatrixDecoder::Mixture)));
     format!(
         "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.2},{:.2},{:.2}",
         s.kind,

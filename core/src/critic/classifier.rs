@@ -11,7 +11,7 @@
 //! an invertible `C`, as for SR_W). The paper's own GCM breaks the first at
 //! omega 0.9 with 17 bins (most rows peak off the diagonal).
 
-use super::config::{Loss, RangeEstimate, Selector};
+use super::config::{Loss, MatrixDecoder, RangeEstimate, Selector};
 use super::labels::Discretization;
 use super::range::RangeWindow;
 use super::select::{select, Votes};
@@ -82,15 +82,6 @@ const MIXTURE_TOLERANCE: f64 = 1e-7;
 const MIXTURE_MAX_STEP: f64 = 1e3;
 const MIXTURE_HALVINGS: usize = 8;
 
-/// Which decoder a DRC critic with a known confusion matrix uses (diagnostics:
-/// [`crate::critic::Critic::correct_decoded`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DecodeRule {
-    Mode,
-    Likelihood,
-    Mixture,
-}
-
 impl Decode {
     /// Likelihood decoding with the known confusion matrix `c` (rows: true bin).
     pub fn likelihood(c: &[Vec<f64>]) -> Self {
@@ -103,12 +94,11 @@ impl Decode {
         Decode::Mixture(c.iter().flatten().map(|&v| v.max(0.0)).collect())
     }
 
-    /// `rule` with the known confusion matrix `c`.
-    pub fn with_matrix(rule: DecodeRule, c: &[Vec<f64>]) -> Self {
-        match rule {
-            DecodeRule::Mode => Decode::Mode,
-            DecodeRule::Likelihood => Decode::likelihood(c),
-            DecodeRule::Mixture => Decode::mixture(c),
+    /// `decoder` with the known confusion matrix `c`.
+    pub fn with_matrix(decoder: MatrixDecoder, c: &[Vec<f64>]) -> Self {
+        match decoder {
+            MatrixDecoder::Likelihood => Decode::likelihood(c),
+            MatrixDecoder::Mixture => Decode::mixture(c),
         }
     }
 

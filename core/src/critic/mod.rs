@@ -32,7 +32,6 @@ pub use range::RangeWindow;
 pub use rounds::{Outcome, Rounds, Samples};
 pub use state::{f32_bytes, StateParts, TensorSource};
 
-pub use classifier::DecodeRule;
 use classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
 use confusion::ConfusionCorrector;
 use gdrc::LatticeGdrc;
@@ -146,11 +145,7 @@ impl Critic {
             Method::Sr => Model::Confusion(ConfusionCorrector::estimated(disc(), config.sr_key_step, config.sr_bin_value)),
             Method::Drc => {
                 let d = disc();
-                let decode = match (&config.confusion_matrix, config.decoder) {
-                    (None, _) => Decode::Mode,
-                    (Some(c), MatrixDecoder::Likelihood) => Decode::likelihood(c),
-                    (Some(c), MatrixDecoder::Mixture) => Decode::mixture(c),
-                };
+                let decode = config.confusion_matrix.as_deref().map_or(Decode::Mode, |c| Decode::with_matrix(config.decoder, c));
                 Model::Classifier(Classifier::new(
                     input,
                     config.hidden_widths(),
@@ -275,16 +270,17 @@ impl Critic {
     }
 
     /// DRC with a known confusion matrix, diagnostics: the batch corrected as
-    /// [`Critic::correct`] would with decoder `rule` instead of the config's
-    /// (`None` for other methods, without a matrix, or before the first round).
+    /// [`Critic::correct`] would with `decoder` instead of the config's (`None`
+    /// decoder: the mode; `None` result for other methods, without a matrix, or
+    /// before the first round).
     ///
     /// # Errors
     /// When the batch does not fit the config.
     #[doc(hidden)]
-    pub fn correct_decoded(&self, batch: &Batch, rule: DecodeRule) -> Result<Option<Vec<f32>>, InvalidArgument> {
+    pub fn correct_decoded(&self, batch: &Batch, decoder: Option<MatrixDecoder>) -> Result<Option<Vec<f32>>, InvalidArgument> {
         batch.check(&self.config)?;
         let (Model::Classifier(c), Some(matrix)) = (&self.model, &self.config.confusion_matrix) else { return Ok(None) };
-        let decode = Decode::with_matrix(rule, matrix);
+        let decode = decoder.map_or(Decode::Mode, |d| Decode::with_matrix(d, matrix));
         Ok(c.correct_with(&batch.features(&self.config), batch.rewards, &decode).map(|c| c.rewards))
     }
 
