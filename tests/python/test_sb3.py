@@ -28,7 +28,7 @@ class SnapshotCallback(RewardCorrectionCallback):
         self.before = buf.rewards.copy()
         super()._on_rollout_end()
         self.after = {k: getattr(buf, k).copy() for k in ("rewards", "advantages", "returns", "values", "episode_starts")}
-        self.answer = self.session.last.rewards.reshape(self.before.shape)
+        self.answer = self.last_answer.rewards.reshape(self.before.shape)
         self.last_values = self.locals["values"].cpu().numpy().reshape(-1)
         self.dones = self.locals["dones"].astype(np.float32)
 
@@ -62,6 +62,41 @@ def test_ppo_hopper_rollouts_are_corrected_before_the_update(client):
     adv = gae(buf["rewards"], buf["values"], buf["episode_starts"], cb.last_values, cb.dones, model.gamma, model.gae_lambda)
     assert np.allclose(buf["advantages"], adv, atol=1e-4)
     assert np.allclose(buf["returns"], buf["advantages"] + buf["values"], atol=1e-5)
+
+
+class StaleCheck(RewardCorrectionCallback):
+    """Pipelined: before each correction, asks the server (inference) what the committed
+    critic says of the rollout, which the pipelined hook must have used."""
+
+    def __init__(self, session):
+        super().__init__(session, pipelined=True)
+        self.expected, self.rounds_before, self.given = [], [], []
+
+    def _on_rollout_end(self):
+        if self._rounds is not None:
+            self._rounds.wait()  # the previous rollout's round has committed (the hook waits too, later)
+        obs = np.concatenate([s[0] for s in self._steps])
+        acts = np.concatenate([s[1] for s in self._steps])
+        observed = np.stack([s[2] for s in self._steps]).reshape(-1)
+        self.rounds_before.append(self.session.stats().rounds)
+        self.expected.append(self.session.correct(obs, acts, observed, train=False))
+        super()._on_rollout_end()
+        self.given.append(self.last_corrected.reshape(-1).copy())
+
+
+def test_pipelined_ppo_corrects_with_the_committed_critic_and_trains_every_rollout(client):
+    venv = make_vec_env("Hopper-v5", n_envs=2, seed=0, wrapper_class=lambda e: perturb.GCMPerturbation(e, n_bins=10, omega=0.3, seed=1))
+    session = client.create_session(obs_dim=11, act_dim=action_dim(venv.action_space), method="drc", n_bins=10, reward_range=(0.5, 6.5),
+                                    hidden=(64, 64), train_steps=10)
+    cb = StaleCheck(session)
+    model = PPO("MlpPolicy", venv, n_steps=512, batch_size=256, n_epochs=2, seed=0)
+    model.learn(total_timesteps=3072, callback=cb)
+    # learn() returns after the last rollout's round: every rollout trained, once.
+    assert session.stats().rounds == 3 and session.stats().samples_seen == 3072
+    assert cb.rounds_before == [0, 1, 2], "each rollout is corrected by the rounds before it"
+    for expected, given in zip(cb.expected, cb.given):
+        assert np.array_equal(expected, given)
+    assert not np.array_equal(cb.given[-1], cb.last_observed.reshape(-1)), "the trained critic moved rewards"
 
 
 class Record(BaseCallback):

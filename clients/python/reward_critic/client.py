@@ -359,10 +359,24 @@ class Session:
             False for inference only (nothing is stored; retried when the server is unavailable).
         :raises InvalidArgument: shapes, NaN/Inf, empty batch (the message names the field).
         """
-        req = _request(self.id, obs, actions, rewards, next_obs, train, terminated, truncated)
-        call = self._client._call(self._client._stub.Correct, req, retry=not train)
-        self.last = _correction(call)
+        self.last = self.correction(obs, actions, rewards, next_obs, train, terminated=terminated, truncated=truncated)
         return self.last.rewards
+
+    def correction(
+        self,
+        obs: ArrayLike,
+        actions: ArrayLike,
+        rewards: ArrayLike,
+        next_obs: ArrayLike | None = None,
+        train: bool = True,
+        *,
+        terminated: ArrayLike | None = None,
+        truncated: ArrayLike | None = None,
+    ) -> Correction:
+        """As :meth:`correct`, returning the whole answer (rewards, rounds, held, unsure, ...)
+        and leaving :attr:`last` alone, so calls from several threads do not race on it."""
+        req = _request(self.id, obs, actions, rewards, next_obs, train, terminated, truncated)
+        return _correction(self._client._call(self._client._stub.Correct, req, retry=not train))
 
     def stats(self) -> SessionStats:
         return self._client.get_session(self.id).last_stats

@@ -63,6 +63,24 @@ def gcm_matrix(n_bins: int, omega: float, rng: np.random.Generator) -> np.ndarra
     return m
 
 
+def sink_matrix(n_bins: int, omega: float) -> np.ndarray:
+    """A mode-preserving matrix aimed at what a good agent occupies: each of the top third of
+    the bins keeps ``1 - omega`` and spreads ``omega`` evenly over the bottom third; every
+    other bin is left alone. ``E[r~ | r]`` then falls for the best rewards (the optimum moves)
+    while the most frequent label of every bin is still its own for ``omega`` below
+    ``k / (k + 1)``, ``k`` the bottom third's size."""
+    if n_bins < 3:
+        raise ValueError("n_bins must be at least 3")
+    if not 0.0 <= omega <= 1.0:
+        raise ValueError("omega must be in [0, 1]")
+    third = n_bins // 3
+    m = np.eye(n_bins)
+    for row in range(n_bins - third, n_bins):
+        m[row, row] = 1.0 - omega
+        m[row, :third] += omega / third
+    return m
+
+
 # Second word of the noise stream's seed: GCM's matrix and noise come from different streams.
 _NOISE_STREAM = 0x6E6F697365
 
@@ -202,4 +220,5 @@ __all__ = [
     "UniformPerturbation",
     "gcm_matrix",
     "preset_range",
+    "sink_matrix",
 ]

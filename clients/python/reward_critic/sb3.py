@@ -20,7 +20,6 @@ from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
-from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -29,35 +28,9 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 from tqdm.auto import tqdm
 
-from .client import Session
-
-
-def action_features(actions: np.ndarray, space: spaces.Space[Any]) -> npt.NDArray[np.float32]:
-    """``[N, act_dim]`` critic features of actions: one-hot for Discrete, flattened otherwise."""
-    a = np.asarray(actions)
-    if isinstance(space, spaces.Discrete):
-        idx = a.reshape(-1).astype(np.int64) - int(space.start)
-        return np.eye(int(space.n), dtype=np.float32)[idx]
-    if isinstance(space, spaces.MultiDiscrete):
-        cols = a.reshape(-1, len(space.nvec)).astype(np.int64)
-        return np.concatenate([np.eye(int(n), dtype=np.float32)[cols[:, i]] for i, n in enumerate(space.nvec)], axis=1)
-    if isinstance(space, spaces.MultiBinary):
-        return a.reshape(a.shape[0] if a.ndim else 1, -1).astype(np.float32)
-    if isinstance(space, spaces.Box):
-        n = int(np.prod(space.shape))
-        return a.reshape(-1, n).astype(np.float32)
-    raise TypeError(f"reward_critic: unsupported action space {space}")
-
-
-def action_dim(space: spaces.Space[Any]) -> int:
-    """The ``act_dim`` a session needs for this action space."""
-    return int(action_features(space.sample()[None] if not isinstance(space, spaces.Discrete) else np.array([space.start]), space).shape[1])
-
-
-def _flat_obs(obs: Any, n: int) -> npt.NDArray[np.float32]:
-    if isinstance(obs, dict):
-        raise TypeError("reward_critic: Dict observation spaces are not supported; flatten them first")
-    return np.asarray(obs, dtype=np.float32).reshape(n, -1)
+from .client import Correction, Session
+from .features import action_dim, action_features, flat_obs
+from .pipeline import BackgroundRounds
 
 
 def _uses_next_obs(session: Session) -> bool:
@@ -73,21 +46,17 @@ def _next_obs(new_obs: VecEnvObs, dones: np.ndarray, infos: list[dict[str, Any]]
     return nxt
 
 
-def _record(
-    logger: Any, session: Session, observed: np.ndarray, corrected: np.ndarray, held: int | None = None, unsure: int | None = None
-) -> None:
-    """Logs what the correction did; ``held`` and ``unsure`` default to the latest call's counts."""
-    last = session.last
+def _record(logger: Any, answer: Correction, observed: np.ndarray, corrected: np.ndarray, held: int | None = None, unsure: int | None = None) -> None:
+    """Logs what the correction did; ``held`` and ``unsure`` default to ``answer``'s counts."""
     logger.record("reward_critic/changed_fraction", float(np.mean(np.abs(corrected - observed) > 1e-6)))
     logger.record("reward_critic/mean_abs_change", float(np.mean(np.abs(corrected - observed))))
-    if last is not None:
-        # Rewards the session's margin kept although the critic's mode differed.
-        logger.record("reward_critic/held_fraction", (last.held if held is None else held) / max(1, observed.size))
-        # Rewards changed although the critic found the new bin less than twice as likely (low confidence).
-        logger.record("reward_critic/unsure_fraction", (last.unsure if unsure is None else unsure) / max(1, observed.size))
-        logger.record("reward_critic/rounds", last.rounds)
-        if last.chosen_bins is not None:
-            logger.record("reward_critic/chosen_bins", last.chosen_bins)
+    # Rewards the session's margin kept although the critic's mode differed.
+    logger.record("reward_critic/held_fraction", (answer.held if held is None else held) / max(1, observed.size))
+    # Rewards changed although the critic found the new bin less than twice as likely (low confidence).
+    logger.record("reward_critic/unsure_fraction", (answer.unsure if unsure is None else unsure) / max(1, observed.size))
+    logger.record("reward_critic/rounds", answer.rounds)
+    if answer.chosen_bins is not None:
+        logger.record("reward_critic/chosen_bins", answer.chosen_bins)
 
 
 def _record_stats(logger: Any, session: Session) -> None:
@@ -113,22 +82,39 @@ class RewardCorrectionCallback(BaseCallback):
     With ``VecNormalize`` the rewards seen here are the normalised ones; prefer
     :class:`VecRewardCorrection` inside ``VecNormalize`` then.
 
+    Pipelined (``pipelined=True``): each rollout is corrected at once by the critic the
+    server has committed, trained on the rollouts before it, and the rollout then trains
+    on the server while the next one is collected (:mod:`reward_critic.pipeline`); the
+    loop waits only if a round outlasts a rollout. The first rollout is corrected by an
+    untrained critic (GDRC passes it through).
+
     :param session: a session without ``round_size`` (one round per rollout).
+    :param pipelined: train each round in the background (see above).
     """
 
     model: OnPolicyAlgorithm  # PPO, A2C: the algorithms with a rollout buffer
 
-    def __init__(self, session: Session, verbose: int = 0) -> None:
+    def __init__(self, session: Session, verbose: int = 0, *, pipelined: bool = False) -> None:
         super().__init__(verbose)
         self.session = session
+        self.pipelined = pipelined
+        self._rounds: BackgroundRounds | None = None
         self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = []
-        #: Observed and corrected rewards of the latest rollout, ``[n_steps, n_envs]``.
+        #: Observed and corrected rewards of the latest rollout, ``[n_steps, n_envs]``, and the
+        #: server's whole answer for it.
         self.last_observed: np.ndarray | None = None
         self.last_corrected: np.ndarray | None = None
+        self.last_answer: Correction | None = None
 
     def _on_training_start(self) -> None:
         if self.session.round_size is not None:
             raise ValueError("RewardCorrectionCallback needs a session without round_size: each rollout is one round")
+        if self.pipelined and self._rounds is None:
+            self._rounds = BackgroundRounds(self.session)
+
+    def _on_training_end(self) -> None:
+        if self._rounds is not None:
+            self._rounds.flush()  # the last rollout's round: on the server before learn() returns
 
     def _on_rollout_start(self) -> None:
         self._steps = []
@@ -136,11 +122,11 @@ class RewardCorrectionCallback(BaseCallback):
     def _on_step(self) -> bool:
         loc = self.locals
         n = self.training_env.num_envs
-        obs = _flat_obs(self.model._last_obs, n)  # the observation the action was taken in
+        obs = flat_obs(self.model._last_obs, n)  # the observation the action was taken in
         acts = action_features(loc["clipped_actions"], self.model.action_space)
         # Copy: SB3 adds the timeout bootstrap to this very array after this call.
         rewards = np.array(loc["rewards"], dtype=np.float32, copy=True)
-        nxt = _flat_obs(_next_obs(loc["new_obs"], loc["dones"], loc["infos"]), n) if _uses_next_obs(self.session) else None
+        nxt = flat_obs(_next_obs(loc["new_obs"], loc["dones"], loc["infos"]), n) if _uses_next_obs(self.session) else None
         self._steps.append((obs, acts, rewards, nxt))
         return True
 
@@ -151,12 +137,17 @@ class RewardCorrectionCallback(BaseCallback):
         acts = np.concatenate([s[1] for s in self._steps])
         observed = np.stack([s[2] for s in self._steps])  # [n_steps, n_envs]
         nxt = np.concatenate([s[3] for s in self._steps]) if self._steps[0][3] is not None else None
-        corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=True).reshape(observed.shape)
+        flat = observed.reshape(-1)
+        answer = self.session.correction(obs, acts, flat, next_obs=nxt, train=self._rounds is None)
+        if self._rounds is not None:
+            self._rounds.submit(obs=obs, actions=acts, rewards=flat, next_obs=nxt)
+        self.last_answer = answer
+        corrected = answer.rewards.reshape(observed.shape)
         buffer = self.model.rollout_buffer
         buffer.rewards += corrected - observed
         buffer.compute_returns_and_advantage(last_values=self.locals["values"], dones=self.locals["dones"])
         self.last_observed, self.last_corrected = observed, corrected
-        _record(self.logger, self.session, observed, corrected)
+        _record(self.logger, answer, observed, corrected)
         _record_stats(self.logger, self.session)
 
 
@@ -186,6 +177,8 @@ class VecRewardCorrection(VecEnvWrapper):
         #: Rewards seen, changed by the correction, held by the session's margin, and changed
         #: with low confidence (the new bin less than twice as likely as the observed one).
         self.seen = self.changed = self.held = self.unsure = 0
+        #: The server's whole answer for the latest step.
+        self.last_answer: Correction | None = None
 
     def reset(self) -> VecEnvObs:
         obs = self.venv.reset()
@@ -199,19 +192,20 @@ class VecRewardCorrection(VecEnvWrapper):
     def step_wait(self) -> VecEnvStepReturn:
         new_obs, rewards, dones, infos = self.venv.step_wait()
         n = self.num_envs
-        nxt = _flat_obs(_next_obs(new_obs, dones, infos), n) if _uses_next_obs(self.session) else None
+        nxt = flat_obs(_next_obs(new_obs, dones, infos), n) if _uses_next_obs(self.session) else None
         observed = np.asarray(rewards, dtype=np.float32)
         assert self._actions is not None, "step_async sets the actions before step_wait"
-        corrected = self.session.correct(
-            _flat_obs(self._obs, n), action_features(self._actions, self.action_space), observed, next_obs=nxt, train=self.training
+        answer = self.session.correction(
+            flat_obs(self._obs, n), action_features(self._actions, self.action_space), observed, next_obs=nxt, train=self.training
         )
+        corrected = answer.rewards
         for i in range(n):
             infos[i]["observed_reward"] = float(observed[i])
         self.seen += n
         self.changed += int(np.count_nonzero(np.abs(corrected - observed) > 1e-6))
-        if self.session.last is not None:
-            self.held += self.session.last.held
-            self.unsure += self.session.last.unsure
+        self.held += answer.held
+        self.unsure += answer.unsure
+        self.last_answer = answer
         self._original = observed
         self._obs = new_obs
         return new_obs, corrected.astype(np.float32), dones, infos
@@ -293,13 +287,13 @@ class ReplayRelabelCallback(BaseCallback):
     def _rows(self, rows: np.ndarray) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32] | None]:
         b = self._replay_buffer()
         n = len(rows) * b.n_envs
-        obs = _flat_obs(b.observations[rows], n)
+        obs = flat_obs(b.observations[rows], n)
         acts = action_features(b.actions[rows], self.model.action_space)
         nxt = None
         if _uses_next_obs(self.session):
             if b.optimize_memory_usage:
                 raise ValueError("next_obs features need a replay buffer without optimize_memory_usage")
-            nxt = _flat_obs(b.next_observations[rows], n)
+            nxt = flat_obs(b.next_observations[rows], n)
         return obs, acts, nxt
 
     def _on_step(self) -> bool:
@@ -316,7 +310,7 @@ class ReplayRelabelCallback(BaseCallback):
         newest = (b.pos - 1) % b.buffer_size
         recent = np.arange(newest - min(self.window // b.n_envs, stored) + 1, newest + 1) % b.buffer_size
         obs, acts, nxt = self._rows(recent)
-        self.session.correct(obs, acts, self._observed[recent].reshape(-1), next_obs=nxt, train=True)
+        trained = self.session.correction(obs, acts, self._observed[recent].reshape(-1), next_obs=nxt, train=True)
         all_rows = np.arange(stored)
         step = max(1, self.relabel_batch // b.n_envs)
         starts = range(0, stored, step)
@@ -326,13 +320,11 @@ class ReplayRelabelCallback(BaseCallback):
             rows = all_rows[start : start + step]
             obs, acts, nxt = self._rows(rows)
             observed = self._observed[rows]
-            corrected = self.session.correct(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
-            last = self.session.last
-            assert last is not None, "correct() sets session.last"
-            held += last.held
-            unsure += last.unsure
-            b.rewards[rows] = corrected.reshape(observed.shape)
-        _record(self.logger, self.session, self._observed[:stored], b.rewards[:stored], held, unsure)
+            answer = self.session.correction(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
+            held += answer.held
+            unsure += answer.unsure
+            b.rewards[rows] = answer.rewards.reshape(observed.shape)
+        _record(self.logger, trained, self._observed[:stored], b.rewards[:stored], held, unsure)
         _record_stats(self.logger, self.session)
         return True
 

@@ -121,6 +121,29 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_agents(args: argparse.Namespace) -> int:
+    import pathlib
+    import re
+
+    from . import agents, results
+
+    records = list({r["key"]: r for path in args.results for r in results.load(path)}.values())
+    if not records:
+        print(f"no results in {args.results}", file=sys.stderr)
+        return 1
+    out = pathlib.Path(args.out)
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    settings = agents.settings(records)
+    text = agents.markdown([agents.verdict(s) for s in settings])
+    for s in settings:
+        name = re.sub(r"[^a-z0-9]+", "_", s.name.lower()).strip("_")
+        agents.plot_learning(s, records, str(out / "plots" / f"agent_{name}.png"))
+        text += f"\n![{s.name}](plots/agent_{name}.png)\n"
+    (out / "agents.md").write_text(text)
+    print(out / "agents.md")
+    return 0
+
+
 def cmd_synthetic(args: argparse.Namespace) -> int:
     from . import synthetic
 
@@ -192,6 +215,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("results", nargs="+", help="results files (JSON lines)")
     p.add_argument("--out", required=True, help="directory for results.md, summary.csv and plots")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("agents", help="does a correction make the agent better? IQM with 95% intervals, cost, gap closure")
+    p.add_argument("results", nargs="+", help="results files (JSON lines)")
+    p.add_argument("--out", required=True, help="directory for agents.md and its plots")
+    p.set_defaults(func=cmd_agents)
 
     p = sub.add_parser("synthetic", help="the simulator-free benchmark (paper Fig. 1 and 2) through the server")
     server_args(p)

@@ -6,6 +6,9 @@ and ``drc_w`` also get the true confusion matrix: ``drc_w`` is a ``drc`` session
 decodes each reward's bin under that matrix (the server's default decoder, the
 likelihood) instead of taking the mode.
 ``gdrc``, ``re`` and ``none`` get nothing: they know nothing of the perturbation.
+``clean`` is the agent on the true reward (what a perfect correction gives): it runs through
+the same hook with a ``none`` session, so its wall time is comparable, and it is what each
+method's gap closure ``(method - none) / (clean - none)`` is measured against.
 """
 
 from __future__ import annotations
@@ -18,9 +21,9 @@ import numpy.typing as npt
 from .. import perturb
 from .spec import RunSpec
 
-METHODS = ("none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc")
-#: Experiment methods that are a server method with more knowledge.
-SERVER_METHOD = {"drc_w": "drc"}
+METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc")
+#: Experiment methods that are a server method with more knowledge (or, for clean, a better reward).
+SERVER_METHOD = {"drc_w": "drc", "clean": "none"}
 #: Methods told the perturbation's bins, and those also told its confusion matrix.
 KNOWN_BINS = ("drc", "drc_w", "sr_w", "sr")
 KNOWN_MATRIX = ("sr_w", "drc_w")
@@ -32,9 +35,13 @@ def confusion_matrix(spec: RunSpec) -> npt.NDArray[np.float64]:
     """The true confusion matrix of ``spec``'s perturbation (rows: true bin)."""
     p = spec.perturbation
     if p.kind == "gcm":
-        # GCMPerturbation draws its matrix from default_rng(seed) first thing: the same here.
+        # GCMPerturbation draws its matrix from default_rng(matrix_seed or seed): the same here.
         assert p.n_bins is not None, "Perturbation requires n_bins for gcm"
-        return perturb.gcm_matrix(int(p.n_bins), p.omega, np.random.default_rng(spec.seed))
+        which = p.matrix_seed if p.matrix_seed is not None else spec.seed
+        return perturb.gcm_matrix(int(p.n_bins), p.omega, np.random.default_rng(which))
+    if p.kind == "sink":
+        assert p.n_bins is not None, "Perturbation requires n_bins for sink"
+        return perturb.sink_matrix(int(p.n_bins), p.omega)
     if p.kind == "flip":
         # Bin 0 holds -1 (never the true reward), bin 1 holds +1, flipped with probability omega.
         return np.array([[1.0, 0.0], [p.omega, 1.0 - p.omega]])
@@ -62,7 +69,7 @@ def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
         kw["bins"] = "lattice"
     if off_policy:
         kw.update(OFF_POLICY_STREAM)
-    if spec.method != "none":
+    if spec.method not in ("none", "clean"):
         kw.update(spec.session_kwargs)
     return kw
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 from collections.abc import Sequence
 from typing import Any
 
@@ -43,11 +44,12 @@ class Preset:
         stopped part-way still covers every setting with the seeds it reached. ``omegas``
         keeps only the perturbations of those strengths."""
         perturbations = [p for p in self.perturbations if omegas is None or p.omega in omegas]
-        return [
+        runs = [
             RunSpec(
                 env=env,
                 algo=self.algo,
-                perturbation=p,
+                # clean learns from the true reward: one run per family serves every omega.
+                perturbation=Perturbation.clean() if m == "clean" else p,
                 method=m,
                 seed=s,
                 steps=self.steps if steps is None else steps,
@@ -57,6 +59,11 @@ class Preset:
             )
             for s, env, p, m in itertools.product(seeds or self.seeds, self.envs, perturbations, methods or self.methods)
         ]
+        # One clean run per seed serves every perturbation: the others are the same run.
+        unique: dict[str, RunSpec] = {}
+        for r in runs:
+            unique.setdefault(json.dumps(r.to_dict(), sort_keys=True), r)
+        return list(unique.values())
 
 
 def _gcm(n_bins: Sequence[int], omegas: Sequence[float]) -> tuple[Perturbation, ...]:
@@ -70,6 +77,16 @@ def _continuous() -> tuple[Perturbation, ...]:
         *(Perturbation("range_uniform", omega=w) for w in (0.1, 0.3, 0.5, 0.7)),
     )
 
+
+#: The settings screened for a cost of corruption to a reliable agent (Pendulum-v1, RL Zoo's
+#: SAC at its 20k steps): GCM with one matrix for every seed, at strengths where its rows'
+#: expectations are shuffled (0.5-0.9); the mode-preserving matrix that sends the best
+#: rewards down; and zero-mean noise, for do-no-harm.
+AGENT_SCREEN = (
+    *(Perturbation("gcm", omega=w, n_bins=17, matrix_seed=0) for w in (0.5, 0.7, 0.9)),
+    Perturbation("sink", omega=0.5, n_bins=17),
+    Perturbation("gaussian", omega=1.0),
+)
 
 PRESETS: dict[str, Preset] = {
     p.name: p
@@ -118,6 +135,50 @@ PRESETS: dict[str, Preset] = {
             ("none", "drc", "drc_w"),
             seeds=(0, 1),
             steps=150_000,
+        ),
+        Preset(
+            "pendulum-sac-screen",
+            "Pendulum-v1, SAC (RL Zoo), 20k steps: does corruption cost the agent? clean against none, "
+            "3 seeds, GCM (one matrix) omega 0.5/0.7/0.9, sink omega 0.5, Gaussian sigma 1",
+            ("Pendulum-v1",),
+            "sac",
+            AGENT_SCREEN,
+            ("clean", "none"),
+            seeds=(0, 1, 2),
+            steps=20_000,
+        ),
+        Preset(
+            "pendulum-sac-agents",
+            "Pendulum-v1, SAC (RL Zoo), 20k steps, the screen's settings with every method; "
+            "10 seeds for clean/none/gdrc, run drc/drc_w with --seeds 0 1 2 3 4",
+            ("Pendulum-v1",),
+            "sac",
+            AGENT_SCREEN,
+            ("clean", "none", "gdrc", "drc", "drc_w"),
+            seeds=tuple(range(10)),
+            steps=20_000,
+        ),
+        Preset(
+            "pendulum-td3-screen",
+            "Pendulum-v1, TD3 (RL Zoo: 10k random steps, then one update a step), 20k steps: does "
+            "corruption cost the agent? clean against none, 3 seeds, the screen's settings",
+            ("Pendulum-v1",),
+            "td3",
+            AGENT_SCREEN,
+            ("clean", "none"),
+            seeds=(0, 1, 2),
+            steps=20_000,
+        ),
+        Preset(
+            "pendulum-td3-agents",
+            "Pendulum-v1, TD3 (RL Zoo), 20k steps, the screen's settings with every method; "
+            "10 seeds for clean/none/gdrc, run drc/drc_w with --seeds 0 1 2 3 4",
+            ("Pendulum-v1",),
+            "td3",
+            AGENT_SCREEN,
+            ("clean", "none", "gdrc", "drc", "drc_w"),
+            seeds=tuple(range(10)),
+            steps=20_000,
         ),
         Preset(
             "hopper-ppo-gcm",
@@ -186,6 +247,19 @@ PRESETS: dict[str, Preset] = {
             algo_kwargs={"learning_starts": 500},
             # Small critics: the smoke run checks the plumbing, not the critic's quality.
             session_kwargs={"hidden": [32, 32], "train_steps": 10},
+        ),
+        Preset(
+            "quick-agents",
+            "The agent-statistics smoke run: Pendulum-v1 SAC on the true and on a fixed-matrix GCM "
+            "reward, 2 seeds, 600 steps (100 of them trained on)",
+            ("Pendulum-v1",),
+            "sac",
+            (Perturbation("gcm", omega=0.5, n_bins=17, matrix_seed=0),),
+            ("clean", "none"),
+            seeds=(0, 1),
+            steps=600,
+            eval_episodes=1,
+            algo_kwargs={"learning_starts": 500},
         ),
         Preset(
             "quick-ppo",

@@ -93,16 +93,21 @@ def run_one(client: Client, setting: Setting, method: str, ro: rollouts.Rollout,
     try:
         for k in range(rounds):
             sl = slice(k * n, (k + 1) * n)
+            # A pipelined hook corrects a round with the critic committed before it (stale by
+            # one round) while the round trains: recorded beside the fresh correction.
+            stale = observed[sl]
             if session is None:
                 out = observed[sl]
             else:
                 nxt = ro.next_obs[sl] if method == "gdrc_next" else None
+                stale = session.correct(ro.obs[sl], ro.actions[sl], observed[sl], next_obs=nxt, train=False)
                 out = session.correct(ro.obs[sl], ro.actions[sl], observed[sl], next_obs=nxt, train=True)
                 st = session.stats()
                 stats.append(dict(chosen_bins=st.chosen_bins, regime=st.regime, lattice_spacing=st.lattice_spacing, lattice_confidence=st.lattice_confidence))
             corrected.append(out)
             err = np.abs(out - ro.rewards[sl])
-            per_round.append(dict(recovered=float((err < tol).mean()), mae=float(err.mean())))
+            per_round.append(dict(recovered=float((err < tol).mean()), mae=float(err.mean()),
+                                  stale_recovered=float((np.abs(stale - ro.rewards[sl]) < tol).mean())))
     finally:
         if session is not None:
             session.delete()
@@ -117,6 +122,7 @@ def run_one(client: Client, setting: Setting, method: str, ro: rollouts.Rollout,
         perturbation=dict(kind=p.kind, omega=p.omega, n_bins=p.n_bins),
         method=method,
         recovered=float(np.mean([r["recovered"] for r in last])),
+        recovered_stale=float(np.mean([r["stale_recovered"] for r in last])),
         mae=float(np.mean([r["mae"] for r in last])),
         per_round=per_round,
         stats=stats,

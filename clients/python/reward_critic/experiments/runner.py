@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -29,7 +30,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from tqdm.auto import tqdm
 
-from ..client import Client, Session
+from ..client import Client, Correction, Session
 from ..sb3 import RewardCorrectionCallback, VecRewardCorrection, action_dim
 from . import algos, methods
 from .spec import RunSpec
@@ -60,9 +61,12 @@ class RunRecorder(BaseCallback):
     trained on that rollout (this callback must come after it in the ``CallbackList``).
     """
 
-    def __init__(self, session: Session, tol: float | None, window: int, rollout_hook: RewardCorrectionCallback | None, bar: Any = None) -> None:
+    def __init__(
+        self, latest: Callable[[], Correction | None], tol: float | None, window: int, rollout_hook: RewardCorrectionCallback | None, bar: Any = None
+    ) -> None:
         super().__init__()
-        self.session, self.tol, self.window, self.rollout_hook, self.bar = session, tol, window, rollout_hook, bar
+        # latest(): the hook's latest answer from the server (rounds, chosen bins).
+        self.latest, self.tol, self.window, self.rollout_hook, self.bar = latest, tol, window, rollout_hook, bar
         self.episodes: list[list[float]] = []
         self.windows: list[dict[str, Any]] = []
         self._true: list[np.ndarray] = []
@@ -98,7 +102,7 @@ class RunRecorder(BaseCallback):
 
     def _close(self, corrected: np.ndarray) -> None:
         true, observed = np.concatenate(self._true), np.concatenate(self._observed)
-        last = self.session.last
+        last = self.latest()
         self.windows.append(
             {
                 "step": self.num_timesteps,
@@ -140,10 +144,27 @@ def run_key(spec: RunSpec) -> str:
     return spec.key(resolved(spec))
 
 
+class TrueReward(gym.Wrapper[Any, Any, Any, Any]):
+    """Above a perturbation: hands the agent the true reward it recorded (the ``clean``
+    method), keeping the perturbation's ``info`` so the run records as every other."""
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, _, terminated, truncated, info = self.env.step(action)
+        return obs, float(info["true_reward"]), terminated, truncated, info
+
+
+def _wrapper(spec: RunSpec) -> Any:
+    def wrap(env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
+        perturbed = spec.perturbation.wrap(env, spec.seed)
+        return TrueReward(perturbed) if spec.method == "clean" else perturbed
+
+    return wrap
+
+
 def run(spec: RunSpec, client: Client, progress: bool = True) -> dict[str, Any]:
     """Trains and evaluates ``spec``; the session is deleted afterwards. Returns the result record."""
     off_policy = spec.algo in algos.OFF_POLICY
-    venv = make_vec_env(spec.env, n_envs=1, seed=spec.seed, wrapper_class=lambda e: spec.perturbation.wrap(e, spec.seed))
+    venv = make_vec_env(spec.env, n_envs=1, seed=spec.seed, wrapper_class=_wrapper(spec))
     with contextlib.ExitStack() as cleanup:
         cleanup.callback(venv.close)
         obs_shape = venv.observation_space.shape
@@ -166,16 +187,18 @@ def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: 
     started = time.monotonic()
     hook: RewardCorrectionCallback | None = None
     if off_policy:
-        venv = VecRewardCorrection(venv, session)
+        venv = wrapper = VecRewardCorrection(venv, session)
         window = session.round_size or methods.OFF_POLICY_STREAM["round_size"]
+        latest: Callable[[], Correction | None] = lambda: wrapper.last_answer  # noqa: E731
     else:
-        hook = RewardCorrectionCallback(session)
+        hook = on_policy = RewardCorrectionCallback(session)
+        latest = lambda: on_policy.last_answer  # noqa: E731
     model = algos.make_model(spec.algo, spec.env, venv, spec.seed, spec.algo_kwargs)
     if not off_policy:
         assert isinstance(model, OnPolicyAlgorithm), "algos other than OFF_POLICY are on-policy (PPO)"
         window = model.n_steps
     with tqdm(total=spec.steps, desc=f"{spec.env} {spec.method} s{spec.seed}", leave=False, disable=not progress, unit="step") as bar:
-        recorder = RunRecorder(session, methods.recovery_tolerance(spec), window, hook, bar)
+        recorder = RunRecorder(latest, methods.recovery_tolerance(spec), window, hook, bar)
         model.learn(total_timesteps=spec.steps, callback=CallbackList([c for c in (hook, recorder) if c is not None]))
     train_seconds = time.monotonic() - started
     returns = evaluate(model, spec.env, spec.eval_episodes, spec.seed)

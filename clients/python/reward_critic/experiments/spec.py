@@ -18,6 +18,7 @@ from .. import perturb
 #: Perturbation kinds and the parameter each takes (``omega``'s meaning per kind).
 KINDS = {
     "gcm": "omega: off-diagonal mass of the confusion matrix",
+    "sink": "omega: mass each of the top third of the bins sends to the bottom third (mode kept)",
     "flip": "omega: probability that CartPole's +1 becomes -1",
     "gaussian": "omega: the noise's standard deviation sigma",
     "uniform": "omega: probability of a U(-1, 1) reward",
@@ -25,37 +26,61 @@ KINDS = {
 }
 
 
+#: Kinds that move rewards between the bins of a confusion matrix.
+BINNED = ("gcm", "sink")
+
+
 @dataclasses.dataclass(frozen=True)
 class Perturbation:
-    """A reward perturbation of docs/algorithms.md. ``reward_range`` None: the paper's preset."""
+    """A reward perturbation of docs/algorithms.md. ``reward_range`` None: the paper's preset.
+
+    ``matrix_seed`` fixes a GCM's matrix for every seed of a setting, so that methods and
+    seeds see the same corruption (None: each run's seed draws its own, the paper's way).
+    """
 
     kind: str
     omega: float
     n_bins: int | None = None
     reward_range: tuple[float, float] | None = None
+    matrix_seed: int | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"unknown perturbation {self.kind!r}; one of {sorted(KINDS)}")
-        if self.kind == "gcm" and self.n_bins is None:
-            raise ValueError("a gcm perturbation needs n_bins")
+        if self.kind in BINNED and self.n_bins is None:
+            raise ValueError(f"a {self.kind} perturbation needs n_bins")
 
     @property
     def label(self) -> str:
         """Short text for tables, e.g. ``gcm n_r=10 ω=0.3``."""
-        nr = f" n_r={self.n_bins}" if self.n_bins is not None else ""
         sym = "σ" if self.kind == "gaussian" else "ω"
-        return f"{self.kind}{nr} {sym}={self.omega:g}"
+        return f"{self.family} {sym}={self.omega:g}"
 
     @property
     def family(self) -> str:
         """The label without ``omega``: settings that differ only in ``omega`` share it."""
-        return self.kind + (f" n_r={self.n_bins}" if self.n_bins is not None else "")
+        nr = f" n_r={self.n_bins}" if self.n_bins is not None else ""
+        fixed = f" C#{self.matrix_seed}" if self.matrix_seed is not None else ""
+        return self.kind + nr + fixed
+
+    @staticmethod
+    def clean() -> Perturbation:
+        """What a ``clean`` run is recorded under: Gaussian noise of σ 0, which changes nothing.
+        The agent learns from the true reward whatever the perturbation, so one clean run per
+        seed serves every setting of an env, algorithm and budget (the report pairs them)."""
+        return Perturbation("gaussian", omega=0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data; ``matrix_seed`` only when set, so runs recorded before it keep their keys."""
+        d = dataclasses.asdict(self)
+        if d["matrix_seed"] is None:
+            del d["matrix_seed"]
+        return d
 
     def known_discretization(self, env_id: str) -> tuple[int, tuple[float, float]] | None:
         """``(n_bins, (lo, hi))`` a known-discretization method (drc, sr_w, sr) may use, or None."""
-        if self.kind == "gcm":
-            assert self.n_bins is not None, "__post_init__ requires n_bins for gcm"
+        if self.kind in BINNED:
+            assert self.n_bins is not None, "__post_init__ requires n_bins for gcm and sink"
             return int(self.n_bins), self.range_for(env_id)
         if self.kind == "flip":
             return 2, perturb.PAPER_REWARD_RANGES["CartPole"]
@@ -68,10 +93,16 @@ class Perturbation:
         return perturb.preset_range_for(env_id)
 
     def wrap(self, env: gym.Env, seed: int) -> perturb.RewardPerturbation:
-        """``env`` with this perturbation; ``seed`` fixes the GCM matrix and the noise stream."""
+        """``env`` with this perturbation; ``seed`` fixes the noise stream, and the GCM matrix
+        unless ``matrix_seed`` does."""
         if self.kind == "gcm":
             assert self.n_bins is not None, "__post_init__ requires n_bins for gcm"
-            return perturb.GCMPerturbation(env, n_bins=int(self.n_bins), omega=self.omega, reward_range=self.reward_range, seed=seed)
+            return perturb.GCMPerturbation(env, n_bins=int(self.n_bins), omega=self.omega, reward_range=self.reward_range, seed=seed,
+                                           matrix_seed=self.matrix_seed)
+        if self.kind == "sink":
+            assert self.n_bins is not None, "__post_init__ requires n_bins for sink"
+            return perturb.GCMPerturbation(env, n_bins=int(self.n_bins), omega=self.omega, reward_range=self.reward_range, seed=seed,
+                                           matrix=perturb.sink_matrix(int(self.n_bins), self.omega))
         if self.kind == "flip":
             return perturb.FlipPerturbation(env, omega=self.omega, seed=seed)
         if self.kind == "gaussian":
@@ -100,7 +131,7 @@ class RunSpec:
     session_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return {**dataclasses.asdict(self), "perturbation": self.perturbation.to_dict()}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RunSpec:

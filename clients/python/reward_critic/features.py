@@ -1,0 +1,38 @@
+"""Critic features of a step, shared by every integration: actions as vectors (one-hot for
+discrete spaces), observations flattened per row. No framework is imported here."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from gymnasium import spaces
+
+
+def action_features(actions: np.ndarray, space: spaces.Space[Any]) -> npt.NDArray[np.float32]:
+    """``[N, act_dim]`` critic features of actions: one-hot for Discrete, flattened otherwise."""
+    a = np.asarray(actions)
+    if isinstance(space, spaces.Discrete):
+        idx = a.reshape(-1).astype(np.int64) - int(space.start)
+        return np.eye(int(space.n), dtype=np.float32)[idx]
+    if isinstance(space, spaces.MultiDiscrete):
+        cols = a.reshape(-1, len(space.nvec)).astype(np.int64)
+        return np.concatenate([np.eye(int(n), dtype=np.float32)[cols[:, i]] for i, n in enumerate(space.nvec)], axis=1)
+    if isinstance(space, spaces.MultiBinary):
+        return a.reshape(a.shape[0] if a.ndim else 1, -1).astype(np.float32)
+    if isinstance(space, spaces.Box):
+        n = int(np.prod(space.shape))
+        return a.reshape(-1, n).astype(np.float32)
+    raise TypeError(f"reward_critic: unsupported action space {space}")
+
+
+def action_dim(space: spaces.Space[Any]) -> int:
+    """The ``act_dim`` a session needs for this action space."""
+    return int(action_features(space.sample()[None] if not isinstance(space, spaces.Discrete) else np.array([space.start]), space).shape[1])
+
+
+def flat_obs(obs: Any, n: int) -> npt.NDArray[np.float32]:
+    if isinstance(obs, dict):
+        raise TypeError("reward_critic: Dict observation spaces are not supported; flatten them first")
+    return np.asarray(obs, dtype=np.float32).reshape(n, -1)

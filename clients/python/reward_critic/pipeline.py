@@ -1,0 +1,102 @@
+"""Training rounds that run while the loop goes on.
+
+A training call waits for its round (the critic trains, is stored, then answers). A
+*pipelined* integration instead corrects each batch with the critic the server has
+committed (an inference call, answered at once) and hands the samples to a
+:class:`BackgroundRounds`, which sends them as training calls from one background
+thread. The loop then waits for a round only when the next one is due before the last
+has finished. The price is staleness: rewards are corrected by the critic of the rounds
+before, never by one trained on themselves.
+
+Nothing is lost: samples are sent in order, the remainder is sent by :meth:`flush`
+(on ``close``), and a failed training call is raised in the loop's thread at the next
+:meth:`submit`, :meth:`wait` or :meth:`flush`.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .client import Correction, Session
+
+
+class BackgroundRounds:
+    """Sends training samples of ``session`` from a background thread, ``chunk`` at a time.
+
+    :param chunk: samples per training call (the session's ``round_size``, when it has
+        one, makes each call one round); None sends each :meth:`submit` as it comes
+        (a session without ``round_size``: each call is one round).
+    """
+
+    def __init__(self, session: Session, chunk: int | None = None) -> None:
+        self.session = session
+        self.chunk = chunk
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="reward-critic-rounds")
+        self._pending: concurrent.futures.Future[Correction] | None = None
+        self._parts: list[dict[str, npt.NDArray[Any]]] = []
+        self._buffered = 0
+        #: Samples sent for training, and the answer to the latest finished training call.
+        self.sent = 0
+        self.last: Correction | None = None
+
+    def submit(self, **arrays: npt.NDArray[Any] | None) -> None:
+        """Queues one batch: ``obs``, ``actions``, ``rewards`` and optionally ``next_obs``,
+        ``terminated``, ``truncated`` (arrays with one row per sample)."""
+        self._raise_if_failed()
+        part = {k: np.asarray(v) for k, v in arrays.items() if v is not None}
+        if len(part["rewards"]) == 0:
+            return
+        self._parts.append(part)
+        self._buffered += len(part["rewards"])
+        if self.chunk is None or self._buffered >= self.chunk:
+            self._send()
+
+    def busy(self) -> bool:
+        """A training call is still running."""
+        return self._pending is not None and not self._pending.done()
+
+    def wait(self) -> Correction | None:
+        """Waits for the running training call; its answer (None if none ran)."""
+        if self._pending is None:
+            return self.last
+        self.last = self._pending.result()
+        self._pending = None
+        return self.last
+
+    def flush(self) -> Correction | None:
+        """Sends what is queued (even short of a chunk) and waits for it."""
+        if self._parts:
+            self._send()
+        return self.wait()
+
+    def close(self) -> None:
+        """Flushes, then stops the thread."""
+        try:
+            self.flush()
+        finally:
+            self._pool.shutdown(wait=True)
+
+    def _send(self) -> None:
+        self.wait()  # one training call at a time, in order
+        keys = self._parts[0].keys()
+        batch = {k: np.concatenate([p[k] for p in self._parts]) for k in keys}
+        self._parts, self._buffered = [], 0
+        self.sent += len(batch["rewards"])
+        self._pending = self._pool.submit(
+            self.session.correction,
+            batch["obs"],
+            batch["actions"],
+            batch["rewards"],
+            batch.get("next_obs"),
+            True,
+            terminated=batch.get("terminated"),
+            truncated=batch.get("truncated"),
+        )
+
+    def _raise_if_failed(self) -> None:
+        if self._pending is not None and self._pending.done():
+            self.wait()  # raises the call's error here, in the loop's thread

@@ -1,0 +1,155 @@
+"""A gymnasium 1.x vector wrapper that corrects rewards, for any loop that steps a
+``gymnasium.vector.VectorEnv`` (CleanRL-style scripts, Tianshou, hand-written loops).
+
+:class:`VectorRewardCorrection` keeps each sub-env's last observation, so every step's
+``(obs, action, reward[, next_obs])`` reaches the session as one transition, and returns
+the rewards corrected. It subclasses ``VectorWrapper``: a ``VectorRewardWrapper`` sees
+rewards only, and the critic needs observations and actions too.
+
+Episode ends, by the env's ``metadata["autoreset_mode"]``:
+
+- ``NEXT_STEP`` (gymnasium's default): the step after a sub-env's episode ends resets it,
+  ignores its action and returns the reset observation with reward 0. That row is not a
+  transition: it is not sent, and its reward is returned as it came.
+- ``SAME_STEP``: the ending step resets at once and returns the new episode's first
+  observation; the real final observation (``next_obs`` of that transition) is in
+  ``info["final_obs"]``.
+- ``DISABLED``: the loop resets ended sub-envs itself (``reset(options={"reset_mask": m})``);
+  every stepped row is a transition.
+
+Pipelined (the default): each step is corrected at once by the critic the server has
+committed, and the transitions go to the server for training from a background thread,
+one round at a time (:mod:`reward_critic.pipeline`), so the loop never waits for a round
+unless the next is due before the last has finished. ``pipelined=False`` sends every step
+as a training call instead, which waits whenever a step completes a round.
+"""
+
+from __future__ import annotations
+
+from typing import Any, cast
+
+import numpy as np
+import numpy.typing as npt
+from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
+
+from .client import Session
+from .features import action_features, flat_obs
+from .pipeline import BackgroundRounds
+
+
+class VectorRewardCorrection(VectorWrapper):
+    """Corrects the rewards of a gymnasium ``VectorEnv`` through a reward-critic session.
+
+    :param env: the vector env (any autoreset mode).
+    :param session: the session; with ``training``, give it a ``round_size`` (the samples
+        of one training round), or give ``chunk``.
+    :param training: send transitions for training; False corrects only (evaluation).
+    :param pipelined: correct with the committed critic while rounds train in the
+        background (default); False: each step is a training call.
+    :param chunk: samples per background training call; default the session's ``round_size``.
+    """
+
+    def __init__(
+        self, env: VectorEnv, session: Session, *, training: bool = True, pipelined: bool = True, chunk: int | None = None
+    ) -> None:
+        super().__init__(env)
+        self.session = session
+        self.training = training
+        self.pipelined = pipelined
+        self.autoreset_mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
+        chunk = chunk if chunk is not None else session.round_size
+        if training and chunk is None:
+            raise ValueError("VectorRewardCorrection trains in rounds: create the session with round_size=... (or pass chunk=)")
+        if training and not pipelined and session.round_size is None:
+            raise ValueError("pipelined=False sends every step for training: the session needs round_size=...")
+        self._uses_next_obs = "next_obs" in list(session.config.features)
+        self._rounds = BackgroundRounds(session, chunk) if training and pipelined else None
+        self._obs: npt.NDArray[np.float32] | None = None
+        # NEXT_STEP: sub-envs whose next step is the reset step (not a transition).
+        self._resets_next = np.zeros(self.num_envs, dtype=bool)
+        self._original: npt.NDArray[np.float32] | None = None
+        #: Transitions corrected; rewards changed; held by the session's margin; changed with
+        #: low confidence (the new bin less than twice as likely as the observed one).
+        self.seen = self.changed = self.held = self.unsure = 0
+
+    @property
+    def trained(self) -> int:
+        """Transitions sent for training so far (pipelined: queued ones not yet counted)."""
+        return self._rounds.sent if self._rounds is not None else (self.seen if self.training else 0)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        mask = (options or {}).get("reset_mask")
+        fresh = flat_obs(obs, self.num_envs)
+        if mask is None or self._obs is None:
+            self._obs = fresh
+            self._resets_next[:] = False
+        else:
+            self._obs[mask] = fresh[mask]
+            self._resets_next[mask] = False
+        return obs, info
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        if self._obs is None:
+            raise RuntimeError("step() before reset()")
+        obs, rewards, terminations, truncations, infos = self.env.step(actions)
+        n = self.num_envs
+        new_obs = flat_obs(obs, n)
+        observed = np.asarray(rewards, dtype=np.float32).reshape(n)
+        real = ~self._resets_next  # rows that are transitions
+        corrected = observed.copy()
+        if real.any():
+            nxt = self._next_obs(new_obs, terminations, truncations, infos) if self._uses_next_obs else None
+            rows = np.flatnonzero(real)
+            step_obs, step_actions = self._obs[rows], action_features(np.asarray(actions), self.single_action_space)[rows]
+            step_next = nxt[rows] if nxt is not None else None
+            terminated, truncated = np.asarray(terminations, dtype=bool)[rows], np.asarray(truncations, dtype=bool)[rows]
+            answer = self.session.correction(
+                step_obs, step_actions, observed[rows], step_next, self.training and not self.pipelined, terminated=terminated, truncated=truncated
+            )
+            if self._rounds is not None:
+                self._rounds.submit(obs=step_obs, actions=step_actions, rewards=observed[rows], next_obs=step_next, terminated=terminated, truncated=truncated)
+            corrected[rows] = answer.rewards
+            self.seen += len(rows)
+            self.changed += int(np.count_nonzero(np.abs(answer.rewards - observed[rows]) > 1e-6))
+            self.held += answer.held
+            self.unsure += answer.unsure
+        ended = np.asarray(terminations, dtype=bool) | np.asarray(truncations, dtype=bool)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._resets_next = ended & real
+        self._obs = new_obs
+        self._original = observed
+        infos = dict(infos)
+        infos["observed_reward"], infos["_observed_reward"] = observed.copy(), real.copy()
+        return obs, corrected.astype(np.asarray(rewards).dtype, copy=False), terminations, truncations, infos
+
+    def _next_obs(self, new_obs: npt.NDArray[np.float32], terminations: Any, truncations: Any, infos: dict[str, Any]) -> npt.NDArray[np.float32]:
+        """Each row's next observation: SAME_STEP keeps an ended episode's real last one in infos."""
+        if self.autoreset_mode != AutoresetMode.SAME_STEP or "final_obs" not in infos:
+            return new_obs
+        nxt = new_obs.copy()
+        for i in np.flatnonzero(infos.get("_final_obs", np.zeros(self.num_envs, dtype=bool))):
+            nxt[i] = np.asarray(infos["final_obs"][i], dtype=np.float32).reshape(-1)
+        return cast(npt.NDArray[np.float32], nxt)
+
+    def get_original_reward(self) -> npt.NDArray[np.float32]:
+        """The observed rewards of the latest step (as ``infos["observed_reward"]``)."""
+        if self._original is None:
+            raise RuntimeError("get_original_reward() before the first step")
+        # cast: numpy's stubs type copy() with typing.Self, which a Python 3.10 target lacks
+        return cast(npt.NDArray[np.float32], self._original.copy())
+
+    def flush(self) -> None:
+        """Sends the transitions still queued for training and waits for them (pipelined)."""
+        if self._rounds is not None:
+            self._rounds.flush()
+
+    def close(self, **kwargs: Any) -> None:
+        try:
+            if self._rounds is not None:
+                self._rounds.close()
+        finally:
+            super().close(**kwargs)
+
+
+__all__ = ["VectorRewardCorrection"]
