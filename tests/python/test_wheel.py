@@ -22,11 +22,18 @@ def built_wheel() -> pathlib.Path:
     return wheels[0]
 
 
+QUICKSTART = REPO / "examples" / "quickstart.py"
+
+
 def readme_quickstart() -> str:
     text = (REPO / "README.md").read_text()
     m = re.search(r"<!-- quickstart -->\n```python\n(.*?)```", text, re.S)
     assert m, "README.md has no quickstart block"
     return m.group(1)
+
+
+def test_the_readme_shows_the_quickstart_file_as_it_is():
+    assert readme_quickstart() == QUICKSTART.read_text()
 
 
 def test_the_wheel_carries_the_server_binary():
@@ -54,9 +61,7 @@ def test_quickstart_runs_from_a_fresh_venv_without_cargo(tmp_path):
     binary = found.stdout.strip()
     assert binary == str(venv / "bin" / "reward-critic-server")
 
-    script = tmp_path / "quickstart.py"
-    script.write_text(readme_quickstart())
-    run = subprocess.run([python, str(script)], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    run = subprocess.run([python, str(QUICKSTART)], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     m = re.search(r"rewards right: (\d+)% observed, (\d+)% corrected", run.stdout)
     assert m, run.stdout
