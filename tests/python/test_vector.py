@@ -133,3 +133,24 @@ def test_training_needs_rounds_and_evaluation_sends_nothing(client):
     st = session.stats()
     assert wrapped.trained == 0 and st.samples_seen == 0 and st.pending_samples == 0
     wrapped.close()
+
+
+def test_the_docs_example_runs_as_written(tmp_path):
+    import os
+    import re
+    import subprocess
+    import sys
+
+    from conftest import REPO, server_bin
+
+    text = (REPO / "docs" / "gymnasium.md").read_text()
+    block = re.search(r"<!-- example -->\n```python\n(.*?)```", text, re.S)
+    assert block and len(block.group(1).splitlines()) <= 30, "a complete example under 30 lines"
+    script = tmp_path / "example.py"
+    script.write_text(block.group(1))
+    env = {**os.environ, "REWARD_CRITIC_SERVER_BIN": server_bin()}
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    m = re.search(r"rewards right: (\d+)% corrected, (\d+) transitions sent", run.stdout)
+    assert m, run.stdout
+    assert int(m.group(1)) >= 95 and 7000 < int(m.group(2)) <= 8000, run.stdout
