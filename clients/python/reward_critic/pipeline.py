@@ -52,8 +52,10 @@ class BackgroundRounds:
             return
         self._parts.append(part)
         self._buffered += len(part["rewards"])
-        if self.chunk is None or self._buffered >= self.chunk:
-            self._send()
+        if self.chunk is None:
+            self._send(self._take(self._buffered))
+        while self.chunk is not None and self._buffered >= self.chunk:
+            self._send(self._take(self.chunk))  # one round per chunk, as the steps would have sent them
 
     def busy(self) -> bool:
         """A training call is still running."""
@@ -70,7 +72,7 @@ class BackgroundRounds:
     def flush(self) -> Correction | None:
         """Sends what is queued (even short of a chunk) and waits for it."""
         if self._parts:
-            self._send()
+            self._send(self._take(self._buffered))
         return self.wait()
 
     def close(self) -> None:
@@ -80,11 +82,17 @@ class BackgroundRounds:
         finally:
             self._pool.shutdown(wait=True)
 
-    def _send(self) -> None:
-        self.wait()  # one training call at a time, in order
+    def _take(self, rows: int) -> dict[str, npt.NDArray[Any]]:
+        """The first ``rows`` queued samples, removed from the queue."""
         keys = self._parts[0].keys()
-        batch = {k: np.concatenate([p[k] for p in self._parts]) for k in keys}
-        self._parts, self._buffered = [], 0
+        queued = {k: np.concatenate([p[k] for p in self._parts]) for k in keys}
+        rest = {k: v[rows:] for k, v in queued.items()}
+        self._parts = [rest] if len(rest["rewards"]) else []
+        self._buffered = len(rest["rewards"])
+        return {k: v[:rows] for k, v in queued.items()}
+
+    def _send(self, batch: dict[str, npt.NDArray[Any]]) -> None:
+        self.wait()  # one training call at a time, in order
         self.sent += len(batch["rewards"])
         self._pending = self._pool.submit(
             self.session.correction,

@@ -1,0 +1,84 @@
+"""The TorchRL transform against the real server: in a TransformedEnv (synchronous and
+pipelined) and on a replay buffer, with perturbed CartPole rewards checked against the
+true ones and against the session's counters."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import GymWrapper, TransformedEnv
+from torchrl.envs.gym_like import default_info_dict_reader
+
+from reward_critic import perturb
+from reward_critic.torchrl import RewardCorrection
+
+STEPS = 3000
+
+
+class TrueRewardAsArray(gym.Wrapper):
+    """TorchRL's info reader takes numpy values: the perturbation's true reward as one."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "true_reward": np.asarray(info["true_reward"], dtype=np.float32)}
+
+
+def flip_env(seed=0):
+    env = GymWrapper(TrueRewardAsArray(perturb.FlipPerturbation(gym.make("CartPole-v1"), omega=0.3, seed=seed)))
+    env.set_info_dict_reader(default_info_dict_reader(["true_reward"]))
+    env.set_seed(seed)
+    return env
+
+
+def drc_session(client):
+    return client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2.0, 2.0),
+                                 round_size=1000, replay=4000, hidden=[64, 64], seed=1)
+
+
+@pytest.mark.parametrize("pipelined", [False, True])
+def test_in_an_env_every_step_is_corrected_and_trained_on(client, pipelined):
+    session = drc_session(client)
+    transform = RewardCorrection(session, pipelined=pipelined)
+    env = TransformedEnv(flip_env(), transform)
+    torch.manual_seed(0)
+    td = env.rollout(STEPS, break_when_any_done=False)  # random actions; resets inside
+    transform.flush()
+    given = td["next", "reward"].reshape(-1).numpy()
+    true = td["next", "true_reward"].reshape(-1).numpy()
+    assert transform.seen == STEPS == transform.trained
+    st = session.stats()
+    assert st.samples_seen + st.pending_samples == STEPS and st.rounds == 3
+    late = slice(STEPS // 2, None)
+    assert np.mean(given[late] == true[late]) > 0.95
+    assert 0.15 * STEPS < transform.changed < 0.45 * STEPS, "about the flipped 30% were moved back"
+    transform.close()
+
+
+def test_on_a_replay_buffer_extend_trains_and_sample_corrects(client):
+    session = drc_session(client)
+    torch.manual_seed(0)
+    data = flip_env(1).rollout(STEPS, break_when_any_done=False)
+    observed = data["next", "reward"].reshape(-1).numpy()
+    true = data["next", "true_reward"].reshape(-1).numpy()
+    assert np.mean(observed == true) < 0.8
+    transform = RewardCorrection(session)
+    rb = ReplayBuffer(storage=LazyTensorStorage(STEPS))
+    rb.append_transform(transform)
+    rb.extend(data)
+    transform.flush()
+    st = session.stats()
+    assert st.samples_seen + st.pending_samples == STEPS and st.rounds == 3
+    batch = rb.sample(1024)
+    got, kept, truth = (batch[k].reshape(-1).numpy() for k in (("next", "reward"), ("next", "observed_reward"), ("next", "true_reward")))
+    assert np.mean(got == truth) > 0.95 and np.mean(kept == truth) < 0.8
+    stored = rb.storage[:]["next", "reward"].reshape(-1).numpy()
+    assert np.array_equal(stored, observed), "the buffer keeps the observed rewards"
+    transform.close()
+
+
+def test_training_needs_rounds(client):
+    no_rounds = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2.0, 2.0))
+    with pytest.raises(ValueError, match="round_size"):
+        RewardCorrection(no_rounds)
+    RewardCorrection(no_rounds, training=False)  # correcting only needs no rounds
