@@ -82,3 +82,24 @@ def test_training_needs_rounds(client):
     with pytest.raises(ValueError, match="round_size"):
         RewardCorrection(no_rounds)
     RewardCorrection(no_rounds, training=False)  # correcting only needs no rounds
+
+
+def test_the_docs_example_runs_as_written(tmp_path):
+    import os
+    import re
+    import subprocess
+    import sys
+
+    from conftest import REPO, server_bin
+
+    text = (REPO / "docs" / "torchrl.md").read_text()
+    block = re.search(r"<!-- example -->\n```python\n(.*?)```", text, re.S)
+    assert block and len(block.group(1).splitlines()) <= 30, "a complete example under 30 lines"
+    script = tmp_path / "example.py"
+    script.write_text(block.group(1))
+    env = {**os.environ, "REWARD_CRITIC_SERVER_BIN": server_bin()}
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    m = re.search(r"rewards right: (\d+)% observed, (\d+)% corrected", run.stdout)
+    assert m, run.stdout
+    assert int(m.group(1)) < 80 and int(m.group(2)) >= 95, run.stdout
