@@ -2,26 +2,53 @@
 //! call needs `authorization: Bearer <token>` with a token from the file; the
 //! caller's identity is the SHA-256 of its token (tokens are never stored).
 //! Without it, every caller is the same anonymous tenant.
+//!
+//! The file is read again on [`Auth::reload`] (the server calls it on SIGHUP):
+//! new tokens work from the next call, removed ones are refused from the next
+//! call, and open streams of a removed token are closed ([`Auth::changes`]). A
+//! file that cannot be read or holds no token keeps the tokens in force.
 
 use std::collections::HashSet;
-use std::sync::Arc;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, RwLock};
 
 use sha2::{Digest, Sha256};
+use tokio::sync::watch;
 use tonic::{Request, Status};
 
 /// The caller's identity, put into each request's extensions by [`Auth`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Tenant(pub String);
 
-/// The interceptor; cheap to clone.
+/// The interceptor; cheap to clone (clones share the token set).
 #[derive(Clone, Debug, Default)]
 pub struct Auth {
-    /// SHA-256 (hex) of each accepted token; `None`: authentication is off.
-    tokens: Option<Arc<HashSet<String>>>,
+    /// The token file and its accepted tokens; `None`: authentication is off.
+    tokens: Option<Arc<TokenFile>>,
+}
+
+#[derive(Debug)]
+struct TokenFile {
+    path: PathBuf,
+    /// SHA-256 (hex) of each accepted token.
+    ids: RwLock<Arc<HashSet<String>>>,
+    /// Bumped on every reload that changed the set.
+    generation: watch::Sender<u64>,
 }
 
 pub fn token_id(token: &str) -> String {
     hex::encode(Sha256::digest(token.as_bytes()))
+}
+
+/// The tokens of a file: one per line; blank lines and `#` comments are skipped.
+fn read_tokens(path: &Path) -> Result<HashSet<String>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("auth token file {}: {e}", path.display()))?;
+    let tokens: HashSet<String> =
+        text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(token_id).collect();
+    if tokens.is_empty() {
+        return Err(format!("auth token file {} holds no token", path.display()));
+    }
+    Ok(tokens)
 }
 
 impl Auth {
@@ -33,14 +60,45 @@ impl Auth {
     ///
     /// # Errors
     /// When the file cannot be read or holds no token.
-    pub fn from_file(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("auth token file {}: {e}", path.display()))?;
-        let tokens: HashSet<String> =
-            text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(token_id).collect();
-        if tokens.is_empty() {
-            return Err(format!("auth token file {} holds no token", path.display()));
+    pub fn from_file(path: &Path) -> Result<Self, String> {
+        let ids = read_tokens(path)?;
+        let file = TokenFile { path: path.to_path_buf(), ids: RwLock::new(Arc::new(ids)), generation: watch::Sender::new(0) };
+        Ok(Auth { tokens: Some(Arc::new(file)) })
+    }
+
+    /// Reads the token file again; returns how many tokens are now accepted
+    /// (`Ok(0)` without auth).
+    ///
+    /// # Errors
+    /// When the file cannot be read or holds no token: the old tokens stay in force.
+    pub fn reload(&self) -> Result<usize, String> {
+        let Some(file) = &self.tokens else { return Ok(0) };
+        let ids = read_tokens(&file.path)?;
+        let count = ids.len();
+        let changed = {
+            let mut current = file.ids.write().unwrap_or_else(|p| p.into_inner());
+            let changed = **current != ids;
+            *current = Arc::new(ids);
+            changed
+        };
+        if changed {
+            file.generation.send_modify(|g| *g += 1);
         }
-        Ok(Auth { tokens: Some(Arc::new(tokens)) })
+        Ok(count)
+    }
+
+    /// Whether `tenant` (a token's id, as [`Tenant`] holds it) is accepted now.
+    pub fn accepts(&self, tenant: &str) -> bool {
+        match &self.tokens {
+            None => true,
+            Some(file) => file.ids.read().unwrap_or_else(|p| p.into_inner()).contains(tenant),
+        }
+    }
+
+    /// Changes when a reload changed the accepted tokens (never without auth):
+    /// long-lived calls recheck their tenant then.
+    pub fn changes(&self) -> Option<watch::Receiver<u64>> {
+        self.tokens.as_ref().map(|f| f.generation.subscribe())
     }
 
     /// Checks the request's bearer token and records its tenant.
@@ -75,12 +133,14 @@ impl Auth {
     /// # Errors
     /// Why the header does not name an accepted token.
     pub fn tenant_of(&self, authorization: Option<&str>) -> Result<String, &'static str> {
-        let Some(tokens) = &self.tokens else { return Ok(String::new()) };
+        if self.tokens.is_none() {
+            return Ok(String::new());
+        }
         let header = authorization.ok_or("missing authorization: Bearer <token>")?;
         let token = header.strip_prefix("Bearer ").ok_or("authorization must be 'Bearer <token>'")?;
         // Exactly the token: no trimming, so " tok " is not "tok".
         let id = token_id(token);
-        if tokens.contains(&id) {
+        if self.accepts(&id) {
             Ok(id)
         } else {
             Err("unknown token")

@@ -8,10 +8,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use tokio::sync::mpsc;
+use tokio::sync::watch;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::auth::Tenant;
+use crate::auth::{Auth, Tenant};
 use crate::convert::{batch_rows, config_from_pb, config_to_pb, record_to_pb, samples_from_pb, stats_to_pb, to_tensor};
 use crate::metric;
 use crate::pb::{self, reward_critic_server::RewardCritic};
@@ -20,11 +21,32 @@ use reward_critic::critic::{InvalidArgument, Outcome};
 
 pub struct Handlers {
     registry: Arc<Registry>,
+    /// The tokens in force: an open stream ends once its tenant's token is removed.
+    auth: Auth,
 }
 
 impl Handlers {
     pub fn new(registry: Arc<Registry>) -> Self {
-        Handlers { registry }
+        Handlers { registry, auth: Auth::disabled() }
+    }
+
+    /// The same, with the interceptor's `auth` (reloaded tokens close open streams).
+    pub fn with_auth(self, auth: Auth) -> Self {
+        Handlers { auth, ..self }
+    }
+}
+
+/// Resolves once a token reload leaves `owner` without an accepted token; never
+/// without auth.
+async fn token_removed(auth: &Auth, owner: &str, changes: &mut Option<watch::Receiver<u64>>) {
+    let Some(rx) = changes else { return std::future::pending().await };
+    loop {
+        if rx.changed().await.is_err() {
+            return std::future::pending().await;
+        }
+        if !auth.accepts(owner) {
+            return;
+        }
     }
 }
 
@@ -180,6 +202,8 @@ impl RewardCritic for Handlers {
     ) -> Result<Response<Self::CorrectStreamStream>, Status> {
         let owner = tenant(&req);
         let registry = self.registry.clone();
+        let auth = self.auth.clone();
+        let mut changes = auth.changes();
         let mut inbound = req.into_inner();
         // Requests are answered one at a time, so responses come in request order.
         let (tx, rx) = mpsc::channel(4);
@@ -197,6 +221,10 @@ impl RewardCritic for Handlers {
                         Err(status) => Err(status),
                     },
                     () = tx.closed() => break,
+                    () = token_removed(&auth, &owner, &mut changes) => {
+                        let _ = tx.send(Err(Status::unauthenticated("the stream's token was removed from the server's token file"))).await;
+                        break;
+                    }
                 };
                 let failed = result.is_err();
                 if tx.send(result).await.is_err() || failed {

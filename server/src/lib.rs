@@ -38,4 +38,6 @@ pub mod metric {
     /// Live sessions.
     pub const SESSIONS: &str = "reward_critic_sessions";
     pub const PERSIST_FAILURES: &str = "reward_critic_persist_failures_total";
+    /// Token-file rereads on SIGHUP, by `result` (`ok`, or `kept`: unusable, old tokens kept).
+    pub const TOKEN_RELOADS: &str = "reward_critic_token_reloads_total";
 }

@@ -32,6 +32,7 @@ struct Args {
     #[arg(long, env = "REWARD_CRITIC_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
     /// Accepted bearer tokens, one per line; when set, every RewardCritic call needs one.
+    /// Reread on SIGHUP: new tokens work and removed ones are refused from the next call.
     #[arg(long, env = "REWARD_CRITIC_AUTH_TOKEN_FILE")]
     auth_token_file: Option<PathBuf>,
     /// TLS certificate chain (PEM); needs --tls-key.

@@ -9,15 +9,17 @@
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Condvar, Mutex, RwLock};
+use std::sync::{Arc, Mutex, RwLock};
 use std::time::Duration;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use tonic::Status;
 
 use crate::metric;
 use crate::store::{SaveError, SessionMeta, Skipped, Store};
 use reward_critic::critic::{Batch, Checked, CriticConfig, InvalidArgument, Outcome, RoundRecord, Rounds, Samples, Stats};
+use reward_critic::nn;
 
 /// Server-side limits.
 #[derive(Clone, Debug)]
@@ -140,9 +142,10 @@ pub struct Registry {
     /// False since a store failed, until a store or probe succeeds (health
     /// reports NOT_SERVING meanwhile).
     store_ok: AtomicBool,
-    /// Rounds running now, against `limits.max_concurrent_rounds`.
-    rounds_running: Mutex<usize>,
-    round_done: Condvar,
+    /// One permit per round that may run at once (`limits.max_concurrent_rounds`).
+    /// The async path takes its permit before it moves to a blocking thread, so a
+    /// queued round waits on the runtime, not on a blocking thread.
+    round_permits: Arc<Semaphore>,
     /// Set at shutdown before the final stores: rounds stop, train calls are refused.
     closing: AtomicBool,
 }
@@ -153,16 +156,6 @@ pub struct Registry {
 /// costs more than the pass (`CriticConfig::decodes_slowly`) go to a blocking thread.
 /// Measured: the hop costs ~0.03-0.05 ms of a ~0.25 ms one-sample round trip.
 const INLINE_VALUES: usize = 16 * 1024;
-
-/// A slot among the concurrent rounds, given back on drop.
-struct RoundSlot<'a>(&'a Registry);
-
-impl Drop for RoundSlot<'_> {
-    fn drop(&mut self) {
-        *self.0.rounds_running.lock().unwrap_or_else(|p| p.into_inner()) -= 1;
-        self.0.round_done.notify_one();
-    }
-}
 
 fn now_unix() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs())
@@ -223,11 +216,10 @@ impl Registry {
         Registry {
             sessions: RwLock::new(HashMap::new()),
             store,
-            limits,
             ready: AtomicBool::new(false),
             store_ok: AtomicBool::new(true),
-            rounds_running: Mutex::new(0),
-            round_done: Condvar::new(),
+            round_permits: Arc::new(Semaphore::new(limits.max_concurrent_rounds.max(1))),
+            limits,
             closing: AtomicBool::new(false),
         }
     }
@@ -239,17 +231,18 @@ impl Registry {
         self.closing.store(true, Ordering::SeqCst);
     }
 
-    /// Waits for a free round slot; `None` once `stop()` says so while waiting.
-    fn round_slot(&self, stop: &dyn Fn() -> bool) -> Option<RoundSlot<'_>> {
-        let mut running = self.rounds_running.lock().unwrap_or_else(|p| p.into_inner());
-        while *running >= self.limits.max_concurrent_rounds.max(1) {
+    /// A round permit for a caller outside the runtime (the async path brings its
+    /// own): polls, since a blocking thread has no waker; `None` once `stop()` says so.
+    fn round_permit_blocking(&self, stop: &dyn Fn() -> bool) -> Option<OwnedSemaphorePermit> {
+        loop {
+            if let Ok(permit) = self.round_permits.clone().try_acquire_owned() {
+                return Some(permit);
+            }
             if stop() {
                 return None;
             }
-            running = self.round_done.wait_timeout(running, Duration::from_millis(50)).unwrap_or_else(|p| p.into_inner()).0;
+            std::thread::sleep(Duration::from_millis(5));
         }
-        *running += 1;
-        Some(RoundSlot(self))
     }
 
     /// Whether the latest store (or probe) succeeded.
@@ -520,16 +513,25 @@ impl Registry {
         session.touch();
         if !train && rows * session.config.feature_dim() <= INLINE_VALUES && !session.config.decodes_slowly() {
             let samples = decode(&session.config)?.check(&session.config)?;
+            // On this worker's own thread: a rayon call would wait for the pool the rounds keep busy.
+            let inline = |state: &Rounds| nn::on_calling_thread(|| state.submit_readonly(&samples.batch()));
             match session.state.try_read() {
-                Ok(state) => return Ok(state.submit_readonly(&samples.batch())),
-                Err(std::sync::TryLockError::Poisoned(p)) => return Ok(p.into_inner().submit_readonly(&samples.batch())),
+                Ok(state) => return Ok(inline(&state)),
+                Err(std::sync::TryLockError::Poisoned(p)) => return Ok(inline(&p.into_inner())),
                 Err(std::sync::TryLockError::WouldBlock) => {}
             }
             return self.off_runtime(move |r| r.correct_blocking(&session, &samples.batch(), false, &stop)).await;
         }
+        // A call that will run a round waits for its permit here, on the runtime, and
+        // holds a blocking thread only while it trains.
+        let permit = if train && read(&session.state).trains_on(rows) {
+            Some(self.round_permits.clone().acquire_owned().await.expect("the round semaphore is never closed"))
+        } else {
+            None
+        };
         self.off_runtime(move |r| {
             let samples = decode(&session.config)?.check(&session.config)?;
-            r.correct_blocking(&session, &samples.batch(), train, &stop)
+            r.train_or_correct(&session, &samples.batch(), train, &stop, permit)
         })
         .await
     }
@@ -563,6 +565,19 @@ impl Registry {
         train: bool,
         stop: &AtomicBool,
     ) -> Result<Outcome, ServiceError> {
+        self.train_or_correct(session, batch, train, stop, None)
+    }
+
+    /// [`Registry::correct_blocking`] with the round permit the caller may hold
+    /// already; without one, a round waits for its permit on this thread.
+    fn train_or_correct(
+        &self,
+        session: &Session,
+        batch: &Checked,
+        train: bool,
+        stop: &AtomicBool,
+        permit: Option<OwnedSemaphorePermit>,
+    ) -> Result<Outcome, ServiceError> {
         if !train {
             return Ok(read(&session.state).submit_readonly(batch));
         }
@@ -590,7 +605,10 @@ impl Registry {
         if !read(&session.state).trains_on(batch.len()) {
             return self.append(session, batch);
         }
-        let _slot = self.round_slot(&halt).ok_or_else(cancelled)?;
+        let _permit = match permit {
+            Some(p) => p,
+            None => self.round_permit_blocking(&halt).ok_or_else(cancelled)?,
+        };
         let mut next = read(&session.state).clone();
         let started = Instant::now();
         let outcome = next.submit_until(batch, true, &halt).ok_or_else(cancelled)?;

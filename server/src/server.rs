@@ -136,7 +136,7 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     };
     // Both versions: grpcio-reflection and older tools still speak v1alpha.
     let (reflection_v1, reflection_v1alpha) = (reflection().build_v1()?, reflection().build_v1alpha()?);
-    let critic = RewardCriticServer::new(Handlers::new(registry.clone()))
+    let critic = RewardCriticServer::new(Handlers::new(registry.clone()).with_auth(config.auth.clone()))
         .max_decoding_message_size(config.max_message_bytes)
         .max_encoding_message_size(config.max_message_bytes);
     let auth = config.auth.clone();
@@ -174,6 +174,9 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
             }
         })
     };
+
+    // SIGHUP rereads the token file (rotation without a restart).
+    let _reload = config.auth.enabled().then(|| AbortOnDrop(tokio::spawn(reload_tokens_on_hangup(config.auth.clone()))));
 
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     // No Nagle: with it, a response's last segment waits for the client's
@@ -251,4 +254,34 @@ async fn watch_store(registry: &Arc<Registry>, health: &tonic_health::server::He
         }
         tokio::time::sleep(std::time::Duration::from_secs(1)).await;
     }
+}
+
+/// Rereads the token file on every SIGHUP; a file that cannot be used keeps the
+/// tokens in force (logged).
+async fn reload_tokens_on_hangup(auth: Auth) {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        let mut hangups = match signal(SignalKind::hangup()) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::error!(error = %e, "cannot listen for SIGHUP: the token file will not be reread");
+                return;
+            }
+        };
+        while hangups.recv().await.is_some() {
+            match auth.reload() {
+                Ok(n) => {
+                    metrics::counter!(crate::metric::TOKEN_RELOADS, "result" => "ok").increment(1);
+                    tracing::info!(tokens = n, "SIGHUP: token file reread");
+                }
+                Err(e) => {
+                    metrics::counter!(crate::metric::TOKEN_RELOADS, "result" => "kept").increment(1);
+                    tracing::warn!(error = %e, "SIGHUP: token file not usable; the tokens in force are kept");
+                }
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    std::future::pending::<()>().await;
 }

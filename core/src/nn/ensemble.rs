@@ -158,16 +158,22 @@ impl Ensemble {
 
     /// Forward pass of `members` on `x` (`[rows, input]`, row-major); read the
     /// results with `ws.output(k)`. One member alone uses every core in its
-    /// matmuls (latency of inference); several run one task each.
+    /// matmuls (latency of inference); several run one task each. Inside
+    /// [`super::on_calling_thread`], all of it runs on the calling thread.
     pub fn forward(&self, x: &[f32], rows: usize, members: Range<usize>, ws: &mut Workspace) {
         assert_eq!(x.len(), rows * self.spec.input, "x must be [rows, input]");
         self.prepare(rows, members.clone(), ws);
         let threads = if members.len() == 1 { Threads::All } else { Threads::One };
         let params = &self.params;
-        ws.buffers.par_iter_mut().zip(members).for_each(|(b, k)| {
+        let run = |(b, k): (&mut MemberBuffers, usize)| {
             let p = &params[self.member_params(k)];
             member_forward(&self.spec, k, p, x, rows, b, threads);
-        });
+        };
+        if super::calling_thread_only() {
+            ws.buffers.iter_mut().zip(members).for_each(run);
+        } else {
+            ws.buffers.par_iter_mut().zip(members).for_each(run);
+        }
     }
 
     /// One training pass over every member: forward, `loss_grad(k, out, d_out)`

@@ -49,7 +49,7 @@ pub(crate) fn matmul(
 ) {
     assert!(m == 0 || dst.len() >= dst_col + (m - 1) * dst_rs + n, "matmul destination too small");
     // gemm's thread pool only pays off above a few hundred kFLOP.
-    let parallelism = if threads == Threads::All && m * n * k >= 1 << 18 {
+    let parallelism = if threads == Threads::All && m * n * k >= 1 << 18 && !super::calling_thread_only() {
         gemm::Parallelism::Rayon(rayon::current_num_threads())
     } else {
         gemm::Parallelism::None

@@ -18,3 +18,28 @@ mod kernels;
 pub use adam::Adam;
 pub use ensemble::{Ensemble, EnsembleSpec, Workspace};
 pub use kernels::tanh_inplace;
+
+use std::cell::Cell;
+
+thread_local! {
+    static CALLING_THREAD_ONLY: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with every forward pass and matmul on the calling thread, none on
+/// rayon's pool. For inference on an async worker: a call into the pool waits
+/// until a worker is free, and training rounds keep every worker busy.
+pub fn on_calling_thread<T>(f: impl FnOnce() -> T) -> T {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            CALLING_THREAD_ONLY.with(|c| c.set(self.0));
+        }
+    }
+    let _restore = Restore(CALLING_THREAD_ONLY.with(|c| c.replace(true)));
+    f()
+}
+
+/// Whether this thread is inside [`on_calling_thread`].
+pub(crate) fn calling_thread_only() -> bool {
+    CALLING_THREAD_ONLY.with(Cell::get)
+}
