@@ -1,6 +1,7 @@
 """The Python client against the real server: every contract call and error class."""
 
 import json
+import socket
 
 import numpy as np
 import pytest
@@ -111,6 +112,22 @@ def test_drc_with_a_confusion_matrix_decodes_by_likelihood(client):
     assert np.all(corrected["mode"][~state_1] == true[~state_1])
     with pytest.raises(rc.InvalidArgument, match="confusion_matrix: only used by sr_w and drc"):
         client.create_session(obs_dim=3, act_dim=0, method="gdrc", confusion_matrix=c)
+
+
+def test_errors_are_the_builtins_a_python_caller_catches(client, server):
+    with pytest.raises(ValueError, match="method"):
+        client.create_session(obs_dim=3, act_dim=1, method="magic")
+    with pytest.raises(LookupError):
+        client.get_session("no-such-session")
+    s = client.create_session(obs_dim=3, act_dim=1, method="gdrc")
+    with rc.Client(server.address, timeout=0.3) as hurried, pytest.raises(TimeoutError) as late:
+        hurried.get_session(s.id).correct(np.zeros((4000, 3)), np.zeros((4000, 1)), np.arange(4000) % 3)  # a round: ~1 s
+    assert isinstance(late.value, rc.DeadlineExceeded)
+    with socket.socket() as free:
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    with rc.Client(f"127.0.0.1:{port}", timeout=2) as nobody, pytest.raises(ConnectionError):
+        nobody.list_sessions()
 
 
 def test_errors_carry_the_servers_message(client):
@@ -239,3 +256,4 @@ def test_the_config_is_typed_and_echoes_the_settings_in_effect(client):
         with pytest.raises(rc.InvalidArgument) as refused:
             client.create_session(3, 1, **bad)
         assert refused.value.field == "decoder"
+

@@ -24,6 +24,7 @@ from .client import (
     SessionStats,
 )
 from .errors import (
+    DeadlineExceeded,
     InvalidArgument,
     NotFound,
     OutOfRange,
@@ -49,6 +50,7 @@ __all__ = [
     "Client",
     "Correction",
     "CorrectStream",
+    "DeadlineExceeded",
     "History",
     "InvalidArgument",
     "NotFound",

@@ -408,12 +408,15 @@ class Session:
             )
             for b in batches
         )
+        call = self._client._stub.CorrectStream(requests, metadata=self._client._metadata)
         try:
-            for resp in self._client._stub.CorrectStream(requests, metadata=self._client._metadata):
+            for resp in call:
                 self.last = _correction(resp)
                 yield self.last.rewards
         except grpc.RpcError as e:
             raise from_rpc_error(e) from None
+        finally:
+            call.cancel()  # a caller that stops iterating ends the stream: its calls in flight stop
 
     def stream(self) -> CorrectStream:
         """A lock-step stream: ``with session.stream() as s: r = s.correct(obs, actions, rewards)``."""

@@ -1,4 +1,8 @@
-"""Errors raised by the client, one class per gRPC status the server uses."""
+"""Errors raised by the client, one class per gRPC status the server uses. Each also
+derives from the builtin a Python caller would catch: ``InvalidArgument`` and
+``OutOfRange`` are ``ValueError``s, ``NotFound`` a ``LookupError``, ``Unauthenticated``
+and ``PermissionDenied`` ``PermissionError``s, ``Unavailable`` a ``ConnectionError``,
+``DeadlineExceeded`` a ``TimeoutError``."""
 
 from __future__ import annotations
 
@@ -14,7 +18,7 @@ class RewardCriticError(Exception):
         self.code = code
 
 
-class InvalidArgument(RewardCriticError):
+class InvalidArgument(RewardCriticError, ValueError):
     """A bad config or batch. ``field`` is the field at fault (``"n_bins"``, ``"obs"``,
     ``"confusion_matrix[2]"``), from the status's ``google.rpc.BadRequest`` detail; the
     message names it too."""
@@ -24,15 +28,15 @@ class InvalidArgument(RewardCriticError):
         self.field = field
 
 
-class NotFound(RewardCriticError):
+class NotFound(RewardCriticError, LookupError):
     """No such session."""
 
 
-class Unauthenticated(RewardCriticError):
+class Unauthenticated(RewardCriticError, PermissionError):
     """Missing or unknown token."""
 
 
-class PermissionDenied(RewardCriticError):
+class PermissionDenied(RewardCriticError, PermissionError):
     """The session belongs to another token."""
 
 
@@ -40,12 +44,16 @@ class ResourceExhausted(RewardCriticError):
     """Over a server limit (sessions, batch samples, feature width)."""
 
 
-class OutOfRange(RewardCriticError):
+class OutOfRange(RewardCriticError, ValueError):
     """A message over the server's transport limit."""
 
 
-class Unavailable(RewardCriticError):
+class Unavailable(RewardCriticError, ConnectionError):
     """The server is unreachable, loading or shutting down; safe calls are retried."""
+
+
+class DeadlineExceeded(RewardCriticError, TimeoutError):
+    """The call's deadline (the client's ``timeout``) passed before the answer came."""
 
 
 _BY_CODE: dict[grpc.StatusCode | None, type[RewardCriticError]] = {
@@ -56,6 +64,7 @@ _BY_CODE: dict[grpc.StatusCode | None, type[RewardCriticError]] = {
     grpc.StatusCode.RESOURCE_EXHAUSTED: ResourceExhausted,
     grpc.StatusCode.OUT_OF_RANGE: OutOfRange,
     grpc.StatusCode.UNAVAILABLE: Unavailable,
+    grpc.StatusCode.DEADLINE_EXCEEDED: DeadlineExceeded,
 }
 
 

@@ -23,6 +23,8 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+import grpc
+
 from .client import Client
 from .errors import RewardCriticError
 
@@ -94,7 +96,7 @@ def serve(
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, env=env, text=True)
         stack.callback(_stop, proc)
         address = _bound_address(proc, cmd)
-        _wait_serving(binary, address, proc, startup_timeout)
+        _wait_serving(address, proc, startup_timeout)
         client = stack.enter_context(Client(address, token=token))
         yield client
 
@@ -109,17 +111,26 @@ def _bound_address(proc: subprocess.Popen[str], cmd: list[str]) -> str:
     return line.split()[-1]
 
 
-def _wait_serving(binary: str, address: str, proc: subprocess.Popen[str], timeout: float) -> None:
+def _wait_serving(address: str, proc: subprocess.Popen[str], timeout: float) -> None:
+    """Follows the server's gRPC health (Watch: the server pushes each change) until SERVING."""
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
     deadline = time.monotonic() + timeout
-    while True:
-        check = subprocess.run([binary, "--health-check", "--listen", address], capture_output=True, text=True)
-        if check.returncode == 0:
-            return
-        if proc.poll() is not None:
-            raise RewardCriticError(f"the server exited with {proc.returncode} while starting")
-        if time.monotonic() > deadline:
-            raise RewardCriticError(f"the server at {address} was not SERVING after {timeout:.0f} s: {check.stderr.strip()}")
-        time.sleep(0.05)
+    last = "no answer"
+    with grpc.insecure_channel(address) as channel:
+        health = health_pb2_grpc.HealthStub(channel)
+        while time.monotonic() < deadline:
+            try:
+                for update in health.Watch(health_pb2.HealthCheckRequest(service=""), timeout=deadline - time.monotonic()):
+                    if update.status == health_pb2.HealthCheckResponse.SERVING:
+                        return
+                    last = health_pb2.HealthCheckResponse.ServingStatus.Name(update.status)
+            except grpc.RpcError as e:  # not answering yet, or the deadline
+                last = str(e.code())
+            if proc.poll() is not None:
+                raise RewardCriticError(f"the server exited with {proc.returncode} while starting")
+            time.sleep(0.05)
+    raise RewardCriticError(f"the server at {address} was not SERVING after {timeout:.0f} s ({last})")
 
 
 def _stop(proc: subprocess.Popen[str]) -> None:
