@@ -4,7 +4,7 @@
 ``Client``/``Session`` talk to a reward-critic server; ``perturb`` holds gymnasium
 wrappers that corrupt rewards (for experiments); ``sb3`` attaches correction to
 Stable-Baselines3 (imported on first use: it needs torch); ``vector`` wraps a gymnasium
-``VectorEnv`` (any loop; needs gymnasium); ``torchrl`` holds a TorchRL transform; ``plot`` draws a session's history (imported on
+``VectorEnv`` (any loop; needs gymnasium); ``torchrl`` holds a TorchRL transform, ``rllib`` an RLlib Learner connector; ``plot`` draws a session's history (imported on
 first use: it needs matplotlib).
 """
 
@@ -41,7 +41,7 @@ __version__ = "0.1.0"
 
 def __getattr__(name: str) -> Any:
     # Imported on first use: perturb needs gymnasium, sb3 torch, plot matplotlib.
-    if name in ("perturb", "sb3", "vector", "pipeline", "torchrl", "experiments", "plot"):
+    if name in ("perturb", "sb3", "vector", "pipeline", "torchrl", "rllib", "experiments", "plot"):
         return importlib.import_module(f".{name}", __name__)
     raise AttributeError(name)
 

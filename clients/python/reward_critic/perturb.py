@@ -26,7 +26,7 @@ PAPER_REWARD_RANGES: dict[str, tuple[float, float]] = {
 }
 
 
-def preset_range(env: gym.Env) -> tuple[float, float]:
+def preset_range(env: gym.Env[Any, Any]) -> tuple[float, float]:
     """The paper's reward range for ``env`` (by its spec id).
 
     :raises ValueError: for an env without a preset.
@@ -85,10 +85,10 @@ def sink_matrix(n_bins: int, omega: float) -> np.ndarray:
 _NOISE_STREAM = 0x6E6F697365
 
 
-class RewardPerturbation(gym.Wrapper):
+class RewardPerturbation(gym.Wrapper[Any, Any, Any, Any]):
     """Base class: subclasses implement :meth:`perturb`."""
 
-    def __init__(self, env: gym.Env, seed: int | None = None) -> None:
+    def __init__(self, env: gym.Env[Any, Any], seed: int | None = None) -> None:
         super().__init__(env)
         self._seeded = seed is not None
         self.rng = np.random.default_rng(seed)
@@ -122,7 +122,7 @@ class GCMPerturbation(RewardPerturbation):
 
     def __init__(
         self,
-        env: gym.Env,
+        env: gym.Env[Any, Any],
         n_bins: int,
         omega: float,
         reward_range: tuple[float, float] | None = None,
@@ -168,7 +168,7 @@ class GCMPerturbation(RewardPerturbation):
 class GaussianPerturbation(RewardPerturbation):
     """``r~ = r + N(0, sigma^2)``."""
 
-    def __init__(self, env: gym.Env, sigma: float, seed: int | None = None) -> None:
+    def __init__(self, env: gym.Env[Any, Any], sigma: float, seed: int | None = None) -> None:
         super().__init__(env, seed)
         self.sigma = float(sigma)
 
@@ -179,7 +179,7 @@ class GaussianPerturbation(RewardPerturbation):
 class UniformPerturbation(RewardPerturbation):
     """With probability ``omega``, ``r~ ~ U(-1, 1)``; else ``r``."""
 
-    def __init__(self, env: gym.Env, omega: float, seed: int | None = None) -> None:
+    def __init__(self, env: gym.Env[Any, Any], omega: float, seed: int | None = None) -> None:
         super().__init__(env, seed)
         self.omega = float(omega)
 
@@ -190,7 +190,7 @@ class UniformPerturbation(RewardPerturbation):
 class RangeUniformPerturbation(RewardPerturbation):
     """With probability ``omega``, ``r~ ~ U(r_min, r_max)`` of the env's reward range."""
 
-    def __init__(self, env: gym.Env, omega: float, reward_range: tuple[float, float] | None = None, seed: int | None = None) -> None:
+    def __init__(self, env: gym.Env[Any, Any], omega: float, reward_range: tuple[float, float] | None = None, seed: int | None = None) -> None:
         super().__init__(env, seed)
         self.omega = float(omega)
         self.lo, self.hi = reward_range if reward_range is not None else preset_range(env)
@@ -202,7 +202,7 @@ class RangeUniformPerturbation(RewardPerturbation):
 class FlipPerturbation(RewardPerturbation):
     """CartPole (Wang et al. 2020): the +1 reward becomes -1 with probability ``omega``."""
 
-    def __init__(self, env: gym.Env, omega: float, seed: int | None = None) -> None:
+    def __init__(self, env: gym.Env[Any, Any], omega: float, seed: int | None = None) -> None:
         super().__init__(env, seed)
         self.omega = float(omega)
 

@@ -50,7 +50,7 @@ class VectorRewardCorrection(VectorWrapper):
     """
 
     def __init__(
-        self, env: VectorEnv, session: Session, *, training: bool = True, pipelined: bool = True, chunk: int | None = None
+        self, env: VectorEnv[Any, Any, Any], session: Session, *, training: bool = True, pipelined: bool = True, chunk: int | None = None
     ) -> None:
         super().__init__(env)
         self.session = session
@@ -77,8 +77,9 @@ class VectorRewardCorrection(VectorWrapper):
         """Transitions sent for training so far (pipelined: queued ones not yet counted)."""
         return self._rounds.sent if self._rounds is not None else (self.seen if self.training else 0)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(seed=seed, options=options)
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        # gymnasium 1.2 types seed as int | list[int], later versions as int only
+        obs, info = self.env.reset(seed=seed, options=options)  # type: ignore[arg-type, unused-ignore]
         mask = (options or {}).get("reset_mask")
         fresh = flat_obs(obs, self.num_envs)
         if mask is None or self._obs is None:

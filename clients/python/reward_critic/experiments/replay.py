@@ -60,7 +60,7 @@ def perturbed(setting: Setting, rewards: np.ndarray) -> np.ndarray:
     try:
         return np.array([env.perturb(float(r)) for r in rewards], np.float32)
     finally:
-        env.close()
+        env.close()  # type: ignore[no-untyped-call, unused-ignore]  # untyped in gymnasium 1.2
 
 
 def tolerance(setting: Setting) -> float:

@@ -45,10 +45,10 @@ class Rollout:
         return len(self.rewards)
 
 
-class _Recorder(gym.Wrapper):
+class _Recorder(gym.Wrapper[Any, Any, Any, Any]):
     """Keeps every (obs, action, reward, done) the agent produced."""
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env[Any, Any]) -> None:
         super().__init__(env)
         self.rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]] = []
         self._obs: np.ndarray | None = None

@@ -126,7 +126,7 @@ def evaluate(model: Any, env_id: str, episodes: int, seed: int) -> list[float]:
             total += float(r)
             done = terminated or truncated
         returns.append(round(total, 4))
-    env.close()
+    env.close()  # type: ignore[no-untyped-call, unused-ignore]  # untyped in gymnasium 1.2
     return returns
 
 

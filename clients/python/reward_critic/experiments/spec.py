@@ -92,7 +92,7 @@ class Perturbation:
             return lo, hi
         return perturb.preset_range_for(env_id)
 
-    def wrap(self, env: gym.Env, seed: int) -> perturb.RewardPerturbation:
+    def wrap(self, env: gym.Env[Any, Any], seed: int) -> perturb.RewardPerturbation:
         """``env`` with this perturbation; ``seed`` fixes the noise stream, and the GCM matrix
         unless ``matrix_seed`` does."""
         if self.kind == "gcm":
