@@ -44,7 +44,12 @@ fn every_config() -> Vec<CriticConfig> {
     margin.margin = 0.3;
     let mut drc_w_mixture = drc_w.clone();
     drc_w_mixture.decoder = reward_critic::critic::MatrixDecoder::Mixture;
-    ALL.into_iter().map(config).chain([drc_w, drc_w_mixture, candidates, margin]).collect()
+    // The posterior decoder reads the self-check, which the state must carry.
+    let mut posterior = config(Method::Drc);
+    posterior.decoding = reward_critic::critic::Decoding::Posterior;
+    let mut gdrc_posterior = config(Method::Gdrc);
+    gdrc_posterior.decoding = reward_critic::critic::Decoding::Posterior;
+    ALL.into_iter().map(config).chain([drc_w, drc_w_mixture, candidates, margin, posterior, gdrc_posterior]).collect()
 }
 
 #[test]

@@ -3,8 +3,8 @@
 
 use crate::pb;
 use reward_critic::critic::{
-    BinValue, Bins, CriticConfig, Feature, InvalidArgument, Loss, MatrixDecoder, Method, RangeEstimate, Regime, RoundRecord,
-    Samples, Selector, Stats,
+    BinValue, Bins, CriticConfig, Decoding, Feature, InvalidArgument, Loss, MatrixDecoder, Method, RangeEstimate, Regime,
+    RoundRecord, Samples, Selector, SelfCheck, Stats,
 };
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
@@ -173,14 +173,22 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
         other => return Err(invalid("sr_bin_value", format!("unknown value {other:?}; expected center or upper_edge"))),
     };
     out.margin = c.margin;
-    out.decoder = match c.decoder.as_str() {
-        "" => MatrixDecoder::default(),
-        "mixture" => MatrixDecoder::Mixture,
-        "likelihood" => MatrixDecoder::Likelihood,
-        other => return Err(invalid("decoder", format!("unknown value {other:?}; expected mixture or likelihood"))),
-    };
-    if !c.decoder.is_empty() && !out.uses_decoder() {
-        return Err(invalid("decoder", "only used by drc with a confusion_matrix"));
+    let matrix_free = matches!(out.method, Method::Drc | Method::Gdrc) && out.confusion_matrix.is_none();
+    match (c.decoder.as_str(), out.uses_decoder(), matrix_free) {
+        ("", ..) => {}
+        ("mixture", true, _) => out.decoder = MatrixDecoder::Mixture,
+        ("likelihood", true, _) => out.decoder = MatrixDecoder::Likelihood,
+        ("mode", _, true) => out.decoding = Decoding::Mode,
+        ("posterior", _, true) => out.decoding = Decoding::Posterior,
+        ("mixture" | "likelihood", false, _) => {
+            return Err(invalid("decoder", format!("{:?} is for drc with a confusion_matrix", c.decoder)))
+        }
+        ("mode" | "posterior", ..) => {
+            return Err(invalid("decoder", format!("{:?} is for drc without a confusion_matrix and gdrc", c.decoder)))
+        }
+        (other, ..) => {
+            return Err(invalid("decoder", format!("unknown value {other:?}; expected likelihood, mixture, mode or posterior")))
+        }
     }
     out.round_size = c.round_size.map(|v| v as usize);
     out.replay = c.replay.map(|v| v as usize);
@@ -241,10 +249,12 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         seed: c.seed,
         margin: c.margin,
         // Echoed only where it applies (drc with a matrix), as the config in effect.
-        decoder: match (c.uses_decoder(), c.decoder) {
-            (false, _) => "",
-            (true, MatrixDecoder::Likelihood) => "likelihood",
-            (true, MatrixDecoder::Mixture) => "mixture",
+        // (the mode stays unset, as before the posterior existed).
+        decoder: match (c.uses_decoder(), c.decoder, c.decoding) {
+            (true, MatrixDecoder::Likelihood, _) => "likelihood",
+            (true, MatrixDecoder::Mixture, _) => "mixture",
+            (false, _, Decoding::Posterior) => "posterior",
+            (false, _, Decoding::Mode) => "",
         }
         .into(),
     }
@@ -257,6 +267,19 @@ fn regime_name(r: Option<Regime>) -> String {
         None => "",
     }
     .into()
+}
+
+fn self_check_to_pb(c: &SelfCheck, bins: Option<u32>) -> pb::SelfCheck {
+    pb::SelfCheck {
+        agreement: c.agreement,
+        base_rate: c.base_rate,
+        samples: c.samples,
+        held_out: c.held_out,
+        noise: bins.map_or((1.0 - c.confident_agreement).min(c.floor_noise), |n| c.noise(n as usize)),
+        floor_noise: c.floor_noise,
+        confident_agreement: c.confident_agreement,
+        temperature: c.temperature,
+    }
 }
 
 pub fn record_to_pb(r: &RoundRecord) -> pb::RoundRecord {
@@ -278,6 +301,7 @@ pub fn record_to_pb(r: &RoundRecord) -> pb::RoundRecord {
         regime: regime_name(r.regime),
         lattice_spacing: r.lattice.map(|l| l.spacing),
         lattice_confidence: r.lattice.map(|l| l.confidence),
+        self_check: r.self_check.map(|c| self_check_to_pb(&c, r.chosen_bins)),
     }
 }
 
@@ -297,6 +321,7 @@ pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize) -> pb::Sessio
         regime: regime_name(s.regime),
         lattice_spacing: s.lattice.map(|l| l.spacing),
         lattice_confidence: s.lattice.map(|l| l.confidence),
+        self_check: s.self_check.map(|c| self_check_to_pb(&c, s.chosen_bins)),
     }
 }
 

@@ -77,6 +77,10 @@ def test_the_page_lists_sessions_and_its_charts_follow_the_rounds(tmp_path, brow
             expect(detail).to_have_attribute("data-rounds", "3", timeout=10_000)
             expect(page.locator("#chart-changed")).to_have_attribute("data-points", "3")
             expect(page.locator(f'tr[data-id="{a.id}"]')).to_have_attribute("data-rounds", "3")
+            # The critic's self-check, as the stats give it.
+            check = a.stats().self_check
+            assert check is not None and check.held_out
+            expect(page.locator("#facts")).to_contain_text(f"{100 * check.agreement:.1f}% vs base {100 * check.base_rate:.1f}%")
             ARTIFACTS.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "web-session.png"), full_page=True)
             page.close()

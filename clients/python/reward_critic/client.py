@@ -120,6 +120,45 @@ class SessionConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class SelfCheck:
+    """How a DRC/GDRC critic predicted a round's observed rewards before it trained on them.
+
+    An ``agreement`` at or below ``base_rate`` means the critic is guessing: its mode is
+    no better than always naming the most frequent bin, and correcting by it would move
+    rewards it cannot know. ``decoder="posterior"`` keeps those rewards as observed.
+    """
+
+    #: Share of the checked samples whose observed bin is the critic's mode.
+    agreement: float
+    #: Share of the most frequent observed bin among them.
+    base_rate: float
+    samples: int
+    #: False: a new critic's first round, checked on what it had just trained on.
+    held_out: bool
+    #: The noise strength ``decoder="posterior"`` assumes: the smaller of
+    #: ``1 - confident_agreement`` (exact for a right critic, too high for a weak one) and
+    #: ``floor_noise``.
+    noise: float
+    #: The temperature that calibrates the critic's logits on the checked samples (1 in-sample).
+    temperature: float = 1.0
+    #: The agreement on the fifth of the samples the critic is surest of.
+    confident_agreement: float = 0.0
+    #: ``(bins - 1)`` x the mean median probability the calibrated critic gives the bins
+    #: other than its mode: the noise floor it predicts.
+    floor_noise: float = 0.0
+
+    @property
+    def guessing(self) -> bool:
+        """The critic's mode agrees with the observations no more than the base rate does."""
+        return self.agreement <= self.base_rate
+
+    @classmethod
+    def from_pb(cls, c: pb.SelfCheck) -> SelfCheck:
+        return cls(agreement=c.agreement, base_rate=c.base_rate, samples=c.samples, held_out=c.held_out, noise=c.noise,
+                   temperature=c.temperature, confident_agreement=c.confident_agreement, floor_noise=c.floor_noise)
+
+
+@dataclasses.dataclass(frozen=True)
 class SessionStats:
     """Live statistics of a session (also readable as ``stats["rounds"]``)."""
 
@@ -140,6 +179,8 @@ class SessionStats:
     regime: str | None = None
     lattice_spacing: float | None = None
     lattice_confidence: float | None = None
+    #: drc, gdrc: the latest round's self-check (``None`` before a round).
+    self_check: SelfCheck | None = None
 
     def __getitem__(self, key: str) -> Any:
         return getattr(self, key)
@@ -161,6 +202,7 @@ class SessionStats:
             regime=s.regime or None,
             lattice_spacing=s.lattice_spacing if s.HasField("lattice_spacing") else None,
             lattice_confidence=s.lattice_confidence if s.HasField("lattice_confidence") else None,
+            self_check=SelfCheck.from_pb(s.self_check) if s.HasField("self_check") else None,
         )
 
 
@@ -188,6 +230,8 @@ class RoundRecord:
     regime: str | None
     lattice_spacing: float | None
     lattice_confidence: float | None
+    #: drc, gdrc: the self-check after the round.
+    self_check: SelfCheck | None = None
 
     @classmethod
     def from_pb(cls, r: pb.RoundRecord) -> RoundRecord:
@@ -209,6 +253,7 @@ class RoundRecord:
             regime=r.regime or None,
             lattice_spacing=r.lattice_spacing if r.HasField("lattice_spacing") else None,
             lattice_confidence=r.lattice_confidence if r.HasField("lattice_confidence") else None,
+            self_check=SelfCheck.from_pb(r.self_check) if r.HasField("self_check") else None,
         )
 
 
@@ -267,7 +312,8 @@ class Correction:
     trained: bool
     rounds: int
     chosen_bins: int | None
-    #: Rewards the session's ``margin`` kept as observed although the critic's mode differed.
+    #: Rewards kept as observed although the critic's mode differed (by the session's
+    #: ``margin``, or by ``decoder="posterior"``).
     held: int = 0
     #: Rewards moved although the critic found the new bin less than twice as likely as the observed one.
     unsure: int = 0
@@ -591,8 +637,11 @@ class Client:
             a probability ratio of 1.5; 0: always the mode); kept rewards are counted in
             ``Correction.held``. A reward outside the critic's bins always moves.
         :param decoder: drc with a ``confusion_matrix``: ``"likelihood"`` (default) or
-            ``"mixture"`` (better on synthetic continuous states, not in the Pendulum loop);
-            see the README.
+            ``"mixture"`` (better on synthetic continuous states, not in the Pendulum loop).
+            drc without one, and gdrc: ``"mode"`` (default, the paper) or ``"posterior"``
+            (weigh the observed reward too: a reward moves only where the critic, as sure as
+            its held-out self-check says it is, outweighs the observation; kept rewards are
+            counted in ``Correction.held``; not with a ``margin``). See docs/algorithms.md.
         :raises InvalidArgument: naming the bad setting.
         """
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))

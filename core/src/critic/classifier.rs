@@ -13,6 +13,7 @@
 
 use super::config::{Loss, MatrixDecoder, RangeEstimate, Selector};
 use super::labels::Discretization;
+use super::posterior::{posterior_bin, SelfCheck};
 use super::range::RangeWindow;
 use super::select::{select, Votes};
 use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
@@ -53,6 +54,9 @@ pub struct Classifier {
     /// The range is the user's (not estimated): a reward outside it is in the
     /// nearest edge bin, so a right critic leaves it where it is.
     pub(crate) clip_outliers: bool,
+    /// How the latest round's fresh samples agreed with the critic before it trained
+    /// on them (`critic::posterior`); `None` before the first round.
+    pub(crate) check: Option<SelfCheck>,
 }
 
 /// How a critic's predicted distribution over observed bins picks the true bin.
@@ -69,6 +73,10 @@ pub enum Decode {
     /// (`pi <- pi * C (p / (pi C))`, which keeps zero entries exact), then its
     /// argmax. Holds `C`, `n x n` row-major.
     Mixture(Vec<f64>),
+    /// The Bayes choice given the observed bin, under symmetric noise of the
+    /// self-check's strength (`critic::posterior`); the mode where the observed
+    /// reward is off the critic's bins.
+    Posterior,
 }
 
 const LOG_FLOOR: f64 = 1e-9;
@@ -102,10 +110,19 @@ impl Decode {
         }
     }
 
+    /// The matrix-free decoder the settings ask for.
+    pub fn of(settings: &ClassifierSettings) -> Self {
+        if settings.posterior {
+            Decode::Posterior
+        } else {
+            Decode::Mode
+        }
+    }
+
     /// The true bin for one row of logits.
     fn bin(&self, logits: &[f32], probs: &mut [f32]) -> usize {
         match self {
-            Decode::Mode => argmax(logits),
+            Decode::Mode | Decode::Posterior => argmax(logits),
             Decode::Likelihood(log_c) => {
                 softmax(logits, probs);
                 let score = |row: &[f32]| -> f32 { row.iter().zip(&*probs).map(|(l, p)| l * p).sum() };
@@ -240,7 +257,10 @@ impl Classifier {
         range_source: RangeSource,
         decode: Decode,
     ) -> Self {
-        debug_assert!(decode == Decode::Mode || candidates.len() == 1, "likelihood decoding is for one (DRC) critic");
+        debug_assert!(
+            matches!(decode, Decode::Mode | Decode::Posterior) || candidates.len() == 1,
+            "matrix decoding is for one (DRC) critic"
+        );
         let outputs = candidates.iter().map(|&n| n as usize).collect();
         let ensemble = Ensemble::new(EnsembleSpec { input, hidden, outputs }, settings.seed);
         let adam = Adam::new(ensemble.params().len(), settings.lr);
@@ -260,6 +280,7 @@ impl Classifier {
             decode,
             margin: settings.margin,
             clip_outliers: settings.clip_outliers,
+            check: None,
         }
     }
 
@@ -279,6 +300,8 @@ impl Classifier {
     /// `fresh` rewards are new: those alone enter the range window.
     pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], fresh: usize, stop: &dyn Fn() -> bool) -> Option<Corrected> {
         let rows = rewards.len();
+        // The self-check: the committed critic predicts the fresh samples before it trains on them.
+        let held_out = self.check_fresh(x, rewards, fresh.min(rows));
         self.range = Some(match &mut self.range_source {
             RangeSource::Known(lo, hi) => (*lo, *hi),
             RangeSource::Estimated { window, percentiles, how } => {
@@ -308,7 +331,22 @@ impl Classifier {
         self.round_choice = Some(choice);
         self.votes.vote(choice);
         let leader = self.leader();
-        Some(correct_rows(ws.output(leader), &discs[leader], &self.decode, self.margin, self.clip_outliers, rewards))
+        // A new critic has nothing held out yet: its first check is on what it just trained on.
+        self.check = held_out.or(self.check).or_else(|| SelfCheck::measure(ws.output(leader), &targets[leader], false));
+        Some(correct_rows(ws.output(leader), &discs[leader], &self.decode, self.check, self.margin, self.clip_outliers, rewards))
+    }
+
+    /// The committed critic's check on the last `fresh` samples, in its own bins;
+    /// `None` before its first round.
+    fn check_fresh(&self, x: &[f32], rewards: &[f32], fresh: usize) -> Option<SelfCheck> {
+        let leader = self.leader();
+        let disc = self.discretization(leader)?;
+        let old = rewards.len() - fresh;
+        let width = x.len() / rewards.len().max(1);
+        let mut ws = Workspace::default();
+        self.ensemble.forward(&x[old * width..], fresh, leader..leader + 1, &mut ws);
+        let observed: Vec<u32> = rewards[old..].iter().map(|&r| disc.target(r)).collect();
+        SelfCheck::measure(ws.output(leader), &observed, true)
     }
 
     /// Corrections by every candidate (diagnostics: which candidate would have
@@ -324,6 +362,7 @@ impl Classifier {
                         ws.output(k),
                         &self.discretization(k).unwrap(),
                         &self.decode,
+                        self.check,
                         self.margin,
                         self.clip_outliers,
                         rewards,
@@ -345,7 +384,7 @@ impl Classifier {
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
-        Some(correct_rows(ws.output(leader), &disc, decode, self.margin, self.clip_outliers, rewards))
+        Some(correct_rows(ws.output(leader), &disc, decode, self.check, self.margin, self.clip_outliers, rewards))
     }
 }
 
@@ -361,6 +400,8 @@ pub struct ClassifierSettings {
     pub margin: f32,
     /// The user gave the range: outliers take their edge bin's label (see [`Classifier`]).
     pub clip_outliers: bool,
+    /// Decode with the observed reward (`Decoding::Posterior`).
+    pub posterior: bool,
     pub seed: u64,
 }
 
@@ -451,19 +492,47 @@ impl Corrected {
 /// outside the range counts as in its edge bin (the training target) and moves
 /// only if the critic names another bin; without, its unclipped bin is off the grid
 /// and it always comes back inside (an estimated range: an outlier is suspect).
-fn correct_rows(out: &[f32], disc: &Discretization, decode: &Decode, margin: f32, clip: bool, rewards: &[f32]) -> Corrected {
+/// The posterior decoder weighs the observed bin itself (noise and temperature from
+/// `check`; without one it decodes by the mode, and with a guessing critic it moves
+/// nothing); a reward it keeps where the mode differs is held.
+fn correct_rows(
+    out: &[f32],
+    disc: &Discretization,
+    decode: &Decode,
+    check: Option<SelfCheck>,
+    margin: f32,
+    clip: bool,
+    rewards: &[f32],
+) -> Corrected {
     let n = out.len() / rewards.len();
-    let mut probs = vec![0.0f32; n];
+    let (mut probs, mut scaled) = (vec![0.0f32; n], vec![0.0f32; n]);
     let (mut held, mut unsure) = (0, 0);
     let rewards = out
         .chunks_exact(n)
         .zip(rewards)
         .map(|(logits, &r)| {
-            let to = decode.bin(logits, &mut probs);
+            let label = if clip { i64::from(disc.target(r)) } else { disc.label(r) };
+            let from = usize::try_from(label).ok().filter(|&f| f < n);
+            let to = match (decode, from, check) {
+                (Decode::Posterior, Some(f), Some(check)) => {
+                    let to = if check.guessing() {
+                        f
+                    } else {
+                        let inv = (1.0 / check.temperature) as f32;
+                        scaled.iter_mut().zip(logits).for_each(|(s, &l)| *s = l * inv);
+                        softmax(&scaled, &mut probs);
+                        posterior_bin(&probs, f, check.noise(n))
+                    };
+                    if to == f && argmax(logits) != f {
+                        held += 1;
+                    }
+                    to
+                }
+                _ => decode.bin(logits, &mut probs),
+            };
             // ln p(to) - ln p(from) is the logits' difference; an observed bin off the grid
             // has no probability, so its reward always moves.
-            let label = if clip { i64::from(disc.target(r)) } else { disc.label(r) };
-            let lead = usize::try_from(label).ok().filter(|&f| f < n && f != to).map(|f| logits[to] - logits[f]);
+            let lead = from.filter(|&f| f != to).map(|f| logits[to] - logits[f]);
             match lead {
                 // margin 0 is the plain decoder: a likelihood decode may pick a bin of lower probability.
                 Some(lead) if margin > 0.0 && lead < margin => {
@@ -573,11 +642,11 @@ mod tests {
         let disc = Discretization::new(0.0, 2.0, 2);
         let rows: Vec<f32> = [[0.45f32, 0.55], [0.1, 0.9], [0.9, 0.1], [0.55, 0.45]].iter().flat_map(|p| logits_of(p)).collect();
         let observed = [0.5f32, 0.5, 1.5, 0.5];
-        let mode = correct_rows(&rows, &disc, &Decode::Mode, 0.0, false, &observed);
+        let mode = correct_rows(&rows, &disc, &Decode::Mode, None, 0.0, false, &observed);
         assert_eq!((mode.rewards, mode.held), (vec![1.5, 1.5, 0.5, 0.5], 0));
         assert_eq!(mode.unsure, 1, "row 0 moved on a ln ratio of 0.2");
         // With ln 1.5: row 0 (0.55 against 0.45, ln ratio 0.2) stays; rows 1 and 2 (ln 9) move; row 3 agrees.
-        let gated = correct_rows(&rows, &disc, &Decode::Mode, 1.5f32.ln(), false, &observed);
+        let gated = correct_rows(&rows, &disc, &Decode::Mode, None, 1.5f32.ln(), false, &observed);
         assert_eq!((gated.rewards, gated.held, gated.unsure), (vec![0.5, 1.5, 0.5, 0.5], 1, 0));
     }
 
@@ -588,11 +657,11 @@ mod tests {
         let sure = |bin: usize| -> Vec<f32> { (0..6).map(|k| if k == bin { 0.0 } else { -9.0 }).collect() };
         let rows: Vec<f32> = [sure(5), sure(0), sure(1)].concat();
         let observed = [7.3f32, 0.2, 0.2];
-        let known = correct_rows(&rows, &disc, &Decode::Mode, 0.0, true, &observed);
+        let known = correct_rows(&rows, &disc, &Decode::Mode, None, 0.0, true, &observed);
         assert_eq!(known.rewards[..2], [7.3, 0.2], "the critic agrees with the clipped bins: nothing moves");
         assert!((known.rewards[2] - 1.2).abs() < 1e-6, "a real move still moves");
         // An estimated range: the unclipped bin is off the grid, so outliers come back inside.
-        let estimated = correct_rows(&rows, &disc, &Decode::Mode, 0.0, false, &observed);
+        let estimated = correct_rows(&rows, &disc, &Decode::Mode, None, 0.0, false, &observed);
         assert!(
             (estimated.rewards[0] - 6.3).abs() < 1e-5 && (estimated.rewards[1] - 1.2).abs() < 1e-5,
             "{:?}",

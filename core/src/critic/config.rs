@@ -131,6 +131,19 @@ pub enum MatrixDecoder {
     Mixture,
 }
 
+/// DRC without a confusion matrix and GDRC: how a reward's true bin is named.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Decoding {
+    /// The mode of the critic's distribution of observed bins (the paper).
+    #[default]
+    Mode,
+    /// The Bayes choice given the critic and the observed reward, under symmetric
+    /// noise of the strength the held-out self-check estimates
+    /// (`critic::posterior`): a critic too weak to trust leaves rewards as observed.
+    Posterior,
+}
+
 impl MatrixDecoder {
     /// What a stored state without the setting decoded with.
     fn stored_before_the_setting() -> Self {
@@ -212,6 +225,9 @@ pub struct CriticConfig {
     /// by likelihood, and loads so.
     #[serde(default = "MatrixDecoder::stored_before_the_setting")]
     pub decoder: MatrixDecoder,
+    /// DRC without a matrix and GDRC: mode (the paper) or posterior.
+    #[serde(default)]
+    pub decoding: Decoding,
     /// Streaming: run a round once this many new training samples arrived.
     #[serde(default)]
     pub round_size: Option<usize>,
@@ -277,6 +293,7 @@ impl CriticConfig {
             sr_bin_value: BinValue::default(),
             margin: 0.0,
             decoder: MatrixDecoder::default(),
+            decoding: Decoding::default(),
             round_size: None,
             replay: None,
             seed: 0,
@@ -441,6 +458,14 @@ impl CriticConfig {
             }
             if self.confusion_matrix.is_some() {
                 return Err(invalid("margin", "decoding with a confusion_matrix has no margin"));
+            }
+        }
+        if self.decoding == Decoding::Posterior {
+            if !matches!(self.method, Method::Drc | Method::Gdrc) || self.confusion_matrix.is_some() {
+                return Err(invalid("decoder", "posterior is for drc without a confusion_matrix and gdrc"));
+            }
+            if self.margin != 0.0 {
+                return Err(invalid("margin", "the posterior decoder weighs the observed reward itself: no margin"));
             }
         }
         Ok(())

@@ -130,7 +130,7 @@ impl LatticeGdrc {
 
     /// A critic for `grid` (fresh weights).
     pub(crate) fn critic_for(&self, grid: &Grid) -> Classifier {
-        Classifier::new(self.input, self.hidden.clone(), vec![grid.n], self.settings, range_of(grid), Decode::Mode)
+        Classifier::new(self.input, self.hidden.clone(), vec![grid.n], self.settings, range_of(grid), Decode::of(&self.settings))
     }
 
     /// One round: update the estimate, then train and correct on the lattice,
@@ -162,7 +162,11 @@ impl LatticeGdrc {
             return Some(Corrected::unheld(rewards.to_vec()));
         };
         if keep.is_none() || self.critic.is_none() {
-            self.critic = Some(self.critic_for(&grid));
+            // The noise the self-check measured is the perturbation's, not the old grid's.
+            let check = self.critic.as_ref().and_then(|c| c.check);
+            let mut critic = self.critic_for(&grid);
+            critic.check = check;
+            self.critic = Some(critic);
         }
         self.grid = Some(grid);
         self.regime = Some(Regime::Lattice);

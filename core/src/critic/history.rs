@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Lattice, Regime, Stats};
+use super::{Lattice, Regime, SelfCheck, Stats};
 
 /// Records kept at most per session (about 300 bytes each in memory).
 pub const HISTORY_LIMIT: usize = 1000;
@@ -45,6 +45,9 @@ pub struct RoundRecord {
     /// GDRC on a lattice: what the round concluded and the spacing found.
     pub regime: Option<Regime>,
     pub lattice: Option<Lattice>,
+    /// DRC/GDRC: the self-check after the round (`Stats::self_check`).
+    #[serde(default)]
+    pub self_check: Option<SelfCheck>,
 }
 
 impl RoundRecord {
@@ -72,6 +75,7 @@ impl RoundRecord {
             train_loss: stats.train_loss,
             regime: stats.regime,
             lattice: stats.lattice,
+            self_check: stats.self_check,
         }
     }
 }
@@ -143,6 +147,7 @@ mod tests {
             train_loss: None,
             regime: None,
             lattice: None,
+            self_check: None,
         }
     }
 
@@ -197,6 +202,7 @@ mod tests {
             memory_bytes: 0,
             lattice: None,
             regime: None,
+            self_check: None,
         };
         let r = RoundRecord::new(&stats, &[0.5, 1.5, 0.5, 1.5], &[0.5, 0.5, 0.5, 0.5], 0.25);
         assert_eq!((r.changed, r.mean_abs_change, r.samples, r.round), (0.5, 0.5, 4, 1));

@@ -13,6 +13,7 @@ mod gdrc;
 mod history;
 mod labels;
 pub mod lattice;
+mod posterior;
 mod range;
 mod regression;
 mod rounds;
@@ -22,12 +23,13 @@ mod state;
 #[cfg(feature = "check-count")]
 pub use batch::checks_run;
 pub use batch::{Batch, Checked, CheckedSamples};
-pub use config::{BinValue, Bins, CriticConfig, Feature, Loss, MatrixDecoder, Method, RangeEstimate, Selector};
+pub use config::{BinValue, Bins, CriticConfig, Decoding, Feature, Loss, MatrixDecoder, Method, RangeEstimate, Selector};
 pub use error::{InvalidArgument, StateError};
 pub use gdrc::{Grid, Regime};
 pub use history::{History, RoundRecord, HISTORY_LIMIT};
 pub use labels::Discretization;
 pub use lattice::{Lattice, PairSource};
+pub use posterior::SelfCheck;
 pub use range::RangeWindow;
 pub use rounds::{Outcome, Rounds, Samples};
 pub use state::{f32_bytes, StateParts, TensorSource};
@@ -77,6 +79,9 @@ pub struct Stats {
     pub lattice: Option<Lattice>,
     /// GDRC on a lattice: what the latest round concluded (`None` before it).
     pub regime: Option<Regime>,
+    /// DRC/GDRC: how the latest round's fresh samples agreed with the critic
+    /// before it trained on them (`None` before a round, and for other methods).
+    pub self_check: Option<SelfCheck>,
 }
 
 #[derive(Clone, Debug)]
@@ -84,7 +89,7 @@ pub(crate) enum Model {
     None,
     Re(Regressor),
     Confusion(ConfusionCorrector),
-    Classifier(Classifier),
+    Classifier(Box<Classifier>),
     Lattice(Box<LatticeGdrc>),
 }
 
@@ -130,6 +135,7 @@ impl Critic {
             // A range the user gave is the truth's: outliers are real rewards. Estimated
             // ranges (GDRC without one) keep pulling outliers inside.
             clip_outliers: config.reward_range.is_some(),
+            posterior: config.decoding == Decoding::Posterior,
             seed: config.seed,
         };
         let model = match config.method {
@@ -145,15 +151,16 @@ impl Critic {
             Method::Sr => Model::Confusion(ConfusionCorrector::estimated(disc(), config.sr_key_step, config.sr_bin_value)),
             Method::Drc => {
                 let d = disc();
-                let decode = config.confusion_matrix.as_deref().map_or(Decode::Mode, |c| Decode::with_matrix(config.decoder, c));
-                Model::Classifier(Classifier::new(
+                let decode =
+                    config.confusion_matrix.as_deref().map_or(Decode::of(&settings), |c| Decode::with_matrix(config.decoder, c));
+                Model::Classifier(Box::new(Classifier::new(
                     input,
                     config.hidden_widths(),
                     vec![d.n],
                     settings,
                     RangeSource::Known(d.lo, d.hi),
                     decode,
-                ))
+                )))
             }
             Method::Gdrc if config.bins == Bins::Lattice => Model::Lattice(Box::new(LatticeGdrc::new(
                 input,
@@ -171,14 +178,14 @@ impl Critic {
                         how: config.range_estimate,
                     },
                 };
-                Model::Classifier(Classifier::new(
+                Model::Classifier(Box::new(Classifier::new(
                     input,
                     config.hidden_widths(),
                     config.candidates.clone(),
                     settings,
                     range,
-                    Decode::Mode,
-                ))
+                    Decode::of(&settings),
+                )))
             }
         };
         Ok(Critic { config, model, samples_seen: 0, rounds: 0 })
@@ -331,6 +338,7 @@ impl Critic {
             memory_bytes: 0,
             lattice: None,
             regime: None,
+            self_check: None,
         };
         match &self.model {
             Model::None => {}
@@ -352,6 +360,7 @@ impl Critic {
                 s.round_choice = c.round_choice.map(|k| c.candidates[k]);
                 s.votes = c.votes.votes.clone();
                 s.cross_entropy = c.cross_entropy.clone();
+                s.self_check = c.check;
                 let window = match &c.range_source {
                     RangeSource::Estimated { window, .. } => window.len() * 4,
                     RangeSource::Known(..) => 0,
@@ -367,6 +376,7 @@ impl Critic {
                     s.candidates = vec![grid.n];
                     s.chosen_bins = self.chosen_bins();
                     s.cross_entropy = c.cross_entropy.clone();
+                    s.self_check = c.check;
                 }
             }
         }

@@ -18,7 +18,7 @@ compile_error!("states are stored as little-endian float32 by a plain cast: litt
 
 use super::classifier::RangeSource;
 use super::error::StateError;
-use super::{Critic, CriticConfig, Grid, Lattice, Model, RangeWindow, Regime};
+use super::{Critic, CriticConfig, Grid, Lattice, Model, RangeWindow, Regime, SelfCheck};
 use crate::nn::{Adam, Ensemble};
 
 const META_KEY: &str = "reward_critic.state";
@@ -56,6 +56,9 @@ struct Meta {
     grid: Option<Grid>,
     #[serde(default)]
     regime: Option<Regime>,
+    /// DRC/GDRC: the critic's latest self-check (the posterior decoder's noise).
+    #[serde(default)]
+    self_check: Option<SelfCheck>,
 }
 
 /// Tensor names of the lattice pair windows, by source.
@@ -176,6 +179,7 @@ impl Critic {
             lattice: None,
             grid: None,
             regime: None,
+            self_check: None,
         };
         let mut tensors: Vec<(&'static str, Cow<[f32]>)> = Vec::new();
         match &self.model {
@@ -201,6 +205,7 @@ impl Critic {
                 meta.votes = c.votes.votes.clone();
                 meta.cross_entropy = c.cross_entropy.clone();
                 meta.round_choice = c.round_choice;
+                meta.self_check = c.check;
                 if let RangeSource::Estimated { window, .. } = &c.range_source {
                     tensors.push(("range.window", window.rewards().collect()));
                 }
@@ -216,6 +221,7 @@ impl Critic {
                     meta.range = c.range;
                     meta.cross_entropy = c.cross_entropy.clone();
                     meta.votes = c.votes.votes.clone();
+                    meta.self_check = c.check;
                 }
                 meta.lattice = g.lattice;
                 meta.grid = g.grid;
@@ -267,6 +273,7 @@ impl Critic {
                 c.range = meta.range;
                 c.cross_entropy = meta.cross_entropy;
                 c.round_choice = meta.round_choice;
+                c.check = meta.self_check;
                 if let RangeSource::Estimated { window, .. } = &mut c.range_source {
                     *window = RangeWindow::from_rewards(critic.config.range_window, &st.require("range.window")?);
                 }
@@ -293,6 +300,7 @@ impl Critic {
                     c.votes.votes = meta.votes;
                     c.range = meta.range;
                     c.cross_entropy = meta.cross_entropy;
+                    c.check = meta.self_check;
                     g.critic = Some(c);
                 }
             }

@@ -78,8 +78,28 @@ class SessionConfig(_message.Message):
     decoder: str
     def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ..., bins: _Optional[str] = ..., margin: _Optional[float] = ..., decoder: _Optional[str] = ...) -> None: ...
 
+class SelfCheck(_message.Message):
+    __slots__ = ("agreement", "base_rate", "samples", "held_out", "noise", "temperature", "confident_agreement", "floor_noise")
+    AGREEMENT_FIELD_NUMBER: _ClassVar[int]
+    BASE_RATE_FIELD_NUMBER: _ClassVar[int]
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    HELD_OUT_FIELD_NUMBER: _ClassVar[int]
+    NOISE_FIELD_NUMBER: _ClassVar[int]
+    TEMPERATURE_FIELD_NUMBER: _ClassVar[int]
+    CONFIDENT_AGREEMENT_FIELD_NUMBER: _ClassVar[int]
+    FLOOR_NOISE_FIELD_NUMBER: _ClassVar[int]
+    agreement: float
+    base_rate: float
+    samples: int
+    held_out: bool
+    noise: float
+    temperature: float
+    confident_agreement: float
+    floor_noise: float
+    def __init__(self, agreement: _Optional[float] = ..., base_rate: _Optional[float] = ..., samples: _Optional[int] = ..., held_out: _Optional[bool] = ..., noise: _Optional[float] = ..., temperature: _Optional[float] = ..., confident_agreement: _Optional[float] = ..., floor_noise: _Optional[float] = ...) -> None: ...
+
 class SessionStats(_message.Message):
-    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence")
+    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence", "self_check")
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
     ROUNDS_FIELD_NUMBER: _ClassVar[int]
     REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
@@ -94,6 +114,7 @@ class SessionStats(_message.Message):
     REGIME_FIELD_NUMBER: _ClassVar[int]
     LATTICE_SPACING_FIELD_NUMBER: _ClassVar[int]
     LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    SELF_CHECK_FIELD_NUMBER: _ClassVar[int]
     samples_seen: int
     rounds: int
     reward_range: Range
@@ -108,7 +129,8 @@ class SessionStats(_message.Message):
     regime: str
     lattice_spacing: float
     lattice_confidence: float
-    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ...) -> None: ...
+    self_check: SelfCheck
+    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ...) -> None: ...
 
 class Session(_message.Message):
     __slots__ = ("id", "config", "stats", "created_unix")
@@ -143,7 +165,7 @@ class GetHistoryResponse(_message.Message):
     def __init__(self, records: _Optional[_Iterable[_Union[RoundRecord, _Mapping]]] = ..., more: _Optional[bool] = ..., next_after_round: _Optional[int] = ...) -> None: ...
 
 class RoundRecord(_message.Message):
-    __slots__ = ("round", "samples", "samples_seen", "seconds", "unix_time", "reward_range", "candidates", "cross_entropy", "votes", "chosen_bins", "round_choice", "changed", "mean_abs_change", "train_loss", "regime", "lattice_spacing", "lattice_confidence")
+    __slots__ = ("round", "samples", "samples_seen", "seconds", "unix_time", "reward_range", "candidates", "cross_entropy", "votes", "chosen_bins", "round_choice", "changed", "mean_abs_change", "train_loss", "regime", "lattice_spacing", "lattice_confidence", "self_check")
     ROUND_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
@@ -161,6 +183,7 @@ class RoundRecord(_message.Message):
     REGIME_FIELD_NUMBER: _ClassVar[int]
     LATTICE_SPACING_FIELD_NUMBER: _ClassVar[int]
     LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    SELF_CHECK_FIELD_NUMBER: _ClassVar[int]
     round: int
     samples: int
     samples_seen: int
@@ -178,7 +201,8 @@ class RoundRecord(_message.Message):
     regime: str
     lattice_spacing: float
     lattice_confidence: float
-    def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ...) -> None: ...
+    self_check: SelfCheck
+    def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("config",)

@@ -62,7 +62,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if unknown:
             raise ValueError(f"unknown method {unknown[0]!r}; one of {METHODS}")
     torch.set_num_threads(args.torch_threads)
-    specs = runs_of(args.presets, seeds=args.seeds, steps=args.steps, methods=args.methods, eval_episodes=args.eval_episodes, omegas=args.omegas)
+    specs = runs_of(args.presets, seeds=args.seeds, steps=args.steps, methods=args.methods, eval_episodes=args.eval_episodes, omegas=args.omegas,
+                    kinds=args.kinds)
     keys: dict[str, RunSpec] = {}
     for s in specs:
         try:
@@ -205,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, help="override the preset's training steps")
     p.add_argument("--methods", nargs="+", help="override the preset's methods")
     p.add_argument("--omegas", type=float, nargs="+", help="only the preset's perturbations of these strengths")
+    p.add_argument("--kinds", nargs="+", help="only the preset's perturbations of these kinds (gcm, sink, gaussian, ...)")
     p.add_argument("--eval-episodes", type=int, help="override the preset's evaluation episodes (20)")
     p.add_argument("--torch-threads", type=int, default=1, help="torch threads for the agent (1: leave cores to the server)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

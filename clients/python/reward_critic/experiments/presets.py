@@ -39,11 +39,14 @@ class Preset:
         methods: Sequence[str] | None = None,
         eval_episodes: int | None = None,
         omegas: Sequence[float] | None = None,
+        kinds: Sequence[str] | None = None,
     ) -> list[RunSpec]:
         """Every run of the grid, seed-major: all settings of seed 0 come first, so a grid
         stopped part-way still covers every setting with the seeds it reached. ``omegas``
-        keeps only the perturbations of those strengths."""
-        perturbations = [p for p in self.perturbations if omegas is None or p.omega in omegas]
+        and ``kinds`` keep only the perturbations of those strengths and kinds."""
+        perturbations = [
+            p for p in self.perturbations if (omegas is None or p.omega in omegas) and (kinds is None or p.kind in kinds)
+        ]
         runs = [
             RunSpec(
                 env=env,

@@ -14,6 +14,7 @@ them) and ``gdrc_candidates`` (the paper's ensemble, ``bins="candidates"``).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import os
@@ -26,11 +27,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from .. import perturb
 from ..client import Client, Session
 from . import rollouts
 from .spec import Perturbation
 
-METHODS = ("none", "drc", "gdrc", "gdrc_next", "gdrc_candidates")
+#: A method is ``drc`` or ``gdrc`` with options: ``_next`` (features obs + action +
+#: next_obs), ``_candidates`` (gdrc: the paper's ensemble), ``_post`` (the posterior
+#: decoder, which weighs the observed reward).
+METHODS = ("none", "drc", "gdrc", "gdrc_next", "gdrc_candidates", "drc_post", "gdrc_post", "drc_next", "drc_next_post", "gdrc_next_post")
+#: Envs outside the paper's four: high-dimensional observations (Ant 105 dims, most of them
+#: contact forces; Humanoid 348) and rewards that depend on the next state (forward
+#: velocity). Their GCM range is the rollout's own 1st-99th percentiles.
+HIGH_DIM = ("Ant-v5", "Humanoid-v5")
 WITH_NEXT_OBS = ("obs", "action", "next_obs")
 GCM_GRID = tuple(Perturbation("gcm", omega=w, n_bins=n) for n in (6, 10, 16) for w in (0.1, 0.3, 0.5, 0.7))
 CONTINUOUS = (
@@ -71,14 +80,37 @@ def tolerance(setting: Setting) -> float:
     return 0.05 * (hi - lo) / bins
 
 
+def _options(method: str) -> tuple[str, set[str]]:
+    base, *options = method.split("_")
+    return base, set(options)
+
+
 def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_dim: int) -> Session:
     p = setting.perturbation
-    if method == "drc":
-        return client.create_session(obs_dim, act_dim, method="drc", n_bins=p.n_bins, reward_range=p.range_for(setting.env_id), seed=setting.seed)
-    if method == "gdrc_next":
-        return client.create_session(obs_dim, act_dim, method="gdrc", features=WITH_NEXT_OBS, seed=setting.seed)
-    bins = {"gdrc": None, "gdrc_candidates": "candidates"}[method]
-    return client.create_session(obs_dim, act_dim, method="gdrc", bins=bins, seed=setting.seed)
+    base, options = _options(method)
+    kwargs: dict[str, Any] = dict(seed=setting.seed)
+    if "next" in options:
+        kwargs["features"] = WITH_NEXT_OBS
+    if "post" in options:
+        kwargs["decoder"] = "posterior"
+    if "candidates" in options:
+        kwargs["bins"] = "candidates"
+    if base == "drc":
+        kwargs.update(n_bins=p.n_bins, reward_range=p.range_for(setting.env_id))
+    return client.create_session(obs_dim, act_dim, method=base, **kwargs)
+
+
+def with_own_range(setting: Setting, rewards: np.ndarray) -> Setting:
+    """An env without the paper's range gets the rollout's 1st-99th percentiles."""
+    p = setting.perturbation
+    if p.reward_range is not None or p.kind not in ("gcm", "range_uniform"):
+        return setting
+    try:
+        perturb.preset_range_for(setting.env_id)
+        return setting
+    except ValueError:
+        lo, hi = np.percentile(rewards, [1, 99])
+        return dataclasses.replace(setting, perturbation=dataclasses.replace(p, reward_range=(float(lo), float(hi))))
 
 
 def run_one(client: Client, setting: Setting, method: str, ro: rollouts.Rollout, observed: np.ndarray) -> dict[str, Any]:
@@ -99,11 +131,15 @@ def run_one(client: Client, setting: Setting, method: str, ro: rollouts.Rollout,
             if session is None:
                 out = observed[sl]
             else:
-                nxt = ro.next_obs[sl] if method == "gdrc_next" else None
+                nxt = ro.next_obs[sl] if "next" in _options(method)[1] else None
                 stale = session.correct(ro.obs[sl], ro.actions[sl], observed[sl], next_obs=nxt, train=False)
-                out = session.correct(ro.obs[sl], ro.actions[sl], observed[sl], next_obs=nxt, train=True)
+                answer = session.correction(ro.obs[sl], ro.actions[sl], observed[sl], next_obs=nxt, train=True)
+                out, out_held = answer.rewards, answer.held
                 st = session.stats()
-                stats.append(dict(chosen_bins=st.chosen_bins, regime=st.regime, lattice_spacing=st.lattice_spacing, lattice_confidence=st.lattice_confidence))
+                check = st.self_check
+                stats.append(dict(chosen_bins=st.chosen_bins, regime=st.regime, lattice_spacing=st.lattice_spacing, lattice_confidence=st.lattice_confidence,
+                                  agreement=check.agreement if check else None, base_rate=check.base_rate if check else None,
+                                  noise=check.noise if check else None, held=out_held))
             corrected.append(out)
             err = np.abs(out - ro.rewards[sl])
             per_round.append(dict(recovered=float((err < tol).mean()), mae=float(err.mean()),
@@ -169,10 +205,11 @@ def run(client: Client, todo: Sequence[Setting], methods: Sequence[str], out: pa
     done = done_keys(out)
     ran = 0
     for setting in todo:
-        wanted = [m for m in methods if setting.key(m) not in done and not (m == "drc" and setting.perturbation.kind != "gcm")]
+        wanted = [m for m in methods if setting.key(m) not in done and not (m.startswith("drc") and setting.perturbation.kind != "gcm")]
         if not wanted:
             continue
         ro = rollouts.load_or_record(setting.env_id, setting.seed, setting.steps)
+        setting = with_own_range(setting, ro.rewards)
         observed = perturbed(setting, ro.rewards)
         for m in wanted:
             rec = run_one(client, setting, m, ro, observed)
