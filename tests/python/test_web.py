@@ -81,8 +81,22 @@ def test_the_page_lists_sessions_and_its_charts_follow_the_rounds(tmp_path, brow
             check = a.stats().self_check
             assert check is not None and check.held_out
             expect(page.locator("#facts")).to_contain_text(f"{100 * check.agreement:.1f}% vs base {100 * check.base_rate:.1f}%")
+            # The panels follow the method: an ensemble of candidates shows its votes and the
+            # self-check (agreement and base rate, 3 rounds each), and no lattice.
+            expect(page.locator("#chart-check")).to_have_attribute("data-points", "6")
+            expect(page.locator("#chart-votes")).to_be_visible()
+            expect(page.locator("#chart-lattice")).to_be_hidden()
             ARTIFACTS.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "web-session.png"), full_page=True)
+
+            # GDRC on the lattice (the default) shows its spacing, not the ensemble's votes.
+            lattice = client.create_session(3, 1, method="gdrc", hidden=(16,), train_steps=5)
+            lattice.correct(*batch(3))
+            page.reload()
+            page.locator(f'tr[data-id="{lattice.id}"]').click()
+            expect(page.locator(f'#detail[data-session="{lattice.id}"]')).to_have_attribute("data-rounds", "1")
+            expect(page.locator("#chart-lattice")).to_be_visible()
+            expect(page.locator("#chart-votes")).to_be_hidden()
             page.close()
         # The same listener still serves Prometheus.
         status, text = get(url + "/metrics")
