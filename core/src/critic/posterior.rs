@@ -23,6 +23,13 @@
 //! held-out observed bins: a critic that memorised its noisy labels is overconfident
 //! on new samples), and a critic whose agreement is no better than the base rate
 //! (always naming the most frequent bin) is guessing, and moves nothing.
+//!
+//! Where it is weak (measured in `benchmarks/README.md`): the symmetric model does
+//! not fit GCM's uneven rows. A strong critic's `p` is its true bin's row of `C`,
+//! whose heavy entries survive the uniform deconvolution and keep noisy
+//! observations, and the noise floor underestimates omega on a grid wider than the
+//! noise's bins (GDRC's lattice). So it is opt-in: for critics whose self-check
+//! shows them weak, where the mode was measured to do harm.
 
 use serde::{Deserialize, Serialize};
 
