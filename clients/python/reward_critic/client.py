@@ -123,9 +123,10 @@ class SessionConfig:
 class SelfCheck:
     """How a DRC/GDRC critic predicted a round's observed rewards before it trained on them.
 
-    An ``agreement`` at or below ``base_rate`` means the critic is guessing: its mode is
-    no better than always naming the most frequent bin, and correcting by it would move
-    rewards it cannot know. ``decoder="posterior"`` keeps those rewards as observed.
+    An ``agreement`` at or below ``base_rate`` (``guessing``) means the critic predicts the
+    observations no better than always naming the most frequent bin: treat its corrections
+    with doubt (where one bin holds most rewards such a critic can still help: Humanoid in
+    the replay suite). ``decoder="posterior"`` keeps those rewards as observed.
     """
 
     #: Share of the checked samples whose observed bin is the critic's mode.
