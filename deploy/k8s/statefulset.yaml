@@ -44,6 +44,11 @@ spec:
               value: /etc/reward-critic/tokens.txt
             - name: REWARD_CRITIC_SHUTDOWN_TIMEOUT
               value: "30"
+            # One server, many tokens: no tenant takes every slot or every training turn.
+            - name: REWARD_CRITIC_MAX_SESSIONS_PER_TENANT
+              value: "250"
+            - name: REWARD_CRITIC_MAX_ROUNDS_PER_TENANT
+              value: "2"
             - name: REWARD_CRITIC_LOG_FORMAT
               value: json
           ports:

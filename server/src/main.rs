@@ -9,7 +9,7 @@ use std::time::Duration;
 use clap::{Parser, ValueEnum};
 use reward_critic_server::auth::Auth;
 use reward_critic_server::metric;
-use reward_critic_server::registry::Limits;
+use reward_critic_server::registry::{Limits, TenantLimits};
 use reward_critic_server::server::{run, ServerConfig, Tls, WebConfig, SERVICE_NAME};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -62,6 +62,17 @@ struct Args {
     /// Training rounds running at once, server-wide (further ones wait).
     #[arg(long, env = "REWARD_CRITIC_MAX_CONCURRENT_ROUNDS", default_value_t = Limits::default().max_concurrent_rounds)]
     max_concurrent_rounds: usize,
+    /// Sessions of one tenant (token; without auth, all callers) at most; beyond it
+    /// CreateSession gets RESOURCE_EXHAUSTED with a QuotaFailure naming the tenant. Unset: none.
+    #[arg(long, env = "REWARD_CRITIC_MAX_SESSIONS_PER_TENANT")]
+    max_sessions_per_tenant: Option<usize>,
+    /// Parameters of one tenant's sessions together, checked at create. Unset: none.
+    #[arg(long, env = "REWARD_CRITIC_MAX_PARAMS_PER_TENANT")]
+    max_params_per_tenant: Option<u64>,
+    /// Training rounds of one tenant running at once (further ones wait for the tenant's
+    /// turn without holding a server-wide one). Unset: none.
+    #[arg(long, env = "REWARD_CRITIC_MAX_ROUNDS_PER_TENANT")]
+    max_rounds_per_tenant: Option<usize>,
     /// Keep streamed train=true samples short of a round in memory only, instead
     /// of logging them (fsync) before answering: faster per-step calls, but a
     /// crash loses the samples since the last round.
@@ -274,6 +285,11 @@ async fn main() -> ExitCode {
             max_round_work: args.max_round_work,
             max_concurrent_rounds: args.max_concurrent_rounds,
             max_total_params: args.max_total_params,
+            tenant: TenantLimits {
+                max_sessions: args.max_sessions_per_tenant,
+                max_params: args.max_params_per_tenant,
+                max_concurrent_rounds: args.max_rounds_per_tenant,
+            },
         },
         max_message_bytes: args.max_message_bytes,
         shutdown_timeout,

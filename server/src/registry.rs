@@ -37,6 +37,20 @@ pub struct Limits {
     pub max_concurrent_rounds: usize,
     /// Parameters of all sessions together.
     pub max_total_params: u64,
+    /// Per tenant (a bearer token; without auth every caller is one tenant), beside the
+    /// server-wide limits, so that one tenant cannot take every slot: sessions,
+    /// parameters of its sessions together, and its rounds running at once (a round
+    /// over it waits for the tenant's own turn, holding no server-wide permit).
+    /// `None`: no per-tenant limit.
+    pub tenant: TenantLimits,
+}
+
+/// Per-tenant limits (see [`Limits::tenant`]).
+#[derive(Clone, Debug, Default)]
+pub struct TenantLimits {
+    pub max_sessions: Option<usize>,
+    pub max_params: Option<u64>,
+    pub max_concurrent_rounds: Option<usize>,
 }
 
 impl Default for Limits {
@@ -52,6 +66,7 @@ impl Default for Limits {
             max_concurrent_rounds: 4,
             // 2.4 GB with Adam's moments.
             max_total_params: 200_000_000,
+            tenant: TenantLimits::default(),
         }
     }
 }
@@ -67,6 +82,9 @@ pub enum ServiceError {
     PermissionDenied(String),
     #[error("{0}")]
     Exhausted(String),
+    /// Over a tenant's own limit: `subject` names the tenant for the QuotaFailure detail.
+    #[error("{message}")]
+    Quota { subject: String, message: String },
     #[error("{0}")]
     Unavailable(String),
     #[error("{0}")]
@@ -87,6 +105,11 @@ impl From<ServiceError> for Status {
             ServiceError::NotFound(_) => Status::not_found(msg),
             ServiceError::PermissionDenied(_) => Status::permission_denied(msg),
             ServiceError::Exhausted(_) => Status::resource_exhausted(msg),
+            // The tenant and its limit also go as a google.rpc.QuotaFailure detail.
+            ServiceError::Quota { subject, message } => {
+                let details = tonic_types::ErrorDetails::with_quota_failure_violation(subject, message);
+                <Status as tonic_types::StatusExt>::with_error_details(tonic::Code::ResourceExhausted, msg, details)
+            }
             ServiceError::Unavailable(_) => Status::unavailable(msg),
             ServiceError::Cancelled(_) => Status::cancelled(msg),
             ServiceError::Internal(_) => Status::internal(msg),
@@ -146,8 +169,16 @@ pub struct Registry {
     /// The async path takes its permit before it moves to a blocking thread, so a
     /// queued round waits on the runtime, not on a blocking thread.
     round_permits: Arc<Semaphore>,
+    /// Per tenant, one permit per round it may run at once (with a tenant limit only).
+    tenant_rounds: Mutex<HashMap<String, Arc<Semaphore>>>,
     /// Set at shutdown before the final stores: rounds stop, train calls are refused.
     closing: AtomicBool,
+}
+
+/// The permits one training round holds: its tenant's (with a tenant limit) and the server's.
+struct RoundPermit {
+    _tenant: Option<OwnedSemaphorePermit>,
+    _server: OwnedSemaphorePermit,
 }
 
 /// Inference batches up to this many input values run on the async worker when
@@ -219,6 +250,7 @@ impl Registry {
             ready: AtomicBool::new(false),
             store_ok: AtomicBool::new(true),
             round_permits: Arc::new(Semaphore::new(limits.max_concurrent_rounds.max(1))),
+            tenant_rounds: Mutex::new(HashMap::new()),
             limits,
             closing: AtomicBool::new(false),
         }
@@ -231,18 +263,42 @@ impl Registry {
         self.closing.store(true, Ordering::SeqCst);
     }
 
-    /// A round permit for a caller outside the runtime (the async path brings its
-    /// own): polls, since a blocking thread has no waker; `None` once `stop()` says so.
-    fn round_permit_blocking(&self, stop: &dyn Fn() -> bool) -> Option<OwnedSemaphorePermit> {
-        loop {
-            if let Ok(permit) = self.round_permits.clone().try_acquire_owned() {
+    /// The tenant's round semaphore, when it has a limit of its own.
+    fn tenant_round_permits(&self, owner: &str) -> Option<Arc<Semaphore>> {
+        let max = self.limits.tenant.max_concurrent_rounds?;
+        let mut map = self.tenant_rounds.lock().unwrap_or_else(|p| p.into_inner());
+        Some(map.entry(owner.to_string()).or_insert_with(|| Arc::new(Semaphore::new(max.max(1)))).clone())
+    }
+
+    /// A round's permits: the tenant's first (a round over its tenant's limit waits
+    /// holding nothing another tenant needs), then the server's.
+    async fn round_permit(&self, owner: &str) -> RoundPermit {
+        let tenant = match self.tenant_round_permits(owner) {
+            Some(s) => Some(s.acquire_owned().await.expect("a round semaphore is never closed")),
+            None => None,
+        };
+        let server = self.round_permits.clone().acquire_owned().await.expect("a round semaphore is never closed");
+        RoundPermit { _tenant: tenant, _server: server }
+    }
+
+    /// [`Registry::round_permit`] for a caller outside the runtime (the async path
+    /// brings its own): polls, since a blocking thread has no waker; `None` once
+    /// `stop()` says so.
+    fn round_permit_blocking(&self, owner: &str, stop: &dyn Fn() -> bool) -> Option<RoundPermit> {
+        let poll = |s: &Arc<Semaphore>| loop {
+            if let Ok(permit) = s.clone().try_acquire_owned() {
                 return Some(permit);
             }
             if stop() {
                 return None;
             }
             std::thread::sleep(Duration::from_millis(5));
-        }
+        };
+        let tenant = match self.tenant_round_permits(owner) {
+            Some(s) => Some(poll(&s)?),
+            None => None,
+        };
+        Some(RoundPermit { _tenant: tenant, _server: poll(&self.round_permits)? })
     }
 
     /// Whether the latest store (or probe) succeeded.
@@ -385,6 +441,9 @@ impl Registry {
             if map.len() >= self.limits.max_sessions {
                 return Some(ServiceError::Exhausted(format!("session limit reached ({})", self.limits.max_sessions)));
             }
+            if let Some(e) = self.tenant_refusal(owner, map, params) {
+                return Some(e);
+            }
             let total = map.values().map(|s| s.config.param_count()).sum::<u64>().saturating_add(params);
             (total > self.limits.max_total_params).then(|| {
                 ServiceError::Exhausted(format!(
@@ -411,6 +470,27 @@ impl Registry {
         map.insert(session.meta.id.clone(), session.clone());
         metrics::gauge!(metric::SESSIONS).set(map.len() as f64);
         Ok(session)
+    }
+
+    /// The tenant's own limits on a new session of `params` parameters.
+    fn tenant_refusal(&self, owner: &str, map: &HashMap<String, Arc<Session>>, params: u64) -> Option<ServiceError> {
+        let limits = &self.limits.tenant;
+        if limits.max_sessions.is_none() && limits.max_params.is_none() {
+            return None;
+        }
+        let mine = || map.values().filter(|s| s.meta.owner == owner);
+        // A token's id is a hash of it: its first 16 hex digits name the tenant, never the token.
+        let subject = format!("tenant:{}", owner.get(..16).unwrap_or(owner));
+        if let Some(max) = limits.max_sessions.filter(|&max| mine().count() >= max) {
+            return Some(ServiceError::Quota { subject, message: format!("this tenant's session limit reached ({max})") });
+        }
+        let total = mine().map(|s| s.config.param_count()).sum::<u64>().saturating_add(params);
+        limits.max_params.filter(|&max| total > max).map(|max| ServiceError::Quota {
+            subject,
+            message: format!(
+                "hidden: {params} more parameters would bring this tenant's sessions to {total} above its max params ({max})"
+            ),
+        })
     }
 
     /// RESOURCE_EXHAUSTED when the config's networks or rounds cost more than the
@@ -524,11 +604,8 @@ impl Registry {
         }
         // A call that will run a round waits for its permit here, on the runtime, and
         // holds a blocking thread only while it trains.
-        let permit = if train && read(&session.state).trains_on(rows) {
-            Some(self.round_permits.clone().acquire_owned().await.expect("the round semaphore is never closed"))
-        } else {
-            None
-        };
+        let permit =
+            if train && read(&session.state).trains_on(rows) { Some(self.round_permit(&session.meta.owner).await) } else { None };
         self.off_runtime(move |r| {
             let samples = decode(&session.config)?.check(&session.config)?;
             r.train_or_correct(&session, &samples.batch(), train, &stop, permit)
@@ -576,7 +653,7 @@ impl Registry {
         batch: &Checked,
         train: bool,
         stop: &AtomicBool,
-        permit: Option<OwnedSemaphorePermit>,
+        permit: Option<RoundPermit>,
     ) -> Result<Outcome, ServiceError> {
         if !train {
             return Ok(read(&session.state).submit_readonly(batch));
@@ -607,7 +684,7 @@ impl Registry {
         }
         let _permit = match permit {
             Some(p) => p,
-            None => self.round_permit_blocking(&halt).ok_or_else(cancelled)?,
+            None => self.round_permit_blocking(&session.meta.owner, &halt).ok_or_else(cancelled)?,
         };
         let mut next = read(&session.state).clone();
         let started = Instant::now();

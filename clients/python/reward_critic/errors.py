@@ -6,6 +6,8 @@ and ``PermissionDenied`` ``PermissionError``s, ``Unavailable`` a ``ConnectionErr
 
 from __future__ import annotations
 
+from typing import Any
+
 import grpc
 
 
@@ -41,7 +43,13 @@ class PermissionDenied(RewardCriticError, PermissionError):
 
 
 class ResourceExhausted(RewardCriticError):
-    """Over a server limit (sessions, batch samples, feature width)."""
+    """Over a server limit (sessions, batch samples, feature width), or over the caller's
+    tenant's own limit: then ``subject`` names the tenant (``"tenant:<id>"``, from the
+    status's ``google.rpc.QuotaFailure`` detail), otherwise it is ``None``."""
+
+    def __init__(self, message: str, code: grpc.StatusCode | None = None, subject: str | None = None) -> None:
+        super().__init__(message, code)
+        self.subject = subject
 
 
 class OutOfRange(RewardCriticError, ValueError):
@@ -68,21 +76,40 @@ _BY_CODE: dict[grpc.StatusCode | None, type[RewardCriticError]] = {
 }
 
 
-def _bad_request_field(e: grpc.RpcError) -> str | None:
-    """The first field violation of the status's google.rpc.BadRequest detail, if any."""
-    from google.rpc import error_details_pb2
+def _details(e: grpc.RpcError) -> list[Any]:
+    """The status's google.rpc details (packed ``Any`` messages), if any."""
     from grpc_status import rpc_status
 
     try:
         status = rpc_status.from_call(e)  # type: ignore[arg-type]  # a raised RpcError is also a grpc.Call
     except (ValueError, AttributeError):
-        return None
-    for detail in status.details if status is not None else ():
+        return []
+    return list(status.details) if status is not None else []
+
+
+def _bad_request_field(e: grpc.RpcError) -> str | None:
+    """The first field violation of the status's google.rpc.BadRequest detail, if any."""
+    from google.rpc import error_details_pb2
+
+    for detail in _details(e):
         if detail.Is(error_details_pb2.BadRequest.DESCRIPTOR):
             bad = error_details_pb2.BadRequest()
             detail.Unpack(bad)
             if bad.field_violations:
                 return str(bad.field_violations[0].field)
+    return None
+
+
+def _quota_subject(e: grpc.RpcError) -> str | None:
+    """The first violation's subject of the status's google.rpc.QuotaFailure detail, if any."""
+    from google.rpc import error_details_pb2
+
+    for detail in _details(e):
+        if detail.Is(error_details_pb2.QuotaFailure.DESCRIPTOR):
+            quota = error_details_pb2.QuotaFailure()
+            detail.Unpack(quota)
+            if quota.violations:
+                return str(quota.violations[0].subject)
     return None
 
 
@@ -92,4 +119,10 @@ def from_rpc_error(e: grpc.RpcError) -> RewardCriticError:
     message = details or str(code)
     if code == grpc.StatusCode.INVALID_ARGUMENT:
         return InvalidArgument(message, code, _bad_request_field(e))
+    if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
+        return ResourceExhausted(message, code, _quota_subject(e))
+    # A deadline the server sees pass first: tonic answers CANCELLED "Timeout expired",
+    # which is the caller's deadline all the same.
+    if code == grpc.StatusCode.CANCELLED and details == "Timeout expired":
+        return DeadlineExceeded(message, grpc.StatusCode.DEADLINE_EXCEEDED)
     return _BY_CODE.get(code, RewardCriticError)(message, code)
