@@ -158,7 +158,8 @@ fn calibrate(logits: &[f32], observed: &[u32], n: usize) -> f64 {
     let (mut lo, mut hi) = (TEMPERATURES.0.ln(), TEMPERATURES.1.ln());
     let (mut a, mut b) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
     let (mut fa, mut fb) = (nll(a), nll(b));
-    for _ in 0..40 {
+    // 24 steps shrink the bracket (ln 500 wide) by 0.618^24: ln t to within 1e-4.
+    for _ in 0..24 {
         if fa < fb {
             hi = b;
             (b, fb) = (a, fa);
