@@ -28,13 +28,22 @@ fn fixture_session() -> (SessionMeta, Rounds) {
     (SessionMeta { id: "v2".into(), owner: "abc".into(), created_unix: 1_765_000_000 }, rounds)
 }
 
-/// Everything a session is, but the history's wall times.
-type Meaning = (SessionMeta, Vec<u8>, Samples, usize, u64, Vec<(u64, u64, u64)>);
+/// The critic's state document and tensors.
+type CriticState = (serde_json::Value, Vec<(String, Vec<f32>)>);
+
+/// Everything a session is, but the history's wall times and the critic's self-check.
+type Meaning = (SessionMeta, CriticState, Samples, usize, u64, Vec<(u64, u64, u64)>);
 
 fn meaning(meta: &SessionMeta, r: &Rounds) -> Meaning {
     let (critic, buffer, pending) = r.parts();
     let rounds: Vec<_> = r.history().page(0, usize::MAX).0.iter().map(|x| (x.round, x.samples, x.samples_seen)).collect();
-    (meta.clone(), critic.to_bytes(), buffer.clone(), pending, r.received(), rounds)
+    let parts = critic.to_parts();
+    let mut doc = parts.meta;
+    // The self-check came after version 2: such a file has none, and the session gets
+    // one at its next round. Everything else must be as the file's writer left it.
+    doc.as_object_mut().expect("a document").remove("self_check");
+    let tensors = parts.tensors.into_iter().map(|(n, v)| (n.to_string(), v.into_owned())).collect();
+    (meta.clone(), (doc, tensors), buffer.clone(), pending, r.received(), rounds)
 }
 
 fn loaded(l: &Loaded) -> Meaning {
