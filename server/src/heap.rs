@@ -26,6 +26,25 @@ pub fn trim_at_most_every_second() {
     }
 }
 
+/// Blocks from this size up are mmapped by malloc, and so go back to the OS as soon as
+/// they are freed.
+const MMAP_THRESHOLD: i32 = 1 << 20;
+
+/// Makes malloc mmap large blocks (a session's weights, a round's copy of them) at a
+/// fixed threshold. Why: glibc raises its mmap threshold after the first large free
+/// (up to 32 MiB), so later weights land in the threads' arenas, and `malloc_trim`
+/// does not shrink a thread arena's top chunk: 60-90 MiB of six deleted sessions'
+/// 1536x1536 critics stayed resident in about a third of the runs of the faults
+/// test. A fixed threshold also ends the dynamic adjustment (and the trim threshold's
+/// with it). Called once, before the first session is built.
+pub fn mmap_large_blocks() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets malloc's own parameters.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
+    }
+}
+
 /// Returns free heap pages to the OS (a no-op where the allocator is not glibc's).
 pub fn trim() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

@@ -106,6 +106,7 @@ pub enum RunError {
 /// # Errors
 /// When the data dir cannot be opened, TLS is misconfigured, or the transport fails.
 pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Future<Output = ()>) -> Result<(), RunError> {
+    crate::heap::mmap_large_blocks();
     let store = Store::open(&config.data_dir).map_err(RunError::Store)?;
     let store = if config.sample_log { store } else { store.without_sample_log() };
     let registry = Arc::new(Registry::new(store, config.limits.clone()));
