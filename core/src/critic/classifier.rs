@@ -405,7 +405,7 @@ pub struct ClassifierSettings {
     pub seed: u64,
 }
 
-fn argmax(v: &[f32]) -> usize {
+pub(super) fn argmax(v: &[f32]) -> usize {
     let mut best = 0;
     for (i, &x) in v.iter().enumerate() {
         if x > v[best] {

@@ -33,6 +33,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::classifier::argmax;
+
 /// How well the committed critic predicted a round's observed bins.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SelfCheck {
@@ -190,16 +192,6 @@ pub fn posterior_bin(probs: &[f32], observed: usize, omega: f64) -> usize {
         }
     }
     best.0
-}
-
-fn argmax(v: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in v.iter().enumerate() {
-        if x > v[best] {
-            best = i;
-        }
-    }
-    best
 }
 
 #[cfg(test)]
