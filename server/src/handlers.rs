@@ -16,7 +16,7 @@ use crate::auth::{Auth, Tenant};
 use crate::convert::{batch_rows, config_from_pb, config_to_pb, record_to_pb, samples_from_pb, stats_to_pb, to_tensor};
 use crate::metric;
 use crate::pb::{self, reward_critic_server::RewardCritic};
-use crate::registry::{Registry, ServiceError, Session};
+use crate::registry::{Registry, Resident, ServiceError};
 use reward_critic::critic::{InvalidArgument, Outcome};
 
 pub struct Handlers {
@@ -73,13 +73,16 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, ServiceError>
     }
 }
 
-fn session_pb(s: &Session) -> pb::Session {
+fn session_pb(s: &Resident, loaded: bool) -> pb::Session {
     let snap = s.snapshot();
     pb::Session {
         id: s.meta.id.clone(),
         config: Some(config_to_pb(&s.config)),
         stats: Some(stats_to_pb(&snap.stats, snap.pending, snap.buffer_bytes)),
         created_unix: s.meta.created_unix,
+        ttl_seconds: s.meta.ttl_seconds.unwrap_or(0),
+        last_active_unix: s.last_active_unix(),
+        loaded,
     }
 }
 
@@ -98,7 +101,7 @@ impl Drop for StopOnDrop {
 async fn correct(registry: Arc<Registry>, tenant: String, req: pb::CorrectRequest) -> Result<pb::CorrectResponse, Status> {
     let stop = Arc::new(AtomicBool::new(false));
     let _stop_on_drop = StopOnDrop(stop.clone());
-    let session = registry.get(&tenant, &req.session_id)?;
+    let session = registry.get_async(&tenant, &req.session_id).await?;
     let rows = batch_rows(req.rewards.as_ref()).map_err(ServiceError::from)?;
     let train = req.train;
     let outcome = registry.correct(session, rows, train, move |config| samples_from_pb(&req, rows, config), stop).await?;
@@ -130,19 +133,23 @@ impl RewardCritic for Handlers {
         let registry = self.registry.clone();
         let owner = tenant(&req);
         observed("CreateSession", async move {
-            let config = req.into_inner().config.ok_or_else(|| ServiceError::from(InvalidArgument::new("config", "missing")))?;
+            let req = req.into_inner();
+            let config = req.config.ok_or_else(|| ServiceError::from(InvalidArgument::new("config", "missing")))?;
             let config = config_from_pb(&config).map_err(ServiceError::from)?;
-            let session = blocking(move || registry.create(&owner, config)).await?;
-            tracing::info!(session = %session.meta.id, method = ?session.config.method, "session created");
-            Ok(Response::new(session_pb(&session)))
+            let ttl = (req.ttl_seconds > 0).then_some(req.ttl_seconds);
+            let session = blocking(move || registry.create(&owner, config, ttl)).await?;
+            tracing::info!(session = %session.meta().id, method = ?session.config().method, "session created");
+            Ok(Response::new(session_pb(&session.resident, true)))
         })
         .await
     }
 
     async fn get_session(&self, req: Request<pb::GetSessionRequest>) -> Result<Response<pb::Session>, Status> {
         observed("GetSession", async {
-            let session = self.registry.get(&tenant(&req), &req.get_ref().session_id)?;
-            Ok(Response::new(session_pb(&session)))
+            let id = &req.get_ref().session_id;
+            let session = self.registry.resident(&tenant(&req), id)?;
+            session.touch();
+            Ok(Response::new(session_pb(&session, self.registry.is_loaded(id))))
         })
         .await
     }
@@ -150,7 +157,8 @@ impl RewardCritic for Handlers {
     async fn list_sessions(&self, req: Request<pb::ListSessionsRequest>) -> Result<Response<pb::ListSessionsResponse>, Status> {
         observed("ListSessions", async {
             let sessions = self.registry.list(&tenant(&req))?;
-            Ok(Response::new(pb::ListSessionsResponse { sessions: sessions.iter().map(|s| session_pb(s)).collect() }))
+            let sessions = sessions.iter().map(|s| session_pb(s, self.registry.is_loaded(&s.meta.id))).collect();
+            Ok(Response::new(pb::ListSessionsResponse { sessions }))
         })
         .await
     }
@@ -172,7 +180,8 @@ impl RewardCritic for Handlers {
     async fn get_history(&self, req: Request<pb::GetHistoryRequest>) -> Result<Response<pb::GetHistoryResponse>, Status> {
         observed("GetHistory", async {
             let r = req.get_ref();
-            let session = self.registry.get(&tenant(&req), &r.session_id)?;
+            let session = self.registry.get_async(&tenant(&req), &r.session_id).await?;
+            session.resident.touch();
             // AIP-158: 0 is the default page size; larger than the maximum is coerced to it.
             let limit = match r.limit {
                 0 => HISTORY_PAGE,

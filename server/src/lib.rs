@@ -5,7 +5,8 @@
 //! the binary only parses flags, sets up logging, binds and calls it.
 //!
 //! - [`convert`]: wire messages <-> core types (arrays, configs, stats).
-//! - [`registry`]: the concurrent session map; runs training off the runtime.
+//! - [`registry`]: the stored sessions: admission, where corrections run, how
+//!   rounds commit, and which sessions stay in memory (idle unload, ttl).
 //! - [`store`]: the embedded session store (atomic files in `--data-dir`).
 //! - [`auth`]: bearer tokens and session ownership.
 //! - [`heap`]: returning freed session memory to the OS.
@@ -35,8 +36,16 @@ pub mod metric {
     pub const SAMPLES_CORRECTED: &str = "reward_critic_samples_corrected_total";
     pub const ROUNDS: &str = "reward_critic_training_rounds_total";
     pub const ROUND_SECONDS: &str = "reward_critic_training_round_seconds";
-    /// Live sessions.
+    /// Stored sessions (loaded or not).
     pub const SESSIONS: &str = "reward_critic_sessions";
+    /// Sessions in memory (the rest idled out: `--session-idle-unload`).
+    pub const SESSIONS_LOADED: &str = "reward_critic_sessions_loaded";
+    /// Idle sessions dropped from memory.
+    pub const SESSION_UNLOADS: &str = "reward_critic_session_unloads_total";
+    /// Unloaded sessions read back from their files by a call.
+    pub const SESSION_RELOADS: &str = "reward_critic_session_reloads_total";
+    /// Sessions deleted after their ttl without a call.
+    pub const SESSION_EXPIRIES: &str = "reward_critic_session_expiries_total";
     pub const PERSIST_FAILURES: &str = "reward_critic_persist_failures_total";
     /// Token-file rereads on SIGHUP, by `result` (`ok`, or `kept`: unusable, old tokens kept).
     pub const TOKEN_RELOADS: &str = "reward_critic_token_reloads_total";

@@ -95,6 +95,15 @@ struct Args {
     /// Seconds an HTTP/2 ping may go unanswered before its connection is closed.
     #[arg(long, env = "REWARD_CRITIC_KEEPALIVE_TIMEOUT", default_value_t = 10.0)]
     keepalive_timeout: f64,
+    /// Seconds without a call after which a session leaves memory: only its id,
+    /// config and statistics stay, and its next call reads it back from its file
+    /// (same state, same answers). 0: sessions stay loaded.
+    #[arg(long, env = "REWARD_CRITIC_SESSION_IDLE_UNLOAD", default_value_t = 300)]
+    session_idle_unload: u64,
+    /// Seconds without a call after which a session is deleted, files included,
+    /// for sessions created without a ttl of their own. 0: kept until deleted.
+    #[arg(long, env = "REWARD_CRITIC_SESSION_TTL", default_value_t = 0)]
+    session_ttl: u64,
     /// Log lines on stderr: human-readable text, or one JSON object per line (for log shippers).
     #[arg(long, env = "REWARD_CRITIC_LOG_FORMAT", value_enum, default_value = "text")]
     log_format: LogFormat,
@@ -255,7 +264,9 @@ async fn main() -> ExitCode {
                 }
             });
             // Exported from the start, so that an alert on it needs no first failure.
-            metrics::counter!(metric::PERSIST_FAILURES).absolute(0);
+            for name in [metric::PERSIST_FAILURES, metric::SESSION_UNLOADS, metric::SESSION_RELOADS, metric::SESSION_EXPIRIES] {
+                metrics::counter!(name).absolute(0);
+            }
             Some(WebConfig { addr, metrics: Some(handle) })
         }
         None => None,
@@ -296,6 +307,8 @@ async fn main() -> ExitCode {
         sample_log: !args.no_sample_log,
         max_connection_idle: (!max_connection_idle.is_zero()).then_some(max_connection_idle),
         keepalive: (keepalive_interval, keepalive_timeout),
+        session_idle_unload: (args.session_idle_unload > 0).then(|| Duration::from_secs(args.session_idle_unload)),
+        session_ttl: (args.session_ttl > 0).then_some(args.session_ttl),
         web,
     };
     match run(listener, config, shutdown_signal()).await {

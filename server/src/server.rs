@@ -50,6 +50,10 @@ pub struct ServerConfig {
     /// HTTP/2 ping interval, and how long a ping may go unanswered before the
     /// connection is closed.
     pub keepalive: (Duration, Duration),
+    /// Sessions without a call this long leave memory until their next call (`None`: never).
+    pub session_idle_unload: Option<Duration>,
+    /// Seconds without a call after which a session created without a ttl is deleted (`None`: never).
+    pub session_ttl: Option<u64>,
     /// The HTTP listener (`/metrics` and the session page); `None`: none.
     pub web: Option<WebConfig>,
 }
@@ -79,6 +83,8 @@ impl Default for ServerConfig {
             sample_log: true,
             max_connection_idle: Some(Duration::from_secs(600)),
             keepalive: (Duration::from_secs(30), Duration::from_secs(10)),
+            session_idle_unload: Some(Duration::from_secs(300)),
+            session_ttl: None,
             web: None,
         }
     }
@@ -109,7 +115,11 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     crate::heap::mmap_large_blocks();
     let store = Store::open(&config.data_dir).map_err(RunError::Store)?;
     let store = if config.sample_log { store } else { store.without_sample_log() };
-    let registry = Arc::new(Registry::new(store, config.limits.clone()));
+    let registry = Arc::new(
+        Registry::new(store, config.limits.clone())
+            .with_idle_unload(config.session_idle_unload)
+            .with_default_ttl(config.session_ttl),
+    );
     // Aborted when `run` returns: a browser's keep-alive connection must not hold shutdown.
     let _web = match &config.web {
         Some(w) => {
@@ -168,6 +178,8 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
                         tracing::error!(file = %path.display(), %reason, "skipped a session file that cannot be loaded");
                     }
                     tracing::info!("sessions loaded; serving");
+                    let sweeps = tokio::spawn(sweep_sessions(registry.clone()));
+                    let _sweeps = AbortOnDrop(sweeps);
                     watch_store(&registry, &health).await;
                 }
                 Ok(Err(e)) => tracing::error!(error = %e, "cannot read the session store; not serving"),
@@ -232,6 +244,21 @@ struct AbortOnDrop(tokio::task::JoinHandle<()>);
 impl Drop for AbortOnDrop {
     fn drop(&mut self) {
         self.0.abort();
+    }
+}
+
+/// Deletes expired sessions and unloads idle ones, on a blocking thread, every
+/// second while the server runs (a pass over the map's resident parts: well
+/// under a millisecond for 10,000 sessions when none is due).
+async fn sweep_sessions(registry: Arc<Registry>) {
+    loop {
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let registry = registry.clone();
+        let _ = tokio::task::spawn_blocking(move || {
+            registry.expire();
+            registry.unload_idle();
+        })
+        .await;
     }
 }
 

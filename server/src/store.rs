@@ -70,6 +70,9 @@ pub struct SessionMeta {
     /// Owner: SHA-256 of the creating token (hex), or empty without auth.
     pub owner: String,
     pub created_unix: u64,
+    /// Deleted once idle this long (seconds); `None`: kept until deleted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ttl_seconds: Option<u64>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -109,6 +112,8 @@ pub type Skipped = Vec<(PathBuf, String)>;
 pub struct Loaded {
     pub meta: SessionMeta,
     pub rounds: Rounds,
+    /// When the file was last written (its mtime, seconds since the Unix epoch; 0 unknown).
+    pub stored_unix: u64,
 }
 
 #[derive(Clone, Debug)]
@@ -231,7 +236,7 @@ impl Store {
             buffer.as_batch().check(c).map_err(|e| format!("streaming buffer: {e}"))?;
         }
         let rounds = Rounds::from_parts(critic, buffer, meta.pending, meta.received).with_history(meta.history.into_owned());
-        Ok(Loaded { meta: meta.session, rounds })
+        Ok(Loaded { meta: meta.session, rounds, stored_unix: 0 })
     }
 
     /// Writes a session atomically.
@@ -373,13 +378,28 @@ impl Store {
         Ok(aside)
     }
 
-    /// Loads every session file. A file that cannot be read or decoded is
-    /// reported in the second list (path, reason) and left where it is.
+    /// Reads one session's file back (a session unloaded from memory).
+    ///
+    /// # Errors
+    /// A description of why the file cannot be read or decoded.
+    pub fn load(&self, id: &str) -> Result<Loaded, String> {
+        let path = self.path(id);
+        let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let loaded = Store::decode(&bytes)?;
+        if loaded.meta.id != id {
+            return Err(format!("{} holds session {}", path.display(), loaded.meta.id));
+        }
+        Ok(Loaded { stored_unix: modified_unix(&path), ..loaded })
+    }
+
+    /// Loads every session file, handing each to `each` as it is read (so that a
+    /// caller keeping only a summary never holds them all). A file that cannot be
+    /// read or decoded is reported in the list returned (path, reason) and left where it is.
     ///
     /// # Errors
     /// When the directory itself cannot be read.
-    pub fn load_all(&self) -> std::io::Result<(Vec<Loaded>, Skipped)> {
-        let (mut loaded, mut failed) = (Vec::new(), Vec::new());
+    pub fn load_each(&self, mut each: impl FnMut(Loaded)) -> std::io::Result<Skipped> {
+        let mut failed = Vec::new();
         let mut paths: Vec<PathBuf> = fs::read_dir(&self.dir)?.filter_map(|e| e.ok().map(|e| e.path())).collect();
         paths.sort();
         for path in paths {
@@ -394,7 +414,9 @@ impl Store {
             }
             let result = fs::read(&path).map_err(|e| e.to_string()).and_then(|b| Store::decode(&b));
             match result {
-                Ok(l) if path.file_stem().and_then(|s| s.to_str()) == Some(l.meta.id.as_str()) => loaded.push(l),
+                Ok(l) if path.file_stem().and_then(|s| s.to_str()) == Some(l.meta.id.as_str()) => {
+                    each(Loaded { stored_unix: modified_unix(&path), ..l });
+                }
                 Ok(l) => failed.push((path, format!("file holds session {}, not its file name", l.meta.id))),
                 Err(e) if e.starts_with(CORRUPT) => {
                     // Kept for inspection under another name, so it is neither loaded nor lost.
@@ -406,6 +428,25 @@ impl Store {
                 Err(e) => failed.push((path, e)),
             }
         }
+        Ok(failed)
+    }
+
+    /// [`Store::load_each`] collected.
+    ///
+    /// # Errors
+    /// When the directory itself cannot be read.
+    pub fn load_all(&self) -> std::io::Result<(Vec<Loaded>, Skipped)> {
+        let mut loaded = Vec::new();
+        let failed = self.load_each(|l| loaded.push(l))?;
         Ok((loaded, failed))
     }
+}
+
+/// A file's modification time in seconds since the Unix epoch (0 when unknown).
+fn modified_unix(path: &Path) -> u64 {
+    fs::metadata(path)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_secs())
 }

@@ -23,7 +23,7 @@ use metrics_exporter_prometheus::PrometheusHandle;
 use serde::Serialize;
 
 use crate::auth::Auth;
-use crate::registry::{Registry, ServiceError, Session};
+use crate::registry::{Registry, Resident, ServiceError};
 use reward_critic::critic::{Method, RoundRecord, Stats};
 
 const PAGE: &str = include_str!("web/index.html");
@@ -63,6 +63,10 @@ struct Summary {
     memory_bytes: u64,
     created_unix: u64,
     last_active_unix: u64,
+    /// In memory (false: idled out, read back on its next call).
+    loaded: bool,
+    /// When it is deleted without a call first (no ttl: none).
+    expires_unix: Option<u64>,
 }
 
 #[derive(Serialize)]
@@ -80,7 +84,7 @@ struct Detail {
     more: bool,
 }
 
-fn summary(s: &Session) -> Summary {
+fn summary(s: &Resident, loaded: bool) -> Summary {
     let snap = s.snapshot();
     Summary {
         id: s.meta.id.clone(),
@@ -91,6 +95,8 @@ fn summary(s: &Session) -> Summary {
         memory_bytes: (snap.stats.memory_bytes + snap.buffer_bytes) as u64,
         created_unix: s.meta.created_unix,
         last_active_unix: s.last_active_unix(),
+        loaded,
+        expires_unix: s.expires_unix(),
     }
 }
 
@@ -120,9 +126,11 @@ async fn sessions(State(web): State<Web>, headers: HeaderMap) -> Response {
         Err(r) => return r,
     };
     match web.registry.list(&owner) {
-        Ok(list) => {
-            Json(SessionList { auth: web.auth.enabled(), sessions: list.iter().map(|s| summary(s)).collect() }).into_response()
-        }
+        Ok(list) => Json(SessionList {
+            auth: web.auth.enabled(),
+            sessions: list.iter().map(|s| summary(s, web.registry.is_loaded(&s.meta.id))).collect(),
+        })
+        .into_response(),
         Err(e) => refused(&e),
     }
 }
@@ -138,11 +146,13 @@ async fn session(State(web): State<Web>, headers: HeaderMap, Path(id): Path<Stri
         return (StatusCode::BAD_REQUEST, Json(serde_json::json!({ "error": "after_round must be a round number" })))
             .into_response();
     };
-    match web.registry.get(&owner, &id) {
+    // Reads an unloaded session back (its history is in its state), but is no call
+    // on it: watching the page does not keep a session from idling out or expiring.
+    match web.registry.get_async(&owner, &id).await {
         Ok(s) => {
-            let snap = s.snapshot();
+            let snap = s.resident.snapshot();
             let (records, more) = s.history_page(after_round, RECORDS_PER_RESPONSE);
-            Json(Detail { id: s.meta.id.clone(), stats: snap.stats, pending_samples: snap.pending, records, more })
+            Json(Detail { id: s.meta().id.clone(), stats: snap.stats, pending_samples: snap.pending, records, more })
                 .into_response()
         }
         Err(e) => refused(&e),

@@ -31,7 +31,7 @@ fn streaming_session() -> (SessionMeta, Rounds) {
         let (obs, actions, rewards) = rows(n);
         rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None }, true).unwrap();
     }
-    (SessionMeta { id: "s".into(), owner: String::new(), created_unix: 1 }, rounds)
+    (SessionMeta { id: "s".into(), owner: String::new(), created_unix: 1, ttl_seconds: None }, rounds)
 }
 
 /// What a decoded file means (the file's bytes also depend on metadata order).

@@ -61,7 +61,8 @@ async fn every_correct_path_checks_its_batch_once() {
     let registry = Arc::new(Registry::new(Store::open(dir.path()).unwrap(), Limits::default()));
     registry.load().unwrap();
     let handlers = Handlers::new(registry);
-    let create = |c| async { handlers.create_session(Request::new(CreateSessionRequest { config: Some(c) })).await };
+    let create =
+        |c| async { handlers.create_session(Request::new(CreateSessionRequest { config: Some(c), ttl_seconds: 0 })).await };
     let per_call = create(config(None)).await.unwrap().into_inner().id;
     let streaming = create(config(Some(64))).await.unwrap().into_inner().id;
 

@@ -23,11 +23,11 @@ fn a_round_that_panics_changes_nothing_and_the_session_keeps_serving() {
     let dir = tempfile::tempdir().unwrap();
     let registry = Registry::new(Store::open(dir.path()).unwrap(), Limits::default());
     registry.load().unwrap();
-    let session = registry.create("", config(3)).unwrap();
+    let session = registry.create("", config(3), None).unwrap();
     let (obs, actions, rewards) = (vec![0.25f32; 3 * 64], vec![1.0f32; 64], vec![0.5f32; 64]);
     let good = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None };
     let never = AtomicBool::new(false);
-    let first = registry.correct_blocking(&session, &good.check(&session.config).unwrap(), true, &never).unwrap();
+    let first = registry.correct_blocking(&session, &good.check(session.config()).unwrap(), true, &never).unwrap();
     assert!(first.trained);
     let before = session.state.read().unwrap().critic().to_bytes();
 
@@ -40,9 +40,9 @@ fn a_round_that_panics_changes_nothing_and_the_session_keeps_serving() {
     assert!(panicked.is_err(), "the round panicked");
 
     assert_eq!(session.state.read().unwrap().critic().to_bytes(), before, "the committed state is as it was");
-    let infer = registry.correct_blocking(&session, &good.check(&session.config).unwrap(), false, &never).unwrap();
+    let infer = registry.correct_blocking(&session, &good.check(session.config()).unwrap(), false, &never).unwrap();
     assert_eq!(infer.rounds, 1);
-    let next = registry.correct_blocking(&session, &good.check(&session.config).unwrap(), true, &never).unwrap();
+    let next = registry.correct_blocking(&session, &good.check(session.config()).unwrap(), true, &never).unwrap();
     assert!(next.trained && next.rounds == 2, "the next round runs (the poisoned training lock is read through)");
     // And the store holds what the last answer described.
     let (loaded, failed) = Store::open(dir.path()).unwrap().load_all().unwrap();

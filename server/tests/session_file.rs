@@ -25,7 +25,7 @@ fn fixture_session() -> (SessionMeta, Rounds) {
         let rewards: Vec<f32> = (0..n).map(|_| (4.0 * rng.random::<f32>()).floor() * 0.5).collect();
         rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None }, true).unwrap();
     }
-    (SessionMeta { id: "v2".into(), owner: "abc".into(), created_unix: 1_765_000_000 }, rounds)
+    (SessionMeta { id: "v2".into(), owner: "abc".into(), created_unix: 1_765_000_000, ttl_seconds: None }, rounds)
 }
 
 /// The critic's state document and tensors.
@@ -108,7 +108,7 @@ fn version_1_with(damage: impl Fn(&mut Vec<(String, Vec<f32>)>)) -> Vec<u8> {
     let mut rounds = Rounds::new(c).unwrap();
     let (obs, actions, rewards) = (vec![0.5f32; 30], vec![0.1f32; 10], vec![1.0f32; 10]);
     rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: Some(&obs) }, true).unwrap();
-    let meta = SessionMeta { id: "old".into(), owner: String::new(), created_unix: 1 };
+    let meta = SessionMeta { id: "old".into(), owner: String::new(), created_unix: 1, ttl_seconds: None };
     let bytes = Store::encode(&meta, &rounds);
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();

@@ -123,8 +123,10 @@ def test_next_step_sends_the_returned_observation_and_skips_the_reset_row(client
 def test_training_needs_rounds_and_evaluation_sends_nothing(client):
     env = make_env(AutoresetMode.NEXT_STEP)
     no_rounds = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2.0, 2.0))
-    with pytest.raises(ValueError, match="round_size"):
-        VectorRewardCorrection(env, no_rounds)
+    with pytest.raises(ValueError, match="round_size") as refused:
+        VectorRewardCorrection(make_env(AutoresetMode.NEXT_STEP), no_rounds)
+    # The half-built wrapper's close (gymnasium's __del__ calls it) raises nothing.
+    refused.traceback[-1].frame.f_locals["self"].close()
     session = drc_session(client)
     wrapped = VectorRewardCorrection(env, session, training=False)
     with pytest.raises(RuntimeError, match="before reset"):

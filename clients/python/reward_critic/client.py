@@ -369,6 +369,13 @@ class Session:
         #: The settings in effect.
         self.config: SessionConfig = SessionConfig.from_pb(msg.config)
         self.created_unix: int = msg.created_unix
+        #: Seconds without a call after which the server deletes the session (``None``: no ttl).
+        self.ttl: int | None = msg.ttl_seconds or None
+        #: The latest call on the session as of ``msg`` (seconds since the Unix epoch).
+        self.last_active_unix: int = msg.last_active_unix
+        #: Whether the server held it in memory as of ``msg`` (an idle session is read back
+        #: from its file by its next call, unchanged).
+        self.loaded: bool = msg.loaded
         #: The answer to the latest :meth:`correct` call (``corrected``, ``trained``, ...).
         self.last: Correction | None = None
         #: The statistics the server sent with ``msg`` (:meth:`stats` fetches fresh ones).
@@ -615,6 +622,7 @@ class Client:
         bins: str | None = None,
         margin: float | None = None,
         decoder: str | None = None,
+        ttl: float | None = None,
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
         (``hidden`` 256x256 and ``train_steps`` 40 for drc/gdrc, 64x64 and 80 for re;
@@ -643,6 +651,9 @@ class Client:
             (weigh the observed reward too: a reward moves only where the critic, as sure as
             its held-out self-check says it is, outweighs the observation; kept rewards are
             counted in ``Correction.held``; not with a ``margin``). See docs/algorithms.md.
+        :param ttl: seconds: the server deletes the session once it had no call for this long
+            (for jobs that may end without deleting it; whole seconds, at least 1). ``None``:
+            the server's ``--session-ttl`` (off by default).
         :raises InvalidArgument: naming the bad setting.
         """
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
@@ -684,7 +695,8 @@ class Client:
             c.margin = float(margin)
         if decoder is not None:
             c.decoder = decoder
-        msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c))
+        ttl_seconds = 0 if ttl is None else max(1, round(ttl))
+        msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c, ttl_seconds=ttl_seconds))
         return self._session(msg)
 
     def _session(self, msg: pb.Session) -> Session:

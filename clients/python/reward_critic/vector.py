@@ -147,8 +147,10 @@ class VectorRewardCorrection(VectorWrapper):
 
     def close(self, **kwargs: Any) -> None:
         try:
-            if self._rounds is not None:
-                self._rounds.close()
+            # getattr: gymnasium's __del__ calls close() also when __init__ raised early.
+            rounds = getattr(self, "_rounds", None)
+            if rounds is not None:
+                rounds.close()
         finally:
             super().close(**kwargs)
 

@@ -228,7 +228,17 @@ impl Client {
     /// # Errors
     /// INVALID_ARGUMENT naming the bad field, RESOURCE_EXHAUSTED over the server's limits.
     pub async fn create_session(&mut self, config: SessionConfig) -> Result<Session, Error> {
-        Ok(self.raw.create_session(self.req(pb::CreateSessionRequest { config: Some(config) })).await?.into_inner())
+        self.create_session_with_ttl(config, None).await
+    }
+
+    /// [`Client::create_session`] for a session the server deletes once it had no
+    /// call for `ttl` (whole seconds; `None`: the server's `--session-ttl`).
+    ///
+    /// # Errors
+    /// As [`Client::create_session`].
+    pub async fn create_session_with_ttl(&mut self, config: SessionConfig, ttl: Option<Duration>) -> Result<Session, Error> {
+        let ttl_seconds = ttl.map_or(0, |t| t.as_secs().max(1));
+        Ok(self.raw.create_session(self.req(pb::CreateSessionRequest { config: Some(config), ttl_seconds })).await?.into_inner())
     }
 
     /// The session's config and live stats.

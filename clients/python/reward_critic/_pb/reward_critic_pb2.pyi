@@ -133,16 +133,22 @@ class SessionStats(_message.Message):
     def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ...) -> None: ...
 
 class Session(_message.Message):
-    __slots__ = ("id", "config", "stats", "created_unix")
+    __slots__ = ("id", "config", "stats", "created_unix", "ttl_seconds", "last_active_unix", "loaded")
     ID_FIELD_NUMBER: _ClassVar[int]
     CONFIG_FIELD_NUMBER: _ClassVar[int]
     STATS_FIELD_NUMBER: _ClassVar[int]
     CREATED_UNIX_FIELD_NUMBER: _ClassVar[int]
+    TTL_SECONDS_FIELD_NUMBER: _ClassVar[int]
+    LAST_ACTIVE_UNIX_FIELD_NUMBER: _ClassVar[int]
+    LOADED_FIELD_NUMBER: _ClassVar[int]
     id: str
     config: SessionConfig
     stats: SessionStats
     created_unix: int
-    def __init__(self, id: _Optional[str] = ..., config: _Optional[_Union[SessionConfig, _Mapping]] = ..., stats: _Optional[_Union[SessionStats, _Mapping]] = ..., created_unix: _Optional[int] = ...) -> None: ...
+    ttl_seconds: int
+    last_active_unix: int
+    loaded: bool
+    def __init__(self, id: _Optional[str] = ..., config: _Optional[_Union[SessionConfig, _Mapping]] = ..., stats: _Optional[_Union[SessionStats, _Mapping]] = ..., created_unix: _Optional[int] = ..., ttl_seconds: _Optional[int] = ..., last_active_unix: _Optional[int] = ..., loaded: _Optional[bool] = ...) -> None: ...
 
 class GetHistoryRequest(_message.Message):
     __slots__ = ("session_id", "after_round", "limit")
@@ -205,10 +211,12 @@ class RoundRecord(_message.Message):
     def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
-    __slots__ = ("config",)
+    __slots__ = ("config", "ttl_seconds")
     CONFIG_FIELD_NUMBER: _ClassVar[int]
+    TTL_SECONDS_FIELD_NUMBER: _ClassVar[int]
     config: SessionConfig
-    def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ...) -> None: ...
+    ttl_seconds: int
+    def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ..., ttl_seconds: _Optional[int] = ...) -> None: ...
 
 class GetSessionRequest(_message.Message):
     __slots__ = ("session_id",)
