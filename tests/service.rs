@@ -314,6 +314,89 @@ async fn tokens_guard_calls_and_sessions_but_not_health() {
     assert!(matches!(alpha.get_session(&session.id).await, Err(Error::NotFound(_))));
 }
 
+/// A client certificate (URI SAN `uri`) signed by `issuer`, as PEM (cert, key).
+fn client_certificate(uri: &str, issuer: &rcgen::Issuer<'_, rcgen::KeyPair>) -> (Vec<u8>, Vec<u8>) {
+    let key = rcgen::KeyPair::generate().unwrap();
+    let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    params.subject_alt_names = vec![rcgen::SanType::URI(uri.try_into().unwrap())];
+    params.extended_key_usages = vec![rcgen::ExtendedKeyUsagePurpose::ClientAuth];
+    let cert = params.signed_by(&key, issuer).unwrap();
+    (cert.pem().into_bytes(), key.serialize_pem().into_bytes())
+}
+
+fn certificate_authority(name: &str) -> (String, rcgen::Issuer<'static, rcgen::KeyPair>) {
+    let key = rcgen::KeyPair::generate().unwrap();
+    let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    params.distinguished_name.push(rcgen::DnType::CommonName, name);
+    let pem = params.self_signed(&key).unwrap().pem();
+    (pem, rcgen::Issuer::new(params, key))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn client_certificates_name_the_tenant_beside_tokens() {
+    let dir = tmp();
+    let server_cert = rcgen::generate_simple_self_signed(vec!["localhost".into()]).unwrap();
+    let (cert_path, key_path, ca_path) = (dir.path().join("cert.pem"), dir.path().join("key.pem"), dir.path().join("ca.pem"));
+    std::fs::write(&cert_path, server_cert.cert.pem()).unwrap();
+    std::fs::write(&key_path, server_cert.signing_key.serialize_pem()).unwrap();
+    let (ca_pem, ca) = certificate_authority("reward-critic test client CA");
+    std::fs::write(&ca_path, ca_pem).unwrap();
+    let tokens = dir.path().join("tokens");
+    std::fs::write(&tokens, "token-alpha\n").unwrap();
+    let server = Server::start(
+        &dir.path().join("data"),
+        &[
+            "--tls-cert",
+            cert_path.to_str().unwrap(),
+            "--tls-key",
+            key_path.to_str().unwrap(),
+            "--tls-client-ca",
+            ca_path.to_str().unwrap(),
+            "--auth-token-file",
+            tokens.to_str().unwrap(),
+        ],
+    );
+    assert!(server.is_serving(), "health needs no client certificate");
+    let url = format!("https://{}", server.addr);
+    let connect = |identity: Option<(Vec<u8>, Vec<u8>)>, token: Option<&str>| {
+        let opts = ConnectOptions {
+            tls_ca_pem: Some(server_cert.cert.pem().into_bytes()),
+            tls_domain: Some("localhost".into()),
+            tls_client_identity: identity,
+            token: token.map(str::to_string),
+            ..Default::default()
+        };
+        let url = url.clone();
+        async move { Client::connect(&url, opts).await }
+    };
+    let mut nobody = connect(None, None).await.unwrap();
+    assert!(
+        matches!(nobody.list_sessions().await, Err(Error::Unauthenticated(m)) if m.contains("no client certificate")),
+        "neither a token nor a certificate"
+    );
+    let mut job_a = connect(Some(client_certificate("spiffe://jobs/a", &ca)), None).await.unwrap();
+    let mut job_a_again = connect(Some(client_certificate("spiffe://jobs/a", &ca)), None).await.unwrap();
+    let mut job_b = connect(Some(client_certificate("spiffe://jobs/b", &ca)), None).await.unwrap();
+    let mut alpha = connect(None, Some("token-alpha")).await.unwrap();
+    let session = job_a.create_session(drc_config(1)).await.unwrap();
+    // The tenant is the certificate's identity, not the certificate: a new one for the same job sees it.
+    assert_eq!(job_a_again.list_sessions().await.unwrap().len(), 1);
+    assert!(matches!(job_b.get_session(&session.id).await, Err(Error::PermissionDenied(_))));
+    assert!(job_b.list_sessions().await.unwrap().is_empty());
+    assert!(matches!(alpha.get_session(&session.id).await, Err(Error::PermissionDenied(_))), "a token is another tenant");
+    // A token wins over the certificate the connection carries.
+    let mut alpha_with_cert = connect(Some(client_certificate("spiffe://jobs/a", &ca)), Some("token-alpha")).await.unwrap();
+    assert!(alpha_with_cert.list_sessions().await.unwrap().is_empty());
+    // A certificate from another CA does not get through the handshake.
+    let (_, stranger_ca) = certificate_authority("someone else");
+    let stranger = match connect(Some(client_certificate("spiffe://jobs/a", &stranger_ca)), None).await {
+        Ok(mut c) => c.list_sessions().await.map(|_| ()),
+        Err(e) => Err(e),
+    };
+    assert!(stranger.is_err(), "a certificate outside the client CA was accepted");
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn many_sessions_from_several_clients_at_once_all_answer_right() {
     let dir = tmp();

@@ -49,6 +49,12 @@ spec:
               value: "250"
             - name: REWARD_CRITIC_MAX_ROUNDS_PER_TENANT
               value: "2"
+            # Sessions without a call for 5 min leave memory (read back on their next call);
+            # sessions of jobs that never deleted theirs go after 30 days without a call.
+            - name: REWARD_CRITIC_SESSION_IDLE_UNLOAD
+              value: "300"
+            - name: REWARD_CRITIC_SESSION_TTL
+              value: "2592000"
             - name: REWARD_CRITIC_LOG_FORMAT
               value: json
           ports:

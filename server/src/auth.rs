@@ -7,6 +7,11 @@
 //! new tokens work from the next call, removed ones are refused from the next
 //! call, and open streams of a removed token are closed ([`Auth::changes`]). A
 //! file that cannot be read or holds no token keeps the tokens in force.
+//!
+//! With `--tls-client-ca` (mutual TLS), a call without a bearer token (every
+//! call, when there is no token file) is identified by its client certificate
+//! instead: the tenant is the SHA-256 of `x509:` and the certificate's identity
+//! ([`certificate_identity`]), so a certificate and a token never share a tenant.
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -18,13 +23,20 @@ use tonic::{Request, Status};
 
 /// The caller's identity, put into each request's extensions by [`Auth`].
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Tenant(pub String);
+pub struct Tenant {
+    /// Owner id of its sessions: a SHA-256 in hex (empty without auth).
+    pub id: String,
+    /// Identified by a client certificate, not a token (a token reload never removes it).
+    pub by_certificate: bool,
+}
 
 /// The interceptor; cheap to clone (clones share the token set).
 #[derive(Clone, Debug, Default)]
 pub struct Auth {
-    /// The token file and its accepted tokens; `None`: authentication is off.
+    /// The token file and its accepted tokens; `None`: no token authentication.
     tokens: Option<Arc<TokenFile>>,
+    /// Calls without a token are identified by their verified client certificate.
+    client_certificates: bool,
 }
 
 #[derive(Debug)]
@@ -53,7 +65,13 @@ fn read_tokens(path: &Path) -> Result<HashSet<String>, String> {
 
 impl Auth {
     pub fn disabled() -> Self {
-        Auth { tokens: None }
+        Auth { tokens: None, client_certificates: false }
+    }
+
+    /// Identifies calls without a token by their client certificate (mutual TLS;
+    /// the TLS layer verified it against `--tls-client-ca`).
+    pub fn with_client_certificates(self, on: bool) -> Self {
+        Auth { client_certificates: on, ..self }
     }
 
     /// Tokens from a file: one per line; blank lines and `#` comments are skipped.
@@ -63,7 +81,7 @@ impl Auth {
     pub fn from_file(path: &Path) -> Result<Self, String> {
         let ids = read_tokens(path)?;
         let file = TokenFile { path: path.to_path_buf(), ids: RwLock::new(Arc::new(ids)), generation: watch::Sender::new(0) };
-        Ok(Auth { tokens: Some(Arc::new(file)) })
+        Ok(Auth { tokens: Some(Arc::new(file)), client_certificates: false })
     }
 
     /// Reads the token file again; returns how many tokens are now accepted
@@ -118,12 +136,24 @@ impl Auth {
     #[allow(clippy::result_large_err)] // tonic's interceptor signature
     fn admit(&self, mut req: Request<()>) -> Result<Request<()>, Status> {
         let header = req.metadata().get("authorization").map(|h| h.to_str().unwrap_or(""));
-        let tenant = self.tenant_of(header).map_err(Status::unauthenticated)?;
-        req.extensions_mut().insert(Tenant(tenant));
+        let tenant = if self.client_certificates && (self.tokens.is_none() || header.is_none()) {
+            let identity = peer_identity(&req).ok_or_else(|| {
+                Status::unauthenticated(if self.tokens.is_some() {
+                    "no bearer token and no client certificate"
+                } else {
+                    "this server identifies callers by client certificate (mutual TLS): present one signed by its client CA"
+                })
+            })?;
+            Tenant { id: token_id(&format!("x509:{identity}")), by_certificate: true }
+        } else {
+            Tenant { id: self.tenant_of(header).map_err(Status::unauthenticated)?, by_certificate: false }
+        };
+        req.extensions_mut().insert(tenant);
         Ok(req)
     }
 
     /// Whether tokens are required.
+    /// Whether calls need a token (a token file is set).
     pub fn enabled(&self) -> bool {
         self.tokens.is_some()
     }
@@ -146,4 +176,33 @@ impl Auth {
             Err("unknown token")
         }
     }
+}
+
+/// The identity of the verified client certificate the call came with, if any.
+fn peer_identity(req: &Request<()>) -> Option<String> {
+    use tonic::transport::server::TlsConnectInfo;
+    let info = req.extensions().get::<TlsConnectInfo<crate::idle::IdleConnectInfo>>()?;
+    let chain = info.peer_certs()?;
+    certificate_identity(chain.first()?.as_ref())
+}
+
+/// A certificate's identity: its first URI, DNS or email subject alternative name
+/// (`uri:spiffe://...`, `dns:...`, `email:...`), else its subject's common name
+/// (`cn:...`), else its whole subject (`subject:...`). `None` for bytes that are
+/// not a certificate.
+pub fn certificate_identity(der: &[u8]) -> Option<String> {
+    use x509_parser::extensions::GeneralName;
+    let (_, cert) = x509_parser::parse_x509_certificate(der).ok()?;
+    if let Ok(Some(san)) = cert.subject_alternative_name() {
+        for name in &san.value.general_names {
+            match name {
+                GeneralName::URI(u) => return Some(format!("uri:{u}")),
+                GeneralName::DNSName(d) => return Some(format!("dns:{d}")),
+                GeneralName::RFC822Name(e) => return Some(format!("email:{e}")),
+                _ => {}
+            }
+        }
+    }
+    let common_name = cert.subject().iter_common_name().next().and_then(|cn| cn.as_str().ok()).map(str::to_string);
+    Some(common_name.map_or_else(|| format!("subject:{}", cert.subject()), |cn| format!("cn:{cn}")))
 }

@@ -51,7 +51,7 @@ async fn token_removed(auth: &Auth, owner: &str, changes: &mut Option<watch::Rec
 }
 
 fn tenant<T>(req: &Request<T>) -> String {
-    req.extensions().get::<Tenant>().map(|t| t.0.clone()).unwrap_or_default()
+    req.extensions().get::<Tenant>().map(|t| t.id.clone()).unwrap_or_default()
 }
 
 /// Runs a request and counts it by method and status code.
@@ -212,7 +212,9 @@ impl RewardCritic for Handlers {
         let owner = tenant(&req);
         let registry = self.registry.clone();
         let auth = self.auth.clone();
-        let mut changes = auth.changes();
+        // A certificate's tenant is not in the token file: a reload never removes it.
+        let by_certificate = req.extensions().get::<Tenant>().is_some_and(|t| t.by_certificate);
+        let mut changes = if by_certificate { None } else { auth.changes() };
         let mut inbound = req.into_inner();
         // Requests are answered one at a time, so responses come in request order.
         let (tx, rx) = mpsc::channel(4);

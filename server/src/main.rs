@@ -41,6 +41,12 @@ struct Args {
     /// TLS private key (PEM); needs --tls-cert.
     #[arg(long, env = "REWARD_CRITIC_TLS_KEY", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
+    /// CA certificates (PEM) that client certificates must chain to: mutual TLS. A
+    /// RewardCritic call without a bearer token then needs a client certificate, whose
+    /// identity (its first URI, DNS or email SAN, else its subject's CN) is the tenant.
+    /// Needs --tls-cert.
+    #[arg(long, env = "REWARD_CRITIC_TLS_CLIENT_CA", requires = "tls_cert")]
+    tls_client_ca: Option<PathBuf>,
     /// Live sessions at most, over all tokens; CreateSession beyond it gets RESOURCE_EXHAUSTED.
     #[arg(long, env = "REWARD_CRITIC_MAX_SESSIONS", default_value_t = Limits::default().max_sessions)]
     max_sessions: usize,
@@ -217,14 +223,20 @@ async fn main() -> ExitCode {
         },
         None => Auth::disabled(),
     };
-    let tls = match (&args.tls_cert, &args.tls_key) {
-        (Some(cert), Some(key)) => match (std::fs::read(cert), std::fs::read(key)) {
-            (Ok(cert_pem), Ok(key_pem)) => Some(Tls { cert_pem, key_pem }),
+    let auth = auth.with_client_certificates(args.tls_client_ca.is_some());
+    let client_ca = args.tls_client_ca.as_ref().map(std::fs::read).transpose();
+    let tls = match (&args.tls_cert, &args.tls_key, client_ca) {
+        (Some(cert), Some(key), Ok(client_ca_pem)) => match (std::fs::read(cert), std::fs::read(key)) {
+            (Ok(cert_pem), Ok(key_pem)) => Some(Tls { cert_pem, key_pem, client_ca_pem }),
             (Err(e), _) | (_, Err(e)) => {
                 tracing::error!(error = %e, "cannot read the TLS certificate or key");
                 return ExitCode::FAILURE;
             }
         },
+        (_, _, Err(e)) => {
+            tracing::error!(error = %e, "cannot read the TLS client CA");
+            return ExitCode::FAILURE;
+        }
         _ => None,
     };
     // At most 100 days: hyper and the idle timer add these to `Instant`s, which must not overflow.

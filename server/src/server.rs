@@ -11,7 +11,7 @@ use tokio::net::TcpListener;
 use tokio_stream::StreamExt;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::TcpIncoming;
-use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
 use crate::auth::Auth;
@@ -26,11 +26,13 @@ use crate::web::{self, Web};
 /// The gRPC service name health reports on (besides the whole server, "").
 pub const SERVICE_NAME: &str = "reward_critic.v1.RewardCritic";
 
-/// PEM certificate chain and private key.
+/// PEM certificate chain and private key, and the CA that client certificates
+/// must chain to (mutual TLS; `None`: clients present none).
 #[derive(Clone, Debug)]
 pub struct Tls {
     pub cert_pem: Vec<u8>,
     pub key_pem: Vec<u8>,
+    pub client_ca_pem: Option<Vec<u8>>,
 }
 
 #[derive(Clone, Debug)]
@@ -158,7 +160,14 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     let mut builder =
         Server::builder().http2_keepalive_interval(Some(config.keepalive.0)).http2_keepalive_timeout(Some(config.keepalive.1));
     if let Some(tls) = &config.tls {
-        builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem)))?;
+        let mut tls_config = ServerTlsConfig::new().identity(Identity::from_pem(&tls.cert_pem, &tls.key_pem));
+        if let Some(ca) = &tls.client_ca_pem {
+            // Optional at the handshake, so that health checks need no certificate; a
+            // certificate that is presented must chain to the CA, and RewardCritic calls
+            // without a token need one (the auth interceptor).
+            tls_config = tls_config.client_ca_root(Certificate::from_pem(ca)).client_auth_optional(true);
+        }
+        builder = builder.tls_config(tls_config)?;
     }
     let router = builder
         .layer(CountStreams)

@@ -547,6 +547,9 @@ class Client:
     :param root_certificates: PEM bytes or a path: connect with TLS, trusting these roots
         (``tls=True`` alone uses the system roots).
     :param tls_domain: TLS server name when it differs from ``address``'s host.
+    :param client_certificate: ``(certificate chain, private key)``, PEM bytes or paths: mutual
+        TLS with a server started with ``--tls-client-ca``, where the certificate names the
+        tenant when no ``token`` is given.
     :param timeout: deadline of each call in seconds (``None``: none). Training rounds take seconds.
     :param retries: attempts for calls that are safe to repeat (get, list, inference) when
         the server is UNAVAILABLE, with exponential backoff.
@@ -560,6 +563,7 @@ class Client:
         tls: bool = False,
         root_certificates: bytes | str | Path | None = None,
         tls_domain: str | None = None,
+        client_certificate: tuple[bytes | str | Path, bytes | str | Path] | None = None,
         timeout: float | None = 300.0,
         retries: int = 3,
     ) -> None:
@@ -568,11 +572,13 @@ class Client:
         options: list[tuple[str, int | str]] = [("grpc.max_send_message_length", -1), ("grpc.max_receive_message_length", -1)]
         if tls_domain:
             options.append(("grpc.ssl_target_name_override", tls_domain))
-        if tls or root_certificates is not None:
-            roots = root_certificates
-            if isinstance(roots, (str, Path)):
-                roots = Path(roots).read_bytes()
-            self._channel = grpc.secure_channel(address, grpc.ssl_channel_credentials(root_certificates=roots), options=options)
+        def pem(value: bytes | str | Path | None) -> bytes | None:
+            return Path(value).read_bytes() if isinstance(value, (str, Path)) else value
+
+        if tls or root_certificates is not None or client_certificate is not None:
+            chain, key = client_certificate if client_certificate is not None else (None, None)
+            credentials = grpc.ssl_channel_credentials(root_certificates=pem(root_certificates), private_key=pem(key), certificate_chain=pem(chain))
+            self._channel = grpc.secure_channel(address, credentials, options=options)
         else:
             self._channel = grpc.insecure_channel(address, options=options)
         # The generated stub is untyped; _Stub gives its attributes their types.

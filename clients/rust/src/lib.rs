@@ -19,7 +19,7 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataValue;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 use tonic::{Code, Request, Status, Streaming};
 
 /// Generated protobuf types and the raw tonic client (the `reward-critic-proto` crate).
@@ -112,6 +112,9 @@ pub struct ConnectOptions {
     pub tls_ca_pem: Option<Vec<u8>>,
     /// TLS server name, when it differs from the address's host.
     pub tls_domain: Option<String>,
+    /// PEM certificate chain and key of this client, for a server with `--tls-client-ca`
+    /// (mutual TLS: the certificate names the tenant when no token is sent).
+    pub tls_client_identity: Option<(Vec<u8>, Vec<u8>)>,
     /// Per-call deadline (none when unset).
     pub timeout: Option<Duration>,
 }
@@ -201,6 +204,9 @@ impl Client {
             let mut tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(ca));
             if let Some(domain) = &options.tls_domain {
                 tls = tls.domain_name(domain.clone());
+            }
+            if let Some((cert, key)) = &options.tls_client_identity {
+                tls = tls.identity(Identity::from_pem(cert, key));
             }
             endpoint = endpoint.tls_config(tls)?;
         }
