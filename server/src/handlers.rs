@@ -36,6 +36,31 @@ impl Handlers {
     }
 }
 
+/// The gRPC status of a registry error: the one place the domain meets the transport.
+impl From<ServiceError> for Status {
+    fn from(e: ServiceError) -> Status {
+        let msg = e.to_string();
+        match e {
+            // The field also goes as a google.rpc.BadRequest detail, for clients to read.
+            ServiceError::Invalid(ia) => {
+                let details = tonic_types::ErrorDetails::with_bad_request_violation(ia.field, ia.reason);
+                <Status as tonic_types::StatusExt>::with_error_details(tonic::Code::InvalidArgument, msg, details)
+            }
+            ServiceError::NotFound(_) => Status::not_found(msg),
+            ServiceError::PermissionDenied(_) => Status::permission_denied(msg),
+            ServiceError::Exhausted(_) => Status::resource_exhausted(msg),
+            // The tenant and its limit also go as a google.rpc.QuotaFailure detail.
+            ServiceError::Quota { subject, message } => {
+                let details = tonic_types::ErrorDetails::with_quota_failure_violation(subject, message);
+                <Status as tonic_types::StatusExt>::with_error_details(tonic::Code::ResourceExhausted, msg, details)
+            }
+            ServiceError::Unavailable(_) => Status::unavailable(msg),
+            ServiceError::Cancelled(_) => Status::cancelled(msg),
+            ServiceError::Internal(_) => Status::internal(msg),
+        }
+    }
+}
+
 /// Resolves once a token reload leaves `owner` without an accepted token; never
 /// without auth.
 async fn token_removed(auth: &Auth, owner: &str, changes: &mut Option<watch::Receiver<u64>>) {

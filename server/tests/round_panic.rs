@@ -29,7 +29,7 @@ fn a_round_that_panics_changes_nothing_and_the_session_keeps_serving() {
     let never = AtomicBool::new(false);
     let first = registry.correct_blocking(&session, &good.check(session.config()).unwrap(), true, &never).unwrap();
     assert!(first.trained);
-    let before = session.state.read().unwrap().critic().to_bytes();
+    let before = session.committed().critic().to_bytes();
 
     // A batch checked against another config: the round's first step panics, mid-call,
     // with the session's training lock held.
@@ -39,7 +39,7 @@ fn a_round_that_panics_changes_nothing_and_the_session_keeps_serving() {
     let panicked = catch_unwind(AssertUnwindSafe(|| registry.correct_blocking(&session, &mismatched, true, &never)));
     assert!(panicked.is_err(), "the round panicked");
 
-    assert_eq!(session.state.read().unwrap().critic().to_bytes(), before, "the committed state is as it was");
+    assert_eq!(session.committed().critic().to_bytes(), before, "the committed state is as it was");
     let infer = registry.correct_blocking(&session, &good.check(session.config()).unwrap(), false, &never).unwrap();
     assert_eq!(infer.rounds, 1);
     let next = registry.correct_blocking(&session, &good.check(session.config()).unwrap(), true, &never).unwrap();

@@ -86,7 +86,8 @@ pub struct Session {
     pub resident: Arc<Resident>,
     /// The committed state: what inference reads. A round trains a copy and
     /// swaps it in only once stored, so inference never waits out a round.
-    pub state: RwLock<Rounds>,
+    /// Private to the registry: only its commit path replaces it.
+    pub(super) state: RwLock<Rounds>,
     /// Held by the one training call of this session in progress.
     pub(super) training: Mutex<()>,
     /// Set by delete before it waits for the training call in progress: that
@@ -123,6 +124,11 @@ impl Session {
 
     pub fn config(&self) -> &CriticConfig {
         &self.resident.config
+    }
+
+    /// The committed state, for reading (never waits for a round in progress).
+    pub fn committed(&self) -> std::sync::RwLockReadGuard<'_, Rounds> {
+        read(&self.state)
     }
 
     /// Up to `limit` per-round records after round `after_round`, and whether more follow.
