@@ -314,6 +314,23 @@ async fn tokens_guard_calls_and_sessions_but_not_health() {
     assert!(matches!(alpha.get_session(&session.id).await, Err(Error::NotFound(_))));
 }
 
+#[tokio::test(flavor = "multi_thread")]
+async fn a_deadline_that_passes_mid_round_answers_deadline_exceeded_and_applies_nothing() {
+    let dir = tmp();
+    let server = Server::start(dir.path(), &[]);
+    let mut setup = server.client().await;
+    let slow = SessionConfig { hidden: vec![512, 512], train_steps: Some(200), ..drc_config(1) };
+    let session = setup.create_session(slow).await.unwrap();
+    // tonic's client only sends the deadline (grpc-timeout); the answer is the server's.
+    let mut hurried =
+        server.client_with(ConnectOptions { timeout: Some(Duration::from_millis(300)), ..Default::default() }).await;
+    let data = Task::new(10, -2.0, 3.0, 1).round(20_000);
+    let answer = hurried.correct(&session.id, &batch(&data), true).await;
+    assert!(matches!(answer, Err(Error::DeadlineExceeded(_))), "expected DEADLINE_EXCEEDED, got {answer:?}");
+    let stats = setup.get_session(&session.id).await.unwrap().stats.unwrap();
+    assert_eq!(stats.rounds, 0, "the round of a call past its deadline was applied");
+}
+
 /// A client certificate (URI SAN `uri`) signed by `issuer`, as PEM (cert, key).
 fn client_certificate(uri: &str, issuer: &rcgen::Issuer<'_, rcgen::KeyPair>) -> (Vec<u8>, Vec<u8>) {
     let key = rcgen::KeyPair::generate().unwrap();

@@ -6,6 +6,7 @@
 use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 
 use tokio::sync::mpsc;
 use tokio::sync::watch;
@@ -79,9 +80,40 @@ fn tenant<T>(req: &Request<T>) -> String {
     req.extensions().get::<Tenant>().map(|t| t.id.clone()).unwrap_or_default()
 }
 
-/// Runs a request and counts it by method and status code.
-async fn observed<T>(method: &'static str, fut: impl Future<Output = Result<T, Status>>) -> Result<T, Status> {
-    let result = fut.await;
+/// How much sooner than the caller's deadline a call gives up: tonic's own timer,
+/// which started when the request arrived (before this handler ran), would answer
+/// CANCELLED "Timeout expired"; ours answers DEADLINE_EXCEEDED, as gRPC specifies.
+const DEADLINE_MARGIN: Duration = Duration::from_millis(10);
+
+/// The call's deadline from its `grpc-timeout` header (digits and a unit, gRPC over HTTP/2).
+fn deadline<T>(req: &Request<T>) -> Option<Duration> {
+    let value = req.metadata().get("grpc-timeout")?.to_str().ok()?;
+    let (digits, unit) = value.split_at(value.len().checked_sub(1)?);
+    let n: u64 = digits.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n.saturating_mul(3600)),
+        "M" => Duration::from_secs(n.saturating_mul(60)),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
+}
+
+/// Runs a request within its deadline (dropping it at the deadline stops a round it
+/// started) and counts it by method and status code.
+async fn observed<T>(
+    method: &'static str,
+    deadline: Option<Duration>,
+    fut: impl Future<Output = Result<T, Status>>,
+) -> Result<T, Status> {
+    let result = match deadline {
+        Some(d) => tokio::time::timeout(d.saturating_sub(DEADLINE_MARGIN), fut).await.unwrap_or_else(|_| {
+            Err(Status::deadline_exceeded("the call's deadline passed before it finished; a round it started was not applied"))
+        }),
+        None => fut.await,
+    };
     let code = match &result {
         Ok(_) => "Ok".to_string(),
         Err(s) => format!("{:?}", s.code()),
@@ -157,7 +189,7 @@ impl RewardCritic for Handlers {
     async fn create_session(&self, req: Request<pb::CreateSessionRequest>) -> Result<Response<pb::Session>, Status> {
         let registry = self.registry.clone();
         let owner = tenant(&req);
-        observed("CreateSession", async move {
+        observed("CreateSession", deadline(&req), async move {
             let req = req.into_inner();
             let config = req.config.ok_or_else(|| ServiceError::from(InvalidArgument::new("config", "missing")))?;
             let config = config_from_pb(&config).map_err(ServiceError::from)?;
@@ -170,7 +202,7 @@ impl RewardCritic for Handlers {
     }
 
     async fn get_session(&self, req: Request<pb::GetSessionRequest>) -> Result<Response<pb::Session>, Status> {
-        observed("GetSession", async {
+        observed("GetSession", deadline(&req), async {
             let id = &req.get_ref().session_id;
             let session = self.registry.resident(&tenant(&req), id)?;
             session.touch();
@@ -180,7 +212,7 @@ impl RewardCritic for Handlers {
     }
 
     async fn list_sessions(&self, req: Request<pb::ListSessionsRequest>) -> Result<Response<pb::ListSessionsResponse>, Status> {
-        observed("ListSessions", async {
+        observed("ListSessions", deadline(&req), async {
             let sessions = self.registry.list(&tenant(&req))?;
             let sessions = sessions.iter().map(|s| session_pb(s, self.registry.is_loaded(&s.meta.id))).collect();
             Ok(Response::new(pb::ListSessionsResponse { sessions }))
@@ -194,7 +226,7 @@ impl RewardCritic for Handlers {
     ) -> Result<Response<pb::DeleteSessionResponse>, Status> {
         let registry = self.registry.clone();
         let owner = tenant(&req);
-        observed("DeleteSession", async move {
+        observed("DeleteSession", deadline(&req), async move {
             let id = req.into_inner().session_id;
             blocking(move || registry.delete(&owner, &id)).await?;
             Ok(Response::new(pb::DeleteSessionResponse {}))
@@ -203,7 +235,7 @@ impl RewardCritic for Handlers {
     }
 
     async fn get_history(&self, req: Request<pb::GetHistoryRequest>) -> Result<Response<pb::GetHistoryResponse>, Status> {
-        observed("GetHistory", async {
+        observed("GetHistory", deadline(&req), async {
             let r = req.get_ref();
             let session = self.registry.get_async(&tenant(&req), &r.session_id).await?;
             session.resident.touch();
@@ -224,8 +256,8 @@ impl RewardCritic for Handlers {
     }
 
     async fn correct(&self, req: Request<pb::CorrectRequest>) -> Result<Response<pb::CorrectResponse>, Status> {
-        let owner = tenant(&req);
-        observed("Correct", correct(self.registry.clone(), owner, req.into_inner())).await.map(Response::new)
+        let (owner, deadline) = (tenant(&req), deadline(&req));
+        observed("Correct", deadline, correct(self.registry.clone(), owner, req.into_inner())).await.map(Response::new)
     }
 
     type CorrectStreamStream = ReceiverStream<Result<pb::CorrectResponse, Status>>;
@@ -250,7 +282,7 @@ impl RewardCritic for Handlers {
                 let result = tokio::select! {
                     message = inbound.message() => match message {
                         Ok(Some(msg)) => tokio::select! {
-                            r = observed("CorrectStream", correct(registry.clone(), owner.clone(), msg)) => r,
+                            r = observed("CorrectStream", None, correct(registry.clone(), owner.clone(), msg)) => r,
                             () = tx.closed() => break,
                         },
                         Ok(None) => break,

@@ -74,6 +74,9 @@ pub enum Error {
     /// The server is loading, shutting down or unreachable; safe to retry.
     #[error("unavailable: {0}")]
     Unavailable(String),
+    /// The call's deadline (`ConnectOptions::timeout`) passed; a round it started was not applied.
+    #[error("deadline exceeded: {0}")]
+    DeadlineExceeded(String),
     #[error("{0}")]
     Other(Status),
     #[error("transport: {0}")]
@@ -98,6 +101,7 @@ impl From<Status> for Error {
             Code::ResourceExhausted => Error::ResourceExhausted(m),
             Code::OutOfRange => Error::OutOfRange(m),
             Code::Unavailable => Error::Unavailable(m),
+            Code::DeadlineExceeded => Error::DeadlineExceeded(m),
             _ => Error::Other(s),
         }
     }
