@@ -25,8 +25,8 @@ import gymnasium as gym
 import numpy as np
 
 import reward_critic as rc
-from reward_critic.experiments.algos import make_model
-from reward_critic.experiments.rollouts import _Recorder, cache_dir
+from reward_critic_experiments.algos import make_model
+from reward_critic_experiments.rollouts import _Recorder, cache_dir
 
 STEPS = 50_000
 

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from reward_critic.experiments.algos import make_model
-from reward_critic.experiments.runner import evaluate
+from reward_critic_experiments.algos import make_model
+from reward_critic_experiments.runner import evaluate
 
 ENV, STEPS, EPISODES = "CartPole-v1", 50_000, 20
 

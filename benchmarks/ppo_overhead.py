@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import reward_critic as rc
 from reward_critic import perturb
-from reward_critic.experiments.algos import make_model
+from reward_critic_experiments.algos import make_model
 from reward_critic.sb3 import RewardCorrectionCallback, action_dim
 
 VARIANTS = {

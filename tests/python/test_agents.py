@@ -13,13 +13,13 @@ import pytest
 from scipy import stats
 
 from reward_critic import perturb
-from reward_critic.experiments import PRESETS, agents, results
-from reward_critic.experiments.methods import confusion_matrix
-from reward_critic.experiments.spec import Perturbation, RunSpec
+from reward_critic_experiments import PRESETS, agents, results
+from reward_critic_experiments.methods import confusion_matrix
+from reward_critic_experiments.spec import Perturbation, RunSpec
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "reward_critic.experiments", *args], capture_output=True, text=True, timeout=900)
+    return subprocess.run([sys.executable, "-m", "reward_critic_experiments", *args], capture_output=True, text=True, timeout=900)
 
 
 @pytest.fixture(scope="module")

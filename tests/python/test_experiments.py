@@ -7,13 +7,13 @@ import sys
 
 import pytest
 
-from reward_critic.experiments import PRESETS, report, results
-from reward_critic.experiments.methods import KNOWN_MATRIX, SERVER_METHOD
-from reward_critic.experiments.presets import expand
+from reward_critic_experiments import PRESETS, report, results
+from reward_critic_experiments.methods import KNOWN_MATRIX, SERVER_METHOD
+from reward_critic_experiments.presets import expand
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "reward_critic.experiments", *args], capture_output=True, text=True, timeout=900, **kw)
+    return subprocess.run([sys.executable, "-m", "reward_critic_experiments", *args], capture_output=True, text=True, timeout=900, **kw)
 
 
 @pytest.fixture(scope="module")

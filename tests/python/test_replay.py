@@ -5,8 +5,8 @@ continuous noise worse than passing it through."""
 
 import pytest
 
-from reward_critic.experiments import replay, rollouts
-from reward_critic.experiments.spec import Perturbation
+from reward_critic_experiments import replay, rollouts
+from reward_critic_experiments.spec import Perturbation
 
 STEPS = 12000  # three rounds of 4000
 

@@ -36,7 +36,7 @@ def test_the_readme_shows_the_quickstart_file_as_it_is():
     assert readme_quickstart() == QUICKSTART.read_text()
 
 
-def test_the_wheel_carries_the_server_binary():
+def test_the_wheel_carries_the_server_binary_and_not_the_experiments():
     wheel = built_wheel()
     with zipfile.ZipFile(wheel) as z:
         names = z.namelist()
@@ -44,6 +44,8 @@ def test_the_wheel_carries_the_server_binary():
         assert z.getinfo(script).external_attr >> 16 & 0o111, "the binary is executable"
     assert "reward_critic/__init__.py" in names and "reward_critic/_pb/reward_critic_pb2.py" in names
     assert not [n for n in names if "__pycache__" in n]
+    # The research code is a package of its own (research/), not shipped to every user.
+    assert not [n for n in names if "experiments" in n], [n for n in names if "experiments" in n]
 
 
 def test_quickstart_runs_from_a_fresh_venv_without_cargo(tmp_path):

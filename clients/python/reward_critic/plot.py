@@ -1,5 +1,5 @@
 """Plots of what a critic is doing, from its per-round history (needs matplotlib:
-``pip install "reward-critic[experiments]"`` or matplotlib itself).
+``pip install "reward-critic[plot]"`` or matplotlib itself).
 
     import reward_critic as rc
     fig = rc.plot.session(session)          # or rc.plot.session(session.history())

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from reward_critic import perturb
 
-from .. import perturb
 from .spec import RunSpec
 
 METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc")

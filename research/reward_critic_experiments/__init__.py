@@ -9,8 +9,8 @@
 - :mod:`.report`: markdown tables and plots;
 - :mod:`.synthetic`: the simulator-free benchmark (paper Fig. 1 and 2).
 
-Command line: ``python -m reward_critic.experiments --help``. Needs the ``experiments``
-extra (SB3, MuJoCo, matplotlib).
+Command line: ``python -m reward_critic_experiments --help``. Install with ``pip install
+./research`` after the client (it brings SB3, MuJoCo, matplotlib and rliable).
 """
 
 from .presets import GROUPS, PRESETS, Preset, runs_of

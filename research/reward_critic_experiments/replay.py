@@ -26,9 +26,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from reward_critic import perturb
+from reward_critic.client import Client, Session
 
-from .. import perturb
-from ..client import Client, Session
 from . import rollouts
 from .spec import Perturbation
 

@@ -25,13 +25,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from reward_critic.client import Client, Correction, Session
+from reward_critic.sb3 import RewardCorrectionCallback, VecRewardCorrection, action_dim
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from tqdm.auto import tqdm
 
-from ..client import Client, Correction, Session
-from ..sb3 import RewardCorrectionCallback, VecRewardCorrection, action_dim
 from . import algos, methods
 from .spec import RunSpec
 

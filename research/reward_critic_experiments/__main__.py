@@ -1,9 +1,9 @@
-"""``python -m reward_critic.experiments``: run and report the paper's experiments.
+"""``python -m reward_critic_experiments``: run and report the paper's experiments.
 
-    python -m reward_critic.experiments list
-    python -m reward_critic.experiments run quick --server 127.0.0.1:50051 --out results/quick.jsonl
-    python -m reward_critic.experiments report results/quick.jsonl --out results/quick
-    python -m reward_critic.experiments synthetic --server 127.0.0.1:50051 --out results/synthetic
+    python -m reward_critic_experiments list
+    python -m reward_critic_experiments run quick --server 127.0.0.1:50051 --out results/quick.jsonl
+    python -m reward_critic_experiments report results/quick.jsonl --out results/quick
+    python -m reward_critic_experiments synthetic --server 127.0.0.1:50051 --out results/synthetic
 """
 
 from __future__ import annotations
@@ -16,17 +16,17 @@ import traceback
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from reward_critic.errors import RewardCriticError
 from tqdm.auto import tqdm
 
-from ..errors import RewardCriticError
-
 if TYPE_CHECKING:
-    from ..client import Client
+    from reward_critic.client import Client
+
     from .spec import RunSpec
 
 
 def _client(args: argparse.Namespace) -> Client:
-    from ..client import Client
+    from reward_critic.client import Client
 
     token = None
     if args.token_file:
@@ -189,7 +189,7 @@ def cmd_replay_report(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m reward_critic.experiments", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m reward_critic_experiments", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
 
     def server_args(p: argparse.ArgumentParser) -> None:

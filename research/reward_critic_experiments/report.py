@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from reward_critic import plot as rc_plot
+from reward_critic.client import History, RoundRecord
 
-from .. import plot as rc_plot
-from ..client import History, RoundRecord
 from .methods import METHODS
 
 #: The 5% margin of the paper's "win/tie: within 95% of the best".

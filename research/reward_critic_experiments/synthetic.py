@@ -22,9 +22,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-
-from ..client import Client
-from ..perturb import gcm_matrix
+from reward_critic.client import Client
+from reward_critic.perturb import gcm_matrix
 
 LO, HI = -1.0, 1.0
 

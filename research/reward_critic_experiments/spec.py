@@ -12,8 +12,7 @@ import json
 from typing import Any
 
 import gymnasium as gym
-
-from .. import perturb
+from reward_critic import perturb
 
 #: Perturbation kinds and the parameter each takes (``omega``'s meaning per kind).
 KINDS = {
