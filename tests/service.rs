@@ -315,6 +315,27 @@ async fn tokens_guard_calls_and_sessions_but_not_health() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
+async fn the_client_reports_the_rewards_a_margin_held() {
+    let dir = tmp();
+    let server = Server::start(dir.path(), &[]);
+    let mut client = server.client().await;
+    // A margin no critic can beat: every reward the mode would move is held as observed.
+    let cautious = client.create_session(SessionConfig { margin: 1000.0, ..drc_config(1) }).await.unwrap();
+    let eager = client.create_session(drc_config(1)).await.unwrap();
+    let data = Task::new(10, -2.0, 3.0, 1).round(2000);
+    for s in [&cautious, &eager] {
+        client.correct(&s.id, &batch(&data), true).await.unwrap();
+    }
+    let held = client.correct(&cautious.id, &batch(&data), false).await.unwrap();
+    let moved = client.correct(&eager.id, &batch(&data), false).await.unwrap();
+    let changed = moved.rewards.iter().zip(&data.observed).filter(|(a, b)| a != b).count() as u64;
+    assert!(changed > 0, "the mode moved nothing: the test shows nothing");
+    assert_eq!(held.held, changed, "held should count exactly what the mode would have moved");
+    assert_eq!(held.rewards, data.observed, "held rewards stay as observed");
+    assert_eq!(moved.held, 0);
+}
+
+#[tokio::test(flavor = "multi_thread")]
 async fn a_deadline_that_passes_mid_round_answers_deadline_exceeded_and_applies_nothing() {
     let dir = tmp();
     let server = Server::start(dir.path(), &[]);

@@ -92,8 +92,29 @@ struct FileMeta<'a> {
     critic: Option<serde_json::Value>,
 }
 
-/// How a decode error says the file's checksum did not match.
-const CORRUPT: &str = "corrupt";
+/// Why a session file's bytes cannot be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum DecodeError {
+    /// The checksum does not match or is missing: the bytes changed after they were
+    /// written. The file is set aside (`.rcs.corrupt`), never loaded.
+    #[error("corrupt: {0}")]
+    Corrupt(String),
+    /// Not a session file this server reads (format, version, or contents that do not fit).
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl From<String> for DecodeError {
+    fn from(reason: String) -> Self {
+        DecodeError::Invalid(reason)
+    }
+}
+
+impl From<&str> for DecodeError {
+    fn from(reason: &str) -> Self {
+        DecodeError::Invalid(reason.to_string())
+    }
+}
 
 /// A save that failed: before the new file replaced the old one (`replaced ==
 /// false`: the disk holds the previous state), or after (the new file is in
@@ -187,7 +208,7 @@ impl Store {
     ///
     /// # Errors
     /// A description of what is wrong with the bytes.
-    pub fn decode(bytes: &[u8]) -> Result<Loaded, String> {
+    pub fn decode(bytes: &[u8]) -> Result<Loaded, DecodeError> {
         let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
         let json = header.metadata().as_ref().and_then(|m| m.get(META_KEY)).ok_or("session metadata missing")?;
@@ -198,12 +219,12 @@ impl Store {
                 let tensors = st.tensors();
                 let got = checksum(json, tensors.iter().map(|(n, v)| (n.as_str(), v.data())));
                 if &got != want {
-                    return Err(format!("{CORRUPT}: checksum {got} does not match the stored {want}"));
+                    return Err(DecodeError::Corrupt(format!("checksum {got} does not match the stored {want}")));
                 }
             }
-            (2 | VERSION, None) => return Err(format!("{CORRUPT}: the checksum is missing")),
+            (2 | VERSION, None) => return Err(DecodeError::Corrupt("the checksum is missing".into())),
             (1, _) => {} // written before checksums
-            (v, _) => return Err(format!("unsupported session file version {v}")),
+            (v, _) => return Err(format!("unsupported session file version {v}").into()),
         }
         let critic = match (meta.version, meta.critic) {
             (VERSION, Some(doc)) => Critic::from_parts(doc, &TensorSource::new(&st, "critic.")),
@@ -385,7 +406,7 @@ impl Store {
     pub fn load(&self, id: &str) -> Result<Loaded, String> {
         let path = self.path(id);
         let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let loaded = Store::decode(&bytes)?;
+        let loaded = Store::decode(&bytes).map_err(|e| e.to_string())?;
         if loaded.meta.id != id {
             return Err(format!("{} holds session {}", path.display(), loaded.meta.id));
         }
@@ -412,20 +433,20 @@ impl Store {
                 }
                 _ => continue,
             }
-            let result = fs::read(&path).map_err(|e| e.to_string()).and_then(|b| Store::decode(&b));
+            let result = fs::read(&path).map_err(|e| DecodeError::Invalid(e.to_string())).and_then(|b| Store::decode(&b));
             match result {
                 Ok(l) if path.file_stem().and_then(|s| s.to_str()) == Some(l.meta.id.as_str()) => {
                     each(Loaded { stored_unix: modified_unix(&path), ..l });
                 }
                 Ok(l) => failed.push((path, format!("file holds session {}, not its file name", l.meta.id))),
-                Err(e) if e.starts_with(CORRUPT) => {
+                Err(e @ DecodeError::Corrupt(_)) => {
                     // Kept for inspection under another name, so it is neither loaded nor lost.
                     let aside = path.with_extension(format!("{EXT}.corrupt"));
                     let moved = fs::rename(&path, &aside)
                         .map_or_else(|r| format!("; not moved aside: {r}"), |()| format!("; moved to {}", aside.display()));
                     failed.push((path, format!("{e}{moved}")));
                 }
-                Err(e) => failed.push((path, e)),
+                Err(e) => failed.push((path, e.to_string())),
             }
         }
         Ok(failed)

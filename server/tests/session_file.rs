@@ -69,7 +69,7 @@ fn a_damaged_version_2_file_is_refused_as_corrupt() {
     let last = damaged.len() - 1; // the last byte of the tensor data
     damaged[last] ^= 0x40;
     let err = Store::decode(&damaged).err().expect("refused");
-    assert!(err.starts_with("corrupt"), "{err}");
+    assert!(matches!(err, reward_critic_server::store::DecodeError::Corrupt(_)), "{err}");
 }
 
 #[test]
@@ -147,6 +147,6 @@ fn a_file_whose_buffer_does_not_fit_is_refused_not_trusted() {
     let nan = version_1_with(|b| b.iter_mut().filter(|(n, _)| n == "buffer.obs").for_each(|(_, v)| v[4] = f32::NAN));
     for (case, bytes) in [("no next_obs", no_next_obs), ("short next_obs", short_next_obs), ("a NaN", nan)] {
         let err = Store::decode(&bytes).err().unwrap_or_else(|| panic!("{case}: loaded"));
-        assert!(err.contains("streaming buffer"), "{case}: {err}");
+        assert!(err.to_string().contains("streaming buffer"), "{case}: {err}");
     }
 }

@@ -159,6 +159,11 @@ pub struct Corrected {
     pub trained: bool,
     pub rounds: u64,
     pub chosen_bins: Option<u32>,
+    /// Rewards the critic would have moved but kept as observed (a `margin`, or the
+    /// `posterior` decoder finding the observation more likely).
+    pub held: u64,
+    /// Rewards moved although the new bin is less than twice as likely as the observed one.
+    pub unsure: u64,
 }
 
 /// The request for `batch` on `session_id`.
@@ -182,7 +187,15 @@ fn corrected(r: pb::CorrectResponse) -> Result<Corrected, Error> {
         return Err(Error::BadResponse("rewards are not float32".into()));
     }
     let rewards = t.to_f32();
-    Ok(Corrected { rewards, corrected: r.corrected, trained: r.trained, rounds: r.rounds, chosen_bins: r.chosen_bins })
+    Ok(Corrected {
+        rewards,
+        corrected: r.corrected,
+        trained: r.trained,
+        rounds: r.rounds,
+        chosen_bins: r.chosen_bins,
+        held: r.held,
+        unsure: r.unsure,
+    })
 }
 
 /// A session config with the method's defaults (set more fields as needed).

@@ -11,30 +11,38 @@ pub(crate) enum Threads {
     All,
 }
 
-/// A strided matrix operand: element `(i, j)` is at `ptr + i * rs + j * cs`.
+/// A strided view of a slice as a matrix operand: element `(i, j)` is
+/// `data[i * rs + j * cs]`. It borrows the slice, and [`matmul`] checks that
+/// every element its shape reaches lies inside it, so the view cannot outlive
+/// its data or read past it.
 #[derive(Clone, Copy)]
-pub(crate) struct Mat {
-    pub ptr: *const f32,
-    pub rs: isize,
-    pub cs: isize,
+pub(crate) struct Mat<'a> {
+    data: &'a [f32],
+    rs: usize,
+    cs: usize,
 }
 
-impl Mat {
+impl<'a> Mat<'a> {
     /// A row-major view of `data` with row stride `rs`, starting at column `col`.
-    pub fn rows(data: &[f32], col: usize, rs: usize) -> Mat {
-        Mat { ptr: data[col..].as_ptr(), rs: rs as isize, cs: 1 }
+    pub fn rows(data: &'a [f32], col: usize, rs: usize) -> Mat<'a> {
+        Mat { data: &data[col..], rs, cs: 1 }
     }
     /// The transpose of a row-major view (reads columns as rows, no copy).
-    pub fn t(self) -> Mat {
-        Mat { ptr: self.ptr, rs: self.cs, cs: self.rs }
+    pub fn t(self) -> Mat<'a> {
+        Mat { data: self.data, rs: self.cs, cs: self.rs }
+    }
+    /// Panics unless an `r x c` matrix through this view stays inside its slice.
+    fn check(&self, r: usize, c: usize, what: &str) {
+        if r > 0 && c > 0 {
+            let last = (r - 1).checked_mul(self.rs).zip((c - 1).checked_mul(self.cs)).and_then(|(a, b)| a.checked_add(b));
+            assert!(last.is_some_and(|l| l < self.data.len()), "matmul {what}: a {r} x {c} view reaches past its slice");
+        }
     }
 }
 
 /// `dst[m x n] = lhs[m x k] * rhs[k x n]`, `dst` row-major with row stride `dst_rs`
-/// starting at `dst_col` of `dst`.
-///
-/// # Safety contract (checked by the callers' shapes)
-/// Every element the strides reach must lie inside the slices the views were made from.
+/// starting at `dst_col` of `dst`. Panics when an operand's shape reaches past its
+/// slice (so the unsafe gemm call below only reads and writes inside them).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn matmul(
     dst: &mut [f32],
@@ -43,19 +51,23 @@ pub(crate) fn matmul(
     m: usize,
     n: usize,
     k: usize,
-    lhs: Mat,
-    rhs: Mat,
+    lhs: Mat<'_>,
+    rhs: Mat<'_>,
     threads: Threads,
 ) {
-    assert!(m == 0 || dst.len() >= dst_col + (m - 1) * dst_rs + n, "matmul destination too small");
+    assert!(m == 0 || n == 0 || dst.len() >= dst_col + (m - 1) * dst_rs + n, "matmul destination too small");
+    assert!(n <= dst_rs || m <= 1, "matmul destination rows overlap");
+    lhs.check(m, k, "lhs");
+    rhs.check(k, n, "rhs");
     // gemm's thread pool only pays off above a few hundred kFLOP.
     let parallelism = if threads == Threads::All && m * n * k >= 1 << 18 && !super::calling_thread_only() {
         gemm::Parallelism::Rayon(rayon::current_num_threads())
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: the views index inside live slices of the right shapes (see callers);
-    // dst does not alias lhs or rhs.
+    // SAFETY: every element gemm reads is inside `lhs.data` or `rhs.data` and every
+    // element it writes inside `dst` (checked above); `dst` is borrowed mutably, so it
+    // cannot alias the operands, which are shared borrows.
     unsafe {
         gemm::gemm(
             m,
@@ -65,12 +77,12 @@ pub(crate) fn matmul(
             1,
             dst_rs as isize,
             false,
-            lhs.ptr,
-            lhs.cs,
-            lhs.rs,
-            rhs.ptr,
-            rhs.cs,
-            rhs.rs,
+            lhs.data.as_ptr(),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr(),
+            rhs.cs as isize,
+            rhs.rs as isize,
             0.0,
             1.0,
             false,
@@ -246,5 +258,15 @@ mod tests {
         let v = Mat::rows(&a, 0, 2);
         matmul(&mut dst, 0, 2, 2, 2, 2, v.t(), v, Threads::One);
         assert_eq!(dst, vec![10.0, 14.0, 14.0, 20.0]);
+    }
+
+    #[test]
+    #[should_panic(expected = "reaches past its slice")]
+    fn matmul_refuses_a_view_that_reaches_past_its_slice() {
+        // Three elements cannot hold a 2 x 2 operand: the fourth read would be out of bounds.
+        let short = [1.0f32, 2.0, 3.0];
+        let full = [1.0f32; 4];
+        let mut dst = vec![0.0f32; 4];
+        matmul(&mut dst, 0, 2, 2, 2, 2, Mat::rows(&short, 0, 2), Mat::rows(&full, 0, 2), Threads::One);
     }
 }
