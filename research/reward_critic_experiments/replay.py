@@ -22,12 +22,12 @@ import pathlib
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 from reward_critic import perturb
-from reward_critic.client import Client, Session
+from reward_critic.client import Client, Method, Session
 
 from . import rollouts
 from .spec import Perturbation
@@ -97,7 +97,7 @@ def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_di
         kwargs["bins"] = "candidates"
     if base == "drc":
         kwargs.update(n_bins=p.n_bins, reward_range=p.range_for(setting.env_id))
-    return client.create_session(obs_dim, act_dim, method=base, **kwargs)
+    return client.create_session(obs_dim, act_dim, method=cast(Method, base), **kwargs)
 
 
 def with_own_range(setting: Setting, rewards: np.ndarray) -> Setting:

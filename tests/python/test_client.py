@@ -1,5 +1,6 @@
 """The Python client against the real server: every contract call and error class."""
 
+import dataclasses
 import json
 import socket
 
@@ -257,3 +258,20 @@ def test_the_config_is_typed_and_echoes_the_settings_in_effect(client):
             client.create_session(3, 1, **bad)
         assert refused.value.field == "decoder"
 
+
+
+@pytest.mark.parametrize("kw", [
+    dict(method="none"),
+    dict(method="re"),
+    dict(method="drc", n_bins=4, reward_range=(0, 4), round_size=100, replay=200),
+    dict(method="gdrc"),
+    dict(method="gdrc", bins="candidates", margin=0.4),
+    dict(method="drc", n_bins=2, reward_range=(-2, 2), confusion_matrix=[[0.8, 0.2], [0.3, 0.7]], decoder="mixture"),
+    dict(method="sr_w", n_bins=2, reward_range=(-2, 2), confusion_matrix=[[0.8, 0.2], [0.3, 0.7]]),
+])
+def test_a_session_config_creates_a_session_with_the_same_settings(client, kw):
+    first = client.create_session(3, 1, **kw)
+    again = client.create_session_from(first.config)
+    assert again.id != first.id and again.config == first.config
+    changed = client.create_session_from(dataclasses.replace(first.config, seed=first.config.seed + 5))
+    assert changed.config == dataclasses.replace(first.config, seed=first.config.seed + 5)

@@ -8,7 +8,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Protocol, TypeVar, cast, overload
+from typing import Any, Literal, Protocol, TypeVar, cast, overload
 
 import grpc
 import numpy as np
@@ -40,6 +40,18 @@ def _tensor(values: ArrayLike, rows: int | None = None) -> pb.Tensor:
 def _array(t: pb.Tensor) -> npt.NDArray[np.float32]:
     # A writable float32 copy: np.frombuffer over the message's bytes would be read-only.
     return np.frombuffer(t.data, dtype="<f4").astype(np.float32, copy=True)
+
+
+#: The correction methods (``create_session(method=...)``).
+Method = Literal["none", "re", "sr_w", "sr", "drc", "gdrc"]
+#: What the critic reads (``features=``).
+Feature = Literal["obs", "action", "next_obs"]
+Loss = Literal["plain", "ordinal"]
+Selector = Literal["paper", "knee"]
+Bins = Literal["lattice", "candidates"]
+RangeEstimate = Literal["percentile", "edge"]
+BinValue = Literal["center", "upper_edge"]
+Decoder = Literal["mode", "posterior", "likelihood", "mixture"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -604,8 +616,8 @@ class Client:
         self,
         obs_dim: int,
         act_dim: int,
-        method: str = "gdrc",
-        features: Sequence[str] = ("obs", "action"),
+        method: Method = "gdrc",
+        features: Sequence[Feature] = ("obs", "action"),
         n_bins: int | None = None,
         reward_range: tuple[float, float] | None = None,
         candidates: Sequence[int] | None = None,
@@ -617,17 +629,17 @@ class Client:
         replay: int | None = None,
         seed: int = 0,
         *,
-        loss: str | None = None,
-        selector: str | None = None,
+        loss: Loss | None = None,
+        selector: Selector | None = None,
         vote_decay: float | None = None,
         range_percentiles: tuple[float, float] | None = None,
-        range_estimate: str | None = None,
+        range_estimate: RangeEstimate | None = None,
         range_window: int | None = None,
         sr_key_step: float | None = None,
-        sr_bin_value: str | None = None,
-        bins: str | None = None,
+        sr_bin_value: BinValue | None = None,
+        bins: Bins | None = None,
         margin: float | None = None,
-        decoder: str | None = None,
+        decoder: Decoder | None = None,
         ttl: float | None = None,
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
@@ -704,6 +716,27 @@ class Client:
         ttl_seconds = 0 if ttl is None else max(1, round(ttl))
         msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c, ttl_seconds=ttl_seconds))
         return self._session(msg)
+
+    def create_session_from(self, config: SessionConfig, *, ttl: float | None = None) -> Session:
+        """Creates a session with the settings of ``config``, as another session reports
+        them (``session.config``) or as :func:`dataclasses.replace` changed them: a fresh
+        critic with the same settings.
+
+        :raises InvalidArgument: naming the bad setting.
+        """
+        c = config
+        return self.create_session(
+            c.obs_dim, c.act_dim, cast(Method, c.method), cast(Sequence[Feature], c.features), c.n_bins, c.reward_range,
+            c.candidates or None, c.confusion_matrix, c.hidden or None, c.lr if c.lr is not None else 1e-3, c.train_steps,
+            c.round_size, c.replay, c.seed,
+            loss=cast(Loss, c.loss) if c.loss else None, selector=cast(Selector, c.selector) if c.selector else None,
+            vote_decay=c.vote_decay, range_percentiles=c.range_percentiles,
+            range_estimate=cast(RangeEstimate, c.range_estimate) if c.range_estimate else None,
+            range_window=c.range_window, sr_key_step=c.sr_key_step,
+            sr_bin_value=cast(BinValue, c.sr_bin_value) if c.sr_bin_value else None,
+            bins=cast(Bins, c.bins) if c.bins else None, margin=c.margin,
+            decoder=cast(Decoder, c.decoder) if c.decoder else None, ttl=ttl,
+        )
 
     def _session(self, msg: pb.Session) -> Session:
         return Session(self, msg)
