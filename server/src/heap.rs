@@ -11,14 +11,18 @@
 //! next round's copy.
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::sync::LazyLock;
+use std::time::Instant;
 
-/// Milliseconds since the epoch of the latest rate-limited trim.
+/// The monotonic clock's origin for [`LAST_TRIM_MS`] (a wall clock can step back).
+static ORIGIN: LazyLock<Instant> = LazyLock::new(Instant::now);
+/// Milliseconds after [`ORIGIN`] of the latest rate-limited trim (0: none yet).
 static LAST_TRIM_MS: AtomicU64 = AtomicU64::new(0);
 
 /// [`trim`], unless one ran in the last second.
 pub fn trim_at_most_every_second() {
-    let now = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
+    // Offset by a second, so that the first call trims.
+    let now = ORIGIN.elapsed().as_millis() as u64 + 1000;
     let last = LAST_TRIM_MS.load(Ordering::Relaxed);
     if now.saturating_sub(last) >= 1000 && LAST_TRIM_MS.compare_exchange(last, now, Ordering::Relaxed, Ordering::Relaxed).is_ok()
     {

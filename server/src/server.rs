@@ -23,6 +23,11 @@ use crate::registry::{Limits, Registry};
 use crate::store::Store;
 use crate::web::{self, Web};
 
+/// Idle time before the kernel probes a connection's peer. A backstop only: the
+/// HTTP/2 pings (`--keepalive-interval`, default 30 s) find a gone peer first; this
+/// catches a peer that went away before the HTTP/2 handshake finished.
+const TCP_KEEPALIVE: Duration = Duration::from_secs(60);
+
 /// The gRPC service name health reports on (besides the whole server, "").
 pub const SERVICE_NAME: &str = "reward_critic.v1.RewardCritic";
 
@@ -207,7 +212,7 @@ pub async fn run(listener: TcpListener, config: ServerConfig, shutdown: impl Fut
     let idle_limit = config.max_connection_idle;
     let incoming = TcpIncoming::from(listener)
         .with_nodelay(Some(true))
-        .with_keepalive(Some(Duration::from_secs(60)))
+        .with_keepalive(Some(TCP_KEEPALIVE))
         .map(move |conn| conn.map(|tcp| IdleIo::new(tcp, idle_limit)));
     let mut server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
         let _ = stop_rx.await;

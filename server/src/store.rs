@@ -56,6 +56,12 @@ const META_KEY: &str = "reward_critic.session";
 const CHECKSUM_KEY: &str = "reward_critic.sha256";
 /// The sample log's record marker.
 const LOG_MAGIC: &[u8; 4] = b"RCW1";
+/// A sample-log record's header: the magic (4 bytes), the sequence (u64) and the four
+/// float counts (u64 each: obs, actions, rewards, next_obs). The floats follow, then
+/// the first [`LOG_SUM`] bytes of the SHA-256 of header and floats.
+const LOG_HEADER: usize = 4 + 8 + 4 * 8;
+/// Bytes of the record's checksum.
+const LOG_SUM: usize = 8;
 /// The sample log's length field for an absent `next_obs`.
 const NO_NEXT_OBS: u64 = u64::MAX;
 /// 3: one document, prefixed tensors. 2 (the critic nested as bytes) and 1 (2 without
@@ -323,7 +329,7 @@ impl Store {
             return Ok(());
         }
         let floats = [batch.obs, batch.actions, batch.rewards, batch.next_obs.unwrap_or(&[])];
-        let mut rec = Vec::with_capacity(52 + 4 * floats.iter().map(|f| f.len()).sum::<usize>());
+        let mut rec = Vec::with_capacity(LOG_HEADER + LOG_SUM + 4 * floats.iter().map(|f| f.len()).sum::<usize>());
         rec.extend_from_slice(LOG_MAGIC);
         rec.extend_from_slice(&seq.to_le_bytes());
         for f in &floats[..3] {
@@ -335,7 +341,7 @@ impl Store {
             rec.extend_from_slice(f32_bytes(f));
         }
         let sum = Sha256::digest(&rec);
-        rec.extend_from_slice(&sum[..8]);
+        rec.extend_from_slice(&sum[..LOG_SUM]);
         let mut f = OpenOptions::new().create(true).append(true).open(self.log_path(id))?;
         let before = f.metadata()?.len();
         let written = f.write_all(&rec).and_then(|()| f.sync_data());
@@ -359,19 +365,21 @@ impl Store {
         let mut out = Vec::new();
         let mut at = 0;
         let u64_at = |b: &[u8], i: usize| b.get(i..i + 8).map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes")));
-        while at + 44 <= bytes.len() && &bytes[at..at + 4] == LOG_MAGIC {
+        while at + LOG_HEADER <= bytes.len() && &bytes[at..at + 4] == LOG_MAGIC {
             let seq = u64_at(&bytes, at + 4).expect("in bounds");
             let raw: Vec<u64> = (0..4).map(|k| u64_at(&bytes, at + 12 + 8 * k).expect("in bounds")).collect();
             let has_next = raw[3] != NO_NEXT_OBS;
             let lens: Vec<usize> = raw.iter().map(|&l| if l == NO_NEXT_OBS { 0 } else { l as usize }).collect();
             let Some(body) = lens.iter().try_fold(0usize, |acc, &l| acc.checked_add(l.checked_mul(4)?)) else { break };
-            let Some(end) = (at + 44).checked_add(body).filter(|e| e.checked_add(8).is_some_and(|t| t <= bytes.len())) else {
+            let Some(end) =
+                (at + LOG_HEADER).checked_add(body).filter(|e| e.checked_add(LOG_SUM).is_some_and(|t| t <= bytes.len()))
+            else {
                 break;
             };
-            if Sha256::digest(&bytes[at..end])[..8] != bytes[end..end + 8] {
+            if Sha256::digest(&bytes[at..end])[..LOG_SUM] != bytes[end..end + LOG_SUM] {
                 break;
             }
-            let mut cursor = at + 44;
+            let mut cursor = at + LOG_HEADER;
             let mut take = |n: usize| {
                 let v: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[cursor..cursor + 4 * n]);
                 cursor += 4 * n;
@@ -379,7 +387,7 @@ impl Store {
             };
             let (obs, actions, rewards, next) = (take(lens[0]), take(lens[1]), take(lens[2]), take(lens[3]));
             out.push((seq, Samples { obs, actions, rewards, next_obs: has_next.then_some(next) }));
-            at = end + 8;
+            at = end + LOG_SUM;
         }
         out
     }

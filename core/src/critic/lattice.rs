@@ -58,9 +58,13 @@ pub const MIN_CONFIDENCE: f64 = 0.15;
 /// A spacing coarser than a quarter of the observed span must be exact (e.g.
 /// CartPole's {-1, +1}): ordinary reward changes look like a coarse lattice.
 const COARSE_SHARE: f64 = 0.25;
+/// A lattice this confident is exact (every jumping pair on it): it needs no check
+/// in jumps of two steps and may be coarse.
 const EXACT_CONFIDENCE: f64 = 0.9;
 /// Finest spacing searched: the span over this many steps.
 const MAX_STEPS: f64 = 64.0;
+/// Coarse spacings tried between `span` and `span / MAX_STEPS`, geometrically: a
+/// ratio of 64^(1/319), about 1.3% apart.
 const GRID: usize = 320;
 /// Diffs scored on the grid (the most recent); the refinement uses all.
 const SCORED: usize = 8000;
@@ -68,6 +72,27 @@ const SCORED: usize = 8000;
 const MIN_JUMPS: usize = 40;
 /// Rows whose neighbours are searched per round (the most recent).
 const NEIGHBOUR_ROWS: usize = 4096;
+/// Points of the fine search around a coarse candidate ([`best_near`]): the coarse
+/// grid is geometric with ratio `r`, so its neighbours lie a factor `r` apart; 41
+/// points over `+-(r - 1)` put the fine step near 5% of that gap, well inside the
+/// quarter-step basin from which [`refine`] converges.
+const FINE_POINTS: usize = 40;
+/// A pair counts as on the lattice within this share of a step of a lattice point
+/// ([`refine`]): half a step would assign every pair to some point; a quarter keeps
+/// the pairs of neighbouring points apart while noise stays below a quarter step.
+const ON_LATTICE: f64 = 0.25;
+/// Scores this close to the best count as tied when the coarsest spacing is picked:
+/// an exact lattice scores 1 at `l` and at every `l / m`, and sampling makes the
+/// tied scores differ in the second decimal.
+const TIED_SCORE: f64 = 0.02;
+/// Multiples of the found spacing tried, coarsest first ([`estimate`]): with a tiny
+/// perturbation step every `l / m` scores as well as `l`, and the coarsest multiple
+/// that still scores nearly as well gives the same correction with fewer bins.
+const MULTIPLES: [f64; 3] = [4.0, 3.0, 2.0];
+/// How close (in factor) the fine search around a multiple looks.
+const MULTIPLE_WIDTH: f64 = 0.02;
+/// A multiple replaces the spacing when it keeps this share of its score.
+const MULTIPLE_KEEPS: f64 = 0.9;
 
 /// Differences of observed rewards over pairs from `source`, for a round of
 /// `rewards` with features `x` (`[rows, width]`).
@@ -279,8 +304,8 @@ fn score_beyond(diffs: &[f32], l: f64, steps: f64) -> (f64, usize) {
 
 /// The best-scoring spacing near `l` (within a factor `1 +- width`), on a fine grid.
 fn best_near(diffs: &[f32], l: f64, width: f64, min_jumps: usize) -> Option<(f64, f64)> {
-    (0..=40)
-        .map(|i| l * (1.0 - width + 2.0 * width * i as f64 / 40.0))
+    (0..=FINE_POINTS)
+        .map(|i| l * (1.0 - width + 2.0 * width * i as f64 / FINE_POINTS as f64))
         .filter_map(|c| {
             let (s, n) = score(diffs, c);
             (n >= min_jumps && s.is_finite()).then_some((c, s))
@@ -296,7 +321,7 @@ fn refine(diffs: &[f32], mut l: f64) -> f64 {
         for &d in diffs {
             let d = d as f64;
             let j = (d / l).round();
-            if j != 0.0 && (d - j * l).abs() < 0.25 * l {
+            if j != 0.0 && (d - j * l).abs() < ON_LATTICE * l {
                 dj += d * j;
                 jj += j * j;
             }
@@ -326,13 +351,13 @@ pub fn estimate(diffs: &[f32], span: f64, source: PairSource) -> Option<Lattice>
         .collect();
     let best = grid.iter().map(|g| g.1).fold(f64::NEG_INFINITY, f64::max);
     // The coarsest of the (near-)best: an exact lattice scores 1 at every `l_r / m`.
-    let (coarse, _) = *grid.iter().find(|g| g.1 >= best - 0.02)?;
+    let (coarse, _) = *grid.iter().find(|g| g.1 >= best - TIED_SCORE)?;
     let (mut l, s) = best_near(scored, coarse, ratio - 1.0, min_jumps)?;
     // With tiny `delta` every `l_r / m` scores as well as `l_r`: prefer the
     // coarsest multiple that scores nearly as well (fewer bins, same correction).
-    for m in [4.0, 3.0, 2.0] {
-        if let Some((lm, sm)) = best_near(scored, m * l, 0.02, min_jumps) {
-            if lm <= span && sm >= 0.9 * s {
+    for m in MULTIPLES {
+        if let Some((lm, sm)) = best_near(scored, m * l, MULTIPLE_WIDTH, min_jumps) {
+            if lm <= span && sm >= MULTIPLE_KEEPS * s {
                 l = lm;
                 break;
             }
