@@ -324,7 +324,7 @@ impl CriticConfig {
             Method::None | Method::Sr | Method::SrW => 0,
             Method::Re => mlp(1),
             Method::Drc => mlp(self.n_bins.unwrap_or(2) as u64),
-            Method::Gdrc if self.bins == Bins::Lattice => mlp(super::gdrc::MAX_BINS as u64),
+            Method::Gdrc if self.bins == Bins::Lattice => mlp(super::methods::gdrc::MAX_BINS as u64),
             Method::Gdrc => self.candidates.iter().fold(0u64, |acc, &n| acc.saturating_add(mlp(n as u64))),
         }
     }
@@ -445,7 +445,7 @@ impl CriticConfig {
         }
         match (self.method, &self.confusion_matrix) {
             (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),
-            (Method::SrW | Method::Drc, Some(c)) => super::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
+            (Method::SrW | Method::Drc, Some(c)) => super::methods::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
             (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w and drc")),
             _ => {}
         }

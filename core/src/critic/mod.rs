@@ -4,40 +4,32 @@
 //!
 //! Nothing here knows about gRPC; the service wraps a `Critic` per session.
 
-mod batch;
-mod classifier;
 mod config;
-mod confusion;
 mod error;
-mod gdrc;
-mod history;
-mod labels;
-pub mod lattice;
-mod posterior;
-mod range;
-mod regression;
-mod rounds;
-pub mod select;
+mod methods;
+mod session;
 mod state;
 
+pub use methods::{lattice, select};
+
 #[cfg(feature = "check-count")]
-pub use batch::checks_run;
-pub use batch::{Batch, Checked, CheckedSamples};
+pub use session::batch::checks_run;
+pub use session::batch::{Batch, Checked, CheckedSamples};
 pub use config::{BinValue, Bins, CriticConfig, Decoding, Feature, Loss, MatrixDecoder, Method, RangeEstimate, Selector};
 pub use error::{InvalidArgument, StateError};
-pub use gdrc::{Grid, Regime};
-pub use history::{History, RoundRecord, HISTORY_LIMIT};
-pub use labels::Discretization;
-pub use lattice::{Lattice, PairSource};
-pub use posterior::SelfCheck;
-pub use range::RangeWindow;
-pub use rounds::{Outcome, Rounds, Samples};
+pub use methods::gdrc::{Grid, Regime};
+pub use session::history::{History, RoundRecord, HISTORY_LIMIT};
+pub use methods::labels::Discretization;
+pub use methods::lattice::{Lattice, PairSource};
+pub use methods::posterior::SelfCheck;
+pub use methods::range::RangeWindow;
+pub use session::rounds::{Outcome, Rounds, Samples};
 pub use state::{f32_bytes, StateParts, TensorSource};
 
-use classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
-use confusion::ConfusionCorrector;
-use gdrc::LatticeGdrc;
-use regression::Regressor;
+use methods::classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
+use methods::confusion::ConfusionCorrector;
+use methods::gdrc::LatticeGdrc;
+use methods::regression::Regressor;
 use serde::Serialize;
 
 /// The result of a correction.

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Selector;
+use crate::critic::config::Selector;
 
 /// The candidate index a selector picks from cross-entropies `ce` of candidates
 /// in increasing bin count.

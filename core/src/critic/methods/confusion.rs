@@ -5,8 +5,8 @@
 
 use std::collections::HashMap;
 
-use super::config::BinValue;
-use super::error::{invalid, InvalidArgument};
+use crate::critic::config::BinValue;
+use crate::critic::error::{invalid, InvalidArgument};
 use super::labels::Discretization;
 
 /// Checks that `c` is `n x n`, finite, non-negative, rows summing to 1, invertible.

@@ -3,7 +3,7 @@
 
 use std::collections::VecDeque;
 
-use super::config::RangeEstimate;
+use crate::critic::config::RangeEstimate;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct RangeWindow {

@@ -11,7 +11,7 @@
 //! an invertible `C`, as for SR_W). The paper's own GCM breaks the first at
 //! omega 0.9 with 17 bins (most rows peak off the diagonal).
 
-use super::config::{Loss, MatrixDecoder, RangeEstimate, Selector};
+use crate::critic::config::{Loss, MatrixDecoder, RangeEstimate, Selector};
 use super::labels::Discretization;
 use super::posterior::{posterior_bin, SelfCheck};
 use super::range::RangeWindow;
@@ -405,7 +405,7 @@ pub struct ClassifierSettings {
     pub seed: u64,
 }
 
-pub(super) fn argmax(v: &[f32]) -> usize {
+pub(crate) fn argmax(v: &[f32]) -> usize {
     let mut best = 0;
     for (i, &x) in v.iter().enumerate() {
         if x > v[best] {

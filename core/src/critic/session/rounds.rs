@@ -9,7 +9,7 @@
 //!   corrected by the current critic.
 //! - `train = false`: inference only; nothing is stored.
 
-use super::{Batch, Checked, Correction, Critic, CriticConfig, Feature, History, InvalidArgument, RoundRecord};
+use crate::critic::{Batch, Checked, Correction, Critic, CriticConfig, Feature, History, InvalidArgument, RoundRecord};
 
 /// Owned samples, row-major, oldest first.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -284,7 +284,7 @@ mod tests {
         let gdrc = streaming(Method::Gdrc);
         assert_eq!((gdrc.critic().stats().samples_seen, gdrc.critic().stats().rounds), (100, 10));
         let crate::critic::Model::Classifier(c) = &gdrc.critic().model else { panic!("candidates GDRC") };
-        let crate::critic::classifier::RangeSource::Estimated { window, .. } = &c.range_source else { panic!("estimated range") };
+        let crate::critic::methods::classifier::RangeSource::Estimated { window, .. } = &c.range_source else { panic!("estimated range") };
         assert_eq!(window.len(), 100, "each reward once in the range window");
         let sr = streaming(Method::Sr);
         let crate::critic::Model::Confusion(c) = &sr.critic().model else { panic!("SR") };

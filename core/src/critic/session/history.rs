@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Lattice, Regime, SelfCheck, Stats};
+use crate::critic::{Lattice, Regime, SelfCheck, Stats};
 
 /// Records kept at most per session (about 300 bytes each in memory).
 pub const HISTORY_LIMIT: usize = 1000;
@@ -189,7 +189,7 @@ mod tests {
     #[test]
     fn a_record_measures_what_the_correction_changed() {
         let stats = Stats {
-            method: super::super::Method::Drc,
+            method: crate::critic::Method::Drc,
             samples_seen: 4,
             rounds: 1,
             reward_range: Some((0.0, 2.0)),

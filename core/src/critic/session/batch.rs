@@ -5,8 +5,8 @@
 //! paths (training, inference, the streaming buffer) take only that. So a
 //! request is checked once, however many layers it passes through.
 
-use super::config::{CriticConfig, Feature};
-use super::error::{invalid, InvalidArgument};
+use crate::critic::config::{CriticConfig, Feature};
+use crate::critic::error::{invalid, InvalidArgument};
 use super::rounds::Samples;
 
 /// How many batches [`Batch::check`] has checked in this process (feature
