@@ -445,7 +445,9 @@ impl CriticConfig {
         }
         match (self.method, &self.confusion_matrix) {
             (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),
-            (Method::SrW | Method::Drc, Some(c)) => super::methods::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?,
+            (Method::SrW | Method::Drc, Some(c)) => {
+                super::methods::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?
+            }
             (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w and drc")),
             _ => {}
         }

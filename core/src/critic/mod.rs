@@ -12,17 +12,17 @@ mod state;
 
 pub use methods::{lattice, select};
 
-#[cfg(feature = "check-count")]
-pub use session::batch::checks_run;
-pub use session::batch::{Batch, Checked, CheckedSamples};
 pub use config::{BinValue, Bins, CriticConfig, Decoding, Feature, Loss, MatrixDecoder, Method, RangeEstimate, Selector};
 pub use error::{InvalidArgument, StateError};
 pub use methods::gdrc::{Grid, Regime};
-pub use session::history::{History, RoundRecord, HISTORY_LIMIT};
 pub use methods::labels::Discretization;
 pub use methods::lattice::{Lattice, PairSource};
 pub use methods::posterior::SelfCheck;
 pub use methods::range::RangeWindow;
+#[cfg(feature = "check-count")]
+pub use session::batch::checks_run;
+pub use session::batch::{Batch, Checked, CheckedSamples};
+pub use session::history::{History, RoundRecord, HISTORY_LIMIT};
 pub use session::rounds::{Outcome, Rounds, Samples};
 pub use state::{f32_bytes, StateParts, TensorSource};
 

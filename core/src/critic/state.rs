@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 #[cfg(not(target_endian = "little"))]
 compile_error!("states are stored as little-endian float32 by a plain cast: little-endian targets only");
 
-use super::methods::classifier::RangeSource;
 use super::error::StateError;
+use super::methods::classifier::RangeSource;
 use super::{Critic, CriticConfig, Grid, Lattice, Model, RangeWindow, Regime, SelfCheck};
 use crate::nn::{Adam, Ensemble};
 

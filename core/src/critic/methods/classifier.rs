@@ -11,11 +11,11 @@
 //! an invertible `C`, as for SR_W). The paper's own GCM breaks the first at
 //! omega 0.9 with 17 bins (most rows peak off the diagonal).
 
-use crate::critic::config::{Loss, MatrixDecoder, RangeEstimate, Selector};
 use super::labels::Discretization;
 use super::posterior::{posterior_bin, SelfCheck};
 use super::range::RangeWindow;
 use super::select::{select, Votes};
+use crate::critic::config::{Loss, MatrixDecoder, RangeEstimate, Selector};
 use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
 
 /// Where the discretization's range comes from.

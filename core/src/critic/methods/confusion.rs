@@ -5,9 +5,9 @@
 
 use std::collections::HashMap;
 
+use super::labels::Discretization;
 use crate::critic::config::BinValue;
 use crate::critic::error::{invalid, InvalidArgument};
-use super::labels::Discretization;
 
 /// Checks that `c` is `n x n`, finite, non-negative, rows summing to 1, invertible.
 pub(crate) fn validate_matrix(c: &[Vec<f64>], n: usize) -> Result<(), InvalidArgument> {

@@ -5,9 +5,9 @@
 //! paths (training, inference, the streaming buffer) take only that. So a
 //! request is checked once, however many layers it passes through.
 
+use super::rounds::Samples;
 use crate::critic::config::{CriticConfig, Feature};
 use crate::critic::error::{invalid, InvalidArgument};
-use super::rounds::Samples;
 
 /// How many batches [`Batch::check`] has checked in this process (feature
 /// `check-count`, for the test that counts one check per request).

@@ -284,7 +284,9 @@ mod tests {
         let gdrc = streaming(Method::Gdrc);
         assert_eq!((gdrc.critic().stats().samples_seen, gdrc.critic().stats().rounds), (100, 10));
         let crate::critic::Model::Classifier(c) = &gdrc.critic().model else { panic!("candidates GDRC") };
-        let crate::critic::methods::classifier::RangeSource::Estimated { window, .. } = &c.range_source else { panic!("estimated range") };
+        let crate::critic::methods::classifier::RangeSource::Estimated { window, .. } = &c.range_source else {
+            panic!("estimated range")
+        };
         assert_eq!(window.len(), 100, "each reward once in the range window");
         let sr = streaming(Method::Sr);
         let crate::critic::Model::Confusion(c) = &sr.critic().model else { panic!("SR") };
