@@ -55,6 +55,10 @@ spec:
               value: "300"
             - name: REWARD_CRITIC_SESSION_TTL
               value: "2592000"
+            # Mutual TLS instead of (or beside) tokens: mount a certificate, its key and the
+            # client CA from a Secret and set REWARD_CRITIC_TLS_CERT, REWARD_CRITIC_TLS_KEY and
+            # REWARD_CRITIC_TLS_CLIENT_CA (deploy/README.md, "TLS"); then replace the gRPC
+            # probes below with exec probes.
             - name: REWARD_CRITIC_LOG_FORMAT
               value: json
           ports:
