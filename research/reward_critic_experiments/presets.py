@@ -184,6 +184,19 @@ PRESETS: dict[str, Preset] = {
             steps=20_000,
         ),
         Preset(
+            "reacher-ppo-screen",
+            "Reacher-v5, PPO (the paper's settings), 100k steps: does corruption cost a MuJoCo agent? "
+            "GCM n_r=10 with one matrix, omega 0.5/0.7, clean against none and default GDRC, 3 seeds. "
+            "Nearly every Reacher reward lies in the top bin of (-12, 0), so the GCM's shifts of "
+            "1.2 bury the reward's signal (a few tenths) in noise",
+            ("Reacher-v5",),
+            "ppo",
+            tuple(Perturbation("gcm", omega=w, n_bins=10, matrix_seed=0) for w in (0.5, 0.7)),
+            ("clean", "none", "gdrc"),
+            seeds=(0, 1, 2),
+            steps=100_000,
+        ),
+        Preset(
             "hopper-ppo-gcm",
             "Hopper-v5, PPO (4000-step epochs, the paper's sizes), GCM n_r=10, omega 0.3/0.7, 200k steps",
             ("Hopper-v5",),
