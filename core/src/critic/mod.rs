@@ -127,7 +127,7 @@ impl Critic {
             // A range the user gave is the truth's: outliers are real rewards. Estimated
             // ranges (GDRC without one) keep pulling outliers inside.
             clip_outliers: config.reward_range.is_some(),
-            posterior: config.decoding == Decoding::Posterior,
+            decoding: config.decoding,
             seed: config.seed,
         };
         let model = match config.method {

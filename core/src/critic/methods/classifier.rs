@@ -15,7 +15,7 @@ use super::labels::Discretization;
 use super::posterior::{posterior_bin, SelfCheck};
 use super::range::RangeWindow;
 use super::select::{select, Votes};
-use crate::critic::config::{Loss, MatrixDecoder, RangeEstimate, Selector};
+use crate::critic::config::{Decoding, Loss, MatrixDecoder, RangeEstimate, Selector};
 use crate::nn::{Adam, Ensemble, EnsembleSpec, Workspace};
 
 /// Where the discretization's range comes from.
@@ -112,10 +112,9 @@ impl Decode {
 
     /// The matrix-free decoder the settings ask for.
     pub fn of(settings: &ClassifierSettings) -> Self {
-        if settings.posterior {
-            Decode::Posterior
-        } else {
-            Decode::Mode
+        match settings.decoding {
+            Decoding::Mode => Decode::Mode,
+            Decoding::Posterior => Decode::Posterior,
         }
     }
 
@@ -400,8 +399,8 @@ pub struct ClassifierSettings {
     pub margin: f32,
     /// The user gave the range: outliers take their edge bin's label (see [`Classifier`]).
     pub clip_outliers: bool,
-    /// Decode with the observed reward (`Decoding::Posterior`).
-    pub posterior: bool,
+    /// How a session without a known matrix decodes (see `CriticConfig::decoding`).
+    pub decoding: Decoding,
     pub seed: u64,
 }
 
