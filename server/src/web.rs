@@ -27,8 +27,9 @@ use crate::registry::{Registry, Resident, ServiceError};
 use reward_critic::critic::{Method, RoundRecord, Stats};
 
 const PAGE: &str = include_str!("web/index.html");
-/// Records per detail response; the page asks again for the rest.
-const RECORDS_PER_RESPONSE: usize = 1000;
+/// Records per detail response: a session's whole history (it holds at most this many),
+/// so the page needs one request; it asks again only for rounds added since.
+const RECORDS_PER_RESPONSE: usize = reward_critic::critic::HISTORY_LIMIT;
 
 #[derive(Clone)]
 pub struct Web {
