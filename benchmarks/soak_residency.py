@@ -30,19 +30,13 @@ import time
 import urllib.request
 
 import numpy as np
-
 import reward_critic as rc
+from soak import rss_mib  # benchmarks/soak.py: the server's RSS from /proc
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIG = dict(method="drc", n_bins=10, reward_range=(0.0, 10.0), hidden=(64, 64), round_size=200, replay=200)
 IDLE, TTL = 2, 6
 
-
-def rss_mib(pid: int) -> float:
-    for line in open(f"/proc/{pid}/status"):
-        if line.startswith("VmRSS"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def free_port() -> int:

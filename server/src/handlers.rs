@@ -203,10 +203,9 @@ impl RewardCritic for Handlers {
 
     async fn get_session(&self, req: Request<pb::GetSessionRequest>) -> Result<Response<pb::Session>, Status> {
         observed("GetSession", deadline(&req), async {
-            let id = &req.get_ref().session_id;
-            let session = self.registry.resident(&tenant(&req), id)?;
+            let (session, loaded) = self.registry.resident(&tenant(&req), &req.get_ref().session_id)?;
             session.touch();
-            Ok(Response::new(session_pb(&session, self.registry.is_loaded(id))))
+            Ok(Response::new(session_pb(&session, loaded)))
         })
         .await
     }
@@ -214,7 +213,7 @@ impl RewardCritic for Handlers {
     async fn list_sessions(&self, req: Request<pb::ListSessionsRequest>) -> Result<Response<pb::ListSessionsResponse>, Status> {
         observed("ListSessions", deadline(&req), async {
             let sessions = self.registry.list(&tenant(&req))?;
-            let sessions = sessions.iter().map(|s| session_pb(s, self.registry.is_loaded(&s.meta.id))).collect();
+            let sessions = sessions.iter().map(|(s, loaded)| session_pb(s, *loaded)).collect();
             Ok(Response::new(pb::ListSessionsResponse { sessions }))
         })
         .await

@@ -127,11 +127,10 @@ async fn sessions(State(web): State<Web>, headers: HeaderMap) -> Response {
         Err(r) => return r,
     };
     match web.registry.list(&owner) {
-        Ok(list) => Json(SessionList {
-            auth: web.auth.enabled(),
-            sessions: list.iter().map(|s| summary(s, web.registry.is_loaded(&s.meta.id))).collect(),
-        })
-        .into_response(),
+        Ok(list) => {
+            Json(SessionList { auth: web.auth.enabled(), sessions: list.iter().map(|(s, loaded)| summary(s, *loaded)).collect() })
+                .into_response()
+        }
         Err(e) => refused(&e),
     }
 }

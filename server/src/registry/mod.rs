@@ -329,31 +329,33 @@ impl Registry {
         Ok(params)
     }
 
-    /// The caller's session as it stays in memory, loaded or not: what
-    /// GetSession and the session list show (never reads a file).
+    /// The caller's slot of session `id`, seen through `view` under the map's read lock.
     ///
     /// # Errors
     /// NOT_FOUND, or PERMISSION_DENIED for another tenant's session.
-    pub fn resident(&self, owner: &str, id: &str) -> Result<Arc<Resident>, ServiceError> {
+    fn slot<T>(&self, owner: &str, id: &str, view: impl FnOnce(&Slot) -> T) -> Result<T, ServiceError> {
         self.check_ready()?;
         let map = read(&self.sessions);
         let slot = map.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
         if slot.resident.meta.owner != owner {
             return Err(ServiceError::PermissionDenied(id.to_string()));
         }
-        Ok(slot.resident.clone())
+        Ok(view(slot))
+    }
+
+    /// The caller's session as it stays in memory, and whether it is loaded: what
+    /// GetSession and the session list show (never reads a file).
+    ///
+    /// # Errors
+    /// NOT_FOUND, or PERMISSION_DENIED for another tenant's session.
+    pub fn resident(&self, owner: &str, id: &str) -> Result<(Arc<Resident>, bool), ServiceError> {
+        self.slot(owner, id, |s| (s.resident.clone(), s.loaded.is_some()))
     }
 
     /// The caller's session, when it is in memory; `Ok(None)` when it must be
     /// loaded first ([`Registry::get`]).
     fn get_loaded(&self, owner: &str, id: &str) -> Result<Option<Arc<Session>>, ServiceError> {
-        self.check_ready()?;
-        let map = read(&self.sessions);
-        let slot = map.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
-        if slot.resident.meta.owner != owner {
-            return Err(ServiceError::PermissionDenied(id.to_string()));
-        }
-        Ok(slot.loaded.clone())
+        self.slot(owner, id, |s| s.loaded.clone())
     }
 
     /// The caller's session, loaded: from memory, or read back from its file
@@ -384,27 +386,19 @@ impl Registry {
             .unwrap_or_else(|e| Err(ServiceError::Internal(format!("worker failed: {e}"))))
     }
 
-    /// The caller's sessions, oldest first (loaded or not).
+    /// The caller's sessions, oldest first, each with whether it is loaded.
     ///
     /// # Errors
     /// UNAVAILABLE while loading.
-    pub fn list(&self, owner: &str) -> Result<Vec<Arc<Resident>>, ServiceError> {
+    pub fn list(&self, owner: &str) -> Result<Vec<(Arc<Resident>, bool)>, ServiceError> {
         self.check_ready()?;
-        let mut v: Vec<_> =
-            read(&self.sessions).values().filter(|s| s.resident.meta.owner == owner).map(|s| s.resident.clone()).collect();
-        v.sort_by(|a, b| (a.meta.created_unix, &a.meta.id).cmp(&(b.meta.created_unix, &b.meta.id)));
+        let mut v: Vec<_> = read(&self.sessions)
+            .values()
+            .filter(|s| s.resident.meta.owner == owner)
+            .map(|s| (s.resident.clone(), s.loaded.is_some()))
+            .collect();
+        v.sort_by(|(a, _), (b, _)| (a.meta.created_unix, &a.meta.id).cmp(&(b.meta.created_unix, &b.meta.id)));
         Ok(v)
-    }
-
-    /// Whether a session is in memory.
-    pub fn is_loaded(&self, id: &str) -> bool {
-        read(&self.sessions).get(id).is_some_and(|s| s.loaded.is_some())
-    }
-
-    /// Sessions stored, and how many of them are loaded.
-    pub fn counts(&self) -> (usize, usize) {
-        let map = read(&self.sessions);
-        (map.len(), map.values().filter(|s| s.loaded.is_some()).count())
     }
 
     fn set_gauges(map: &HashMap<String, Slot>) {
@@ -419,7 +413,7 @@ impl Registry {
     /// # Errors
     /// As [`Registry::resident`]; UNAVAILABLE when the file cannot be removed.
     pub fn delete(&self, owner: &str, id: &str) -> Result<(), ServiceError> {
-        let resident = self.resident(owner, id)?;
+        let (resident, _) = self.resident(owner, id)?;
         self.remove(&resident, &|| true).map(|_| ())
     }
 

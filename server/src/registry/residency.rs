@@ -89,7 +89,7 @@ impl Registry {
     /// Reads an unloaded session back from its file (blocking I/O). One load
     /// of a session at a time: a call that waited finds it loaded.
     pub(super) fn load_session(&self, owner: &str, id: &str) -> Result<Arc<Session>, ServiceError> {
-        let resident = self.resident(owner, id)?;
+        let (resident, _) = self.resident(owner, id)?;
         let _loading = resident.loading.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(session) = self.get_loaded(owner, id)? {
             return Ok(session);
