@@ -186,14 +186,21 @@ PRESETS: dict[str, Preset] = {
         Preset(
             "reacher-ppo-screen",
             "Reacher-v5, PPO (the paper's settings), 100k steps: does corruption cost a MuJoCo agent? "
-            "GCM n_r=10 with one matrix, omega 0.5/0.7, clean against none and default GDRC, 3 seeds. "
+            "GCM n_r=10 with one matrix at omega 0.5/0.7/0.9, the sink matrix, and for do-no-harm "
+            "Gaussian noise (sigma 1) and the true reward itself (sigma 0). "
             "Nearly every Reacher reward lies in the top bin of (-12, 0), so the GCM's shifts of "
-            "1.2 bury the reward's signal (a few tenths) in noise",
+            "1.2 bury the reward's signal (a few tenths) in noise. 10 seeds for clean/none/gdrc; "
+            "run drc/drc_w with --seeds 0 1 2 3 4",
             ("Reacher-v5",),
             "ppo",
-            tuple(Perturbation("gcm", omega=w, n_bins=10, matrix_seed=0) for w in (0.5, 0.7)),
-            ("clean", "none", "gdrc"),
-            seeds=(0, 1, 2),
+            (
+                *(Perturbation("gcm", omega=w, n_bins=10, matrix_seed=0) for w in (0.5, 0.7, 0.9)),
+                Perturbation("sink", omega=0.5, n_bins=10),
+                Perturbation("gaussian", omega=1.0),
+                Perturbation("gaussian", omega=0.0),
+            ),
+            ("clean", "none", "gdrc", "drc", "drc_w"),
+            seeds=tuple(range(10)),
             steps=100_000,
         ),
         Preset(
