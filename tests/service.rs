@@ -491,6 +491,8 @@ async fn tls_metrics_and_drain_on_shutdown() {
             "1",
             "--max-connection-idle",
             "1",
+            "--max-sessions",
+            "1",
         ],
     );
     assert!(
@@ -508,6 +510,7 @@ async fn tls_metrics_and_drain_on_shutdown() {
     client.correct(&session.id, &batch(&data), true).await.unwrap();
     client.correct(&session.id, &batch(&data), false).await.unwrap();
     let _ = client.get_session("missing").await;
+    assert!(matches!(client.create_session(drc_config(2)).await, Err(Error::ResourceExhausted(_))), "one session at most");
 
     let text = http_get(&metrics_addr, "/metrics");
     for needle in [
@@ -517,6 +520,8 @@ async fn tls_metrics_and_drain_on_shutdown() {
         "reward_critic_training_rounds_total 1",
         "reward_critic_training_round_seconds_bucket",
         "reward_critic_sessions 1",
+        // A refusal names the limit's flag.
+        r#"reward_critic_limit_refusals_total{limit="--max-sessions"} 1"#,
     ] {
         assert!(text.contains(needle), "metrics lack {needle:?}:\n{text}");
     }

@@ -61,6 +61,21 @@ def _agent_key(spec: dict[str, Any]) -> tuple[str, str, int, str]:
     return spec["env"], spec["algo"], int(spec["steps"]), json.dumps(spec.get("algo_kwargs", {}), sort_keys=True)
 
 
+def method_label(spec: dict[str, Any]) -> str:
+    """The method's column: its name, with the session settings a preset overrode
+    (``gdrc decoder=posterior``), so variants of one method stay apart."""
+    extra = spec.get("session_kwargs") or {}
+    if spec["method"] in ("clean", "none") or not extra:
+        return str(spec["method"])
+    return " ".join([spec["method"], *(f"{k}={v}" for k, v in sorted(extra.items()))])
+
+
+def _ordered(labels: Iterable[str]) -> list[str]:
+    """``labels`` in ORDER of their method, variants after their plain method."""
+    rank = {m: i for i, m in enumerate(ORDER)}
+    return sorted(set(labels), key=lambda m: (rank.get(m.split(" ")[0], len(ORDER)), m))
+
+
 def settings(records: Iterable[dict[str, Any]]) -> list[Setting]:
     """The records grouped into settings; each setting gets the clean runs of its agent."""
     from .spec import RunSpec
@@ -75,8 +90,8 @@ def settings(records: Iterable[dict[str, Any]]) -> list[Setting]:
         label = RunSpec.from_dict(spec).perturbation.label
         key = (*_agent_key(spec), label)
         s = out.setdefault(key, Setting(spec["env"], spec["algo"], int(spec["steps"]), label))
-        s.returns.setdefault(spec["method"], []).append(float(r["eval_mean"]))
-        s.seconds.setdefault(spec["method"], []).append(float(r["train_seconds"]))
+        s.returns.setdefault(method_label(spec), []).append(float(r["eval_mean"]))
+        s.seconds.setdefault(method_label(spec), []).append(float(r["train_seconds"]))
     for key, s in out.items():
         for r in clean.get(key[:4], []):
             s.returns.setdefault("clean", []).append(float(r["eval_mean"]))
@@ -127,7 +142,7 @@ def verdict(s: Setting, seed: int = 0) -> Verdict:
 
 def markdown(verdicts: Sequence[Verdict]) -> str:
     """The tables: IQM [95% CI] by method, the cost and its separation, closures, PoI, wall time."""
-    methods = [m for m in ORDER if any(m in v.estimates for v in verdicts)]
+    methods = _ordered(m for v in verdicts for m in v.estimates)
     lines = [
         "| setting | " + " | ".join(methods) + " | cost (clean - none) | separated |",
         "|---|" + "---|" * len(methods) + "---|---|",
@@ -183,10 +198,10 @@ def plot_learning(s: Setting, records: Iterable[dict[str, Any]], path: str, bins
             inside = (ep[:, 0] > edges[i]) & (ep[:, 0] <= edges[i + 1])
             if inside.any():
                 curve[i] = ep[inside, 1].mean()
-        by_method[spec["method"]].append(curve)
+        by_method[method_label(spec)].append(curve)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     mid = (edges[:-1] + edges[1:]) / 2
-    for m in [m for m in ORDER if m in by_method]:
+    for m in _ordered(by_method):
         runs = np.vstack(by_method[m])
         med = np.nanmedian(runs, axis=0)
         q1, q3 = np.nanpercentile(runs, 25, axis=0), np.nanpercentile(runs, 75, axis=0)

@@ -203,6 +203,25 @@ PRESETS: dict[str, Preset] = {
             seeds=tuple(range(10)),
             steps=100_000,
         ),
+        *(
+            Preset(
+                f"reacher-ppo-{name}",
+                f"Reacher-v5 PPO as reacher-ppo-screen, default GDRC with {what}: does a decoder that "
+                "keeps the observed reward where the critic is unsure undo the harm GDRC's mode does "
+                "to the agent at GCM omega 0.7? Report it with reacher-ppo-screen's results",
+                ("Reacher-v5",),
+                "ppo",
+                tuple(Perturbation("gcm", omega=w, n_bins=10, matrix_seed=0) for w in (0.5, 0.7)),
+                ("gdrc",),
+                seeds=tuple(range(10)),
+                steps=100_000,
+                session_kwargs=kwargs,
+            )
+            for name, what, kwargs in (
+                ("posterior", "the posterior decoder", {"decoder": "posterior"}),
+                ("margin", "a margin of ln 2 (a reward moves only to a bin twice as likely as its own)", {"margin": 0.693}),
+            )
+        ),
         Preset(
             "hopper-ppo-gcm",
             "Hopper-v5, PPO (4000-step epochs, the paper's sizes), GCM n_r=10, omega 0.3/0.7, 200k steps",

@@ -52,13 +52,23 @@ pub fn token_id(token: &str) -> String {
     hex::encode(Sha256::digest(token.as_bytes()))
 }
 
+/// Why a token file cannot be used (at start-up the server stops; on a reload the
+/// tokens in force are kept).
+#[derive(Debug, thiserror::Error)]
+pub enum TokenFileError {
+    #[error("auth token file {}: {source}", path.display())]
+    Unreadable { path: PathBuf, source: std::io::Error },
+    #[error("auth token file {} holds no token", path.display())]
+    Empty { path: PathBuf },
+}
+
 /// The tokens of a file: one per line; blank lines and `#` comments are skipped.
-fn read_tokens(path: &Path) -> Result<HashSet<String>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("auth token file {}: {e}", path.display()))?;
+fn read_tokens(path: &Path) -> Result<HashSet<String>, TokenFileError> {
+    let text = std::fs::read_to_string(path).map_err(|source| TokenFileError::Unreadable { path: path.to_path_buf(), source })?;
     let tokens: HashSet<String> =
         text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(token_id).collect();
     if tokens.is_empty() {
-        return Err(format!("auth token file {} holds no token", path.display()));
+        return Err(TokenFileError::Empty { path: path.to_path_buf() });
     }
     Ok(tokens)
 }
@@ -78,7 +88,7 @@ impl Auth {
     ///
     /// # Errors
     /// When the file cannot be read or holds no token.
-    pub fn from_file(path: &Path) -> Result<Self, String> {
+    pub fn from_file(path: &Path) -> Result<Self, TokenFileError> {
         let ids = read_tokens(path)?;
         let file = TokenFile { path: path.to_path_buf(), ids: RwLock::new(Arc::new(ids)), generation: watch::Sender::new(0) };
         Ok(Auth { tokens: Some(Arc::new(file)), client_certificates: false })
@@ -89,7 +99,7 @@ impl Auth {
     ///
     /// # Errors
     /// When the file cannot be read or holds no token: the old tokens stay in force.
-    pub fn reload(&self) -> Result<usize, String> {
+    pub fn reload(&self) -> Result<usize, TokenFileError> {
         let Some(file) = &self.tokens else { return Ok(0) };
         let ids = read_tokens(&file.path)?;
         let count = ids.len();

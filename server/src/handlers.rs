@@ -41,6 +41,9 @@ impl Handlers {
 impl From<ServiceError> for Status {
     fn from(e: ServiceError) -> Status {
         let msg = e.to_string();
+        if let ServiceError::Exhausted { limit, .. } | ServiceError::Quota { limit, .. } = &e {
+            metrics::counter!(metric::LIMIT_REFUSALS, "limit" => limit.flag()).increment(1);
+        }
         match e {
             // The field also goes as a google.rpc.BadRequest detail, for clients to read.
             ServiceError::Invalid(ia) => {
@@ -49,9 +52,9 @@ impl From<ServiceError> for Status {
             }
             ServiceError::NotFound(_) => Status::not_found(msg),
             ServiceError::PermissionDenied(_) => Status::permission_denied(msg),
-            ServiceError::Exhausted(_) => Status::resource_exhausted(msg),
+            ServiceError::Exhausted { .. } => Status::resource_exhausted(msg),
             // The tenant and its limit also go as a google.rpc.QuotaFailure detail.
-            ServiceError::Quota { subject, message } => {
+            ServiceError::Quota { subject, message, .. } => {
                 let details = tonic_types::ErrorDetails::with_quota_failure_violation(subject, message);
                 <Status as tonic_types::StatusExt>::with_error_details(tonic::Code::ResourceExhausted, msg, details)
             }

@@ -47,6 +47,8 @@ pub mod metric {
     /// Sessions deleted after their ttl without a call.
     pub const SESSION_EXPIRIES: &str = "reward_critic_session_expiries_total";
     pub const PERSIST_FAILURES: &str = "reward_critic_persist_failures_total";
+    /// Calls refused RESOURCE_EXHAUSTED, by `limit` (the flag of the limit they were over).
+    pub const LIMIT_REFUSALS: &str = "reward_critic_limit_refusals_total";
     /// Token-file rereads on SIGHUP, by `result` (`ok`, or `kept`: unusable, old tokens kept).
     pub const TOKEN_RELOADS: &str = "reward_critic_token_reloads_total";
 }

@@ -122,6 +122,17 @@ impl From<&str> for DecodeError {
     }
 }
 
+/// Why one session's file cannot be read back.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("{}: {source}", path.display())]
+    Unreadable { path: PathBuf, source: std::io::Error },
+    #[error("{}: {source}", path.display())]
+    Undecodable { path: PathBuf, source: DecodeError },
+    #[error("{} holds session {holds}", path.display())]
+    OtherSession { path: PathBuf, holds: String },
+}
+
 /// A save that failed: before the new file replaced the old one (`replaced ==
 /// false`: the disk holds the previous state), or after (the new file is in
 /// place, but the directory entry may not be durable).
@@ -410,13 +421,13 @@ impl Store {
     /// Reads one session's file back (a session unloaded from memory).
     ///
     /// # Errors
-    /// A description of why the file cannot be read or decoded.
-    pub fn load(&self, id: &str) -> Result<Loaded, String> {
+    /// Why the file cannot be read or decoded.
+    pub fn load(&self, id: &str) -> Result<Loaded, LoadError> {
         let path = self.path(id);
-        let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let loaded = Store::decode(&bytes).map_err(|e| e.to_string())?;
+        let bytes = fs::read(&path).map_err(|source| LoadError::Unreadable { path: path.clone(), source })?;
+        let loaded = Store::decode(&bytes).map_err(|source| LoadError::Undecodable { path: path.clone(), source })?;
         if loaded.meta.id != id {
-            return Err(format!("{} holds session {}", path.display(), loaded.meta.id));
+            return Err(LoadError::OtherSession { path, holds: loaded.meta.id });
         }
         Ok(Loaded { stored_unix: modified_unix(&path), ..loaded })
     }

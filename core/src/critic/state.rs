@@ -119,7 +119,7 @@ fn save_net<'a>(tensors: &mut Vec<(&'static str, Cow<'a, [f32]>)>, net: &'a Ense
 
 fn load_net(st: &TensorSource, net: &mut Ensemble, adam: &mut Adam, step: u64) -> Result<(), StateError> {
     let get = |name: &str| st.require(name);
-    net.set_params(get("params")?).map_err(StateError::Format)?;
+    net.set_params(get("params")?).map_err(|e| StateError::Format(e.to_string()))?;
     let (m, v) = (get("adam.m")?, get("adam.v")?);
     if m.len() != adam.m.len() || v.len() != adam.v.len() {
         return Err(StateError::Format("optimiser state has the wrong size".into()));

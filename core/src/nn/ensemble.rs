@@ -82,6 +82,14 @@ impl Workspace {
     }
 }
 
+/// Saved parameters of another length than the ensemble's.
+#[derive(Debug, thiserror::Error)]
+#[error("expected {expected} parameters, got {got}")]
+pub struct ParamCountMismatch {
+    pub expected: usize,
+    pub got: usize,
+}
+
 impl Ensemble {
     /// A new ensemble, initialised like PyTorch's `nn.Linear` (weights and biases
     /// uniform in `+-1/sqrt(fan_in)`) from a seeded ChaCha8 stream.
@@ -132,9 +140,9 @@ impl Ensemble {
     ///
     /// # Errors
     /// When `params` does not have this ensemble's length.
-    pub fn set_params(&mut self, params: Vec<f32>) -> Result<(), String> {
+    pub fn set_params(&mut self, params: Vec<f32>) -> Result<(), ParamCountMismatch> {
         if params.len() != self.params.len() {
-            return Err(format!("expected {} parameters, got {}", self.params.len(), params.len()));
+            return Err(ParamCountMismatch { expected: self.params.len(), got: params.len() });
         }
         self.params = params;
         Ok(())

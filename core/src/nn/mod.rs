@@ -16,7 +16,7 @@ mod ensemble;
 mod kernels;
 
 pub use adam::Adam;
-pub use ensemble::{Ensemble, EnsembleSpec, Workspace};
+pub use ensemble::{Ensemble, EnsembleSpec, ParamCountMismatch, Workspace};
 pub use kernels::tanh_inplace;
 
 use std::cell::Cell;

@@ -21,7 +21,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use tokio::sync::Semaphore;
 
-pub use error::ServiceError;
+pub use error::{Limit, ServiceError};
 pub use session::{Resident, Session, Snapshot};
 
 use crate::metric;
@@ -238,27 +238,34 @@ impl Registry {
             }
         }
         if config.feature_dim() > self.limits.max_feature_dim {
-            return Err(ServiceError::Exhausted(format!(
-                "features: width {} above the server's max feature dim ({})",
-                config.feature_dim(),
-                self.limits.max_feature_dim
-            )));
+            return Err(ServiceError::Exhausted {
+                limit: Limit::FeatureDim,
+                message: format!(
+                    "features: width {} above the server's max feature dim ({})",
+                    config.feature_dim(),
+                    self.limits.max_feature_dim
+                ),
+            });
         }
         let params = self.check_cost(&config)?;
         // Checked before the store, and again under the map's write lock.
         let refusal = |map: &HashMap<String, Slot>| {
             if map.len() >= self.limits.max_sessions {
-                return Some(ServiceError::Exhausted(format!("session limit reached ({})", self.limits.max_sessions)));
+                return Some(ServiceError::Exhausted {
+                    limit: Limit::Sessions,
+                    message: format!("session limit reached ({})", self.limits.max_sessions),
+                });
             }
             if let Some(e) = self.tenant_refusal(owner, map, params) {
                 return Some(e);
             }
             let total = map.values().map(|s| s.resident.config.param_count()).sum::<u64>().saturating_add(params);
-            (total > self.limits.max_total_params).then(|| {
-                ServiceError::Exhausted(format!(
+            (total > self.limits.max_total_params).then(|| ServiceError::Exhausted {
+                limit: Limit::TotalParams,
+                message: format!(
                     "hidden: {params} more parameters would bring all sessions to {total} above the server's max total params ({})",
                     self.limits.max_total_params
-                ))
+                ),
             })
         };
         if let Some(e) = refusal(&read(&self.sessions)) {
@@ -297,10 +304,15 @@ impl Registry {
         // A token's id is a hash of it: its first 16 hex digits name the tenant, never the token.
         let subject = format!("tenant:{}", owner.get(..16).unwrap_or(owner));
         if let Some(max) = limits.max_sessions.filter(|&max| mine().count() >= max) {
-            return Some(ServiceError::Quota { subject, message: format!("this tenant's session limit reached ({max})") });
+            return Some(ServiceError::Quota {
+                limit: Limit::TenantSessions,
+                subject,
+                message: format!("this tenant's session limit reached ({max})"),
+            });
         }
         let total = mine().map(|s| s.config.param_count()).sum::<u64>().saturating_add(params);
         limits.max_params.filter(|&max| total > max).map(|max| ServiceError::Quota {
+            limit: Limit::TenantParams,
             subject,
             message: format!(
                 "hidden: {params} more parameters would bring this tenant's sessions to {total} above its max params ({max})"
@@ -314,17 +326,23 @@ impl Registry {
     fn check_cost(&self, config: &CriticConfig) -> Result<u64, ServiceError> {
         let params = config.param_count();
         if params > self.limits.max_session_params {
-            return Err(ServiceError::Exhausted(format!(
-                "hidden: {params} parameters above the server's max session params ({})",
-                self.limits.max_session_params
-            )));
+            return Err(ServiceError::Exhausted {
+                limit: Limit::SessionParams,
+                message: format!(
+                    "hidden: {params} parameters above the server's max session params ({})",
+                    self.limits.max_session_params
+                ),
+            });
         }
         let work = params.saturating_mul(config.steps_per_round() as u64);
         if work > self.limits.max_round_work {
-            return Err(ServiceError::Exhausted(format!(
-                "train_steps: {work} parameter updates per sample and round above the server's max round work ({})",
-                self.limits.max_round_work
-            )));
+            return Err(ServiceError::Exhausted {
+                limit: Limit::RoundWork,
+                message: format!(
+                    "train_steps: {work} parameter updates per sample and round above the server's max round work ({})",
+                    self.limits.max_round_work
+                ),
+            });
         }
         Ok(params)
     }

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
-use super::{read, write, Registry, ServiceError, Session};
+use super::{read, write, Limit, Registry, ServiceError, Session};
 use crate::metric;
 use reward_critic::critic::{Checked, CriticConfig, InvalidArgument, Outcome, Rounds, Samples};
 use reward_critic::nn;
@@ -231,10 +231,13 @@ impl Registry {
     /// RESOURCE_EXHAUSTED above `--max-batch-samples`.
     fn check_rows(&self, rows: usize) -> Result<(), ServiceError> {
         if rows > self.limits.max_batch_samples {
-            return Err(ServiceError::Exhausted(format!(
-                "rewards: batch of {rows} samples above the server's max batch samples ({})",
-                self.limits.max_batch_samples
-            )));
+            return Err(ServiceError::Exhausted {
+                limit: Limit::BatchSamples,
+                message: format!(
+                    "rewards: batch of {rows} samples above the server's max batch samples ({})",
+                    self.limits.max_batch_samples
+                ),
+            });
         }
         Ok(())
     }
