@@ -1,5 +1,6 @@
-"""Critic features of a step, shared by every integration: actions as vectors (one-hot for
-discrete spaces), observations flattened per row. No framework is imported here."""
+"""What every integration shares: the critic features of a step (actions as vectors,
+one-hot for discrete spaces; observations flattened per row) and what counts as a reward
+the correction changed. No framework is imported here."""
 
 from __future__ import annotations
 
@@ -36,3 +37,13 @@ def flat_obs(obs: Any, n: int) -> npt.NDArray[np.float32]:
     if isinstance(obs, dict):
         raise TypeError("reward_critic: Dict observation spaces are not supported; flatten them first")
     return np.asarray(obs, dtype=np.float32).reshape(n, -1)
+
+
+#: A corrected reward further than this from the observed one counts as changed (the
+#: server's round history counts alike).
+CHANGED_TOLERANCE = 1e-6
+
+
+def changed(corrected: npt.ArrayLike, observed: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+    """Which rewards the correction changed (element-wise)."""
+    return np.asarray(np.abs(np.asarray(corrected, np.float64) - np.asarray(observed, np.float64)) > CHANGED_TOLERANCE)

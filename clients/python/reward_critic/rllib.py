@@ -33,7 +33,7 @@ from gymnasium import spaces
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 
 from .client import Client, Session
-from .features import action_features
+from .features import action_features, changed
 
 #: Set by RLlib's AddOneTsToEpisodesAndTruncate once it appended the artificial step.
 _ADDED_ONE_TS = "_added_loss_mask_for_valid_episode_ts"
@@ -105,7 +105,7 @@ class RewardCorrectionConnector(ConnectorV2):
             episode.set_rewards(new_data=new if episode.is_numpy else new.tolist(), at_indices=slice(0, real))
             at += real
         self.seen += len(observed)
-        self.changed += int(np.count_nonzero(np.abs(answer.rewards - observed) > 1e-6))
+        self.changed += int(np.count_nonzero(changed(answer.rewards, observed)))
         return batch
 
 

@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from tqdm.auto import tqdm
 
 from .client import Correction, Session
-from .features import action_dim, action_features, flat_obs
+from .features import action_dim, action_features, changed, flat_obs
 from .pipeline import BackgroundRounds
 
 
@@ -48,7 +48,7 @@ def _next_obs(new_obs: VecEnvObs, dones: np.ndarray, infos: list[dict[str, Any]]
 
 def _record(logger: Any, answer: Correction, observed: np.ndarray, corrected: np.ndarray, held: int | None = None, unsure: int | None = None) -> None:
     """Logs what the correction did; ``held`` and ``unsure`` default to ``answer``'s counts."""
-    logger.record("reward_critic/changed_fraction", float(np.mean(np.abs(corrected - observed) > 1e-6)))
+    logger.record("reward_critic/changed_fraction", float(np.mean(changed(corrected, observed))))
     logger.record("reward_critic/mean_abs_change", float(np.mean(np.abs(corrected - observed))))
     # Rewards the session's margin kept although the critic's mode differed.
     logger.record("reward_critic/held_fraction", (answer.held if held is None else held) / max(1, observed.size))
@@ -202,7 +202,7 @@ class VecRewardCorrection(VecEnvWrapper):
         for i in range(n):
             infos[i]["observed_reward"] = float(observed[i])
         self.seen += n
-        self.changed += int(np.count_nonzero(np.abs(corrected - observed) > 1e-6))
+        self.changed += int(np.count_nonzero(changed(corrected, observed)))
         self.held += answer.held
         self.unsure += answer.unsure
         self.last_answer = answer

@@ -26,6 +26,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
 from .client import Session
+from .features import changed
 from .pipeline import BackgroundRounds
 
 
@@ -118,7 +119,7 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
 
     def _count(self, observed: npt.NDArray[np.float32], corrected: npt.NDArray[np.float32]) -> None:
         self.seen += len(observed)
-        self.changed += int(np.count_nonzero(np.abs(corrected - observed) > 1e-6))
+        self.changed += int(np.count_nonzero(changed(corrected, observed)))
 
     @property
     def trained(self) -> int:

@@ -33,7 +33,7 @@ import numpy.typing as npt
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from .client import Session
-from .features import action_features, flat_obs
+from .features import action_features, changed, flat_obs
 from .pipeline import BackgroundRounds
 
 
@@ -112,7 +112,7 @@ class VectorRewardCorrection(VectorWrapper):
                 self._rounds.submit(obs=step_obs, actions=step_actions, rewards=observed[rows], next_obs=step_next, terminated=terminated, truncated=truncated)
             corrected[rows] = answer.rewards
             self.seen += len(rows)
-            self.changed += int(np.count_nonzero(np.abs(answer.rewards - observed[rows]) > 1e-6))
+            self.changed += int(np.count_nonzero(changed(answer.rewards, observed[rows])))
             self.held += answer.held
             self.unsure += answer.unsure
         ended = np.asarray(terminations, dtype=bool) | np.asarray(truncations, dtype=bool)

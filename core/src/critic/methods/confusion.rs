@@ -6,6 +6,7 @@
 use std::collections::HashMap;
 
 use super::labels::Discretization;
+use super::linalg::solve_in_place;
 use crate::critic::config::BinValue;
 use crate::critic::error::{invalid, InvalidArgument};
 
@@ -36,36 +37,12 @@ pub(crate) fn validate_matrix(c: &[Vec<f64>], n: usize) -> Result<(), InvalidArg
     Ok(())
 }
 
-/// Inverse by Gauss-Jordan elimination with partial pivoting; `None` if singular.
+/// The inverse of `c`; `None` if it is singular (a pivot below 1e-10).
 fn invert(c: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
     let n = c.len();
-    let mut a: Vec<Vec<f64>> = c.to_vec();
-    let mut inv: Vec<Vec<f64>> = (0..n).map(|i| (0..n).map(|j| if i == j { 1.0 } else { 0.0 }).collect()).collect();
-    for col in 0..n {
-        let pivot = (col..n).max_by(|&x, &y| a[x][col].abs().total_cmp(&a[y][col].abs()))?;
-        if a[pivot][col].abs() < 1e-10 {
-            return None;
-        }
-        a.swap(col, pivot);
-        inv.swap(col, pivot);
-        let p = a[col][col];
-        for j in 0..n {
-            a[col][j] /= p;
-            inv[col][j] /= p;
-        }
-        for row in 0..n {
-            if row != col {
-                let f = a[row][col];
-                if f != 0.0 {
-                    for j in 0..n {
-                        a[row][j] -= f * a[col][j];
-                        inv[row][j] -= f * inv[col][j];
-                    }
-                }
-            }
-        }
-    }
-    Some(inv)
+    let mut inv: Vec<f64> = (0..n * n).map(|i| if i / n == i % n { 1.0 } else { 0.0 }).collect();
+    solve_in_place(c.iter().flatten().copied().collect(), n, &mut inv, n, 1e-10)
+        .then(|| inv.chunks(n).map(<[f64]>::to_vec).collect())
 }
 
 /// `phi = C^-1 R`, or `None` when `C` is singular.

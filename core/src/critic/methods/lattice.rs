@@ -20,6 +20,8 @@ use std::f64::consts::TAU;
 
 use serde::{Deserialize, Serialize};
 
+use super::linalg::solve_in_place;
+
 /// A spacing found in the data, with how sure the estimate is.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Lattice {
@@ -256,31 +258,13 @@ fn robust_fit(x: &[f32], width: usize, y: &[f32]) -> Vec<f64> {
     fit
 }
 
-/// Gaussian elimination with partial pivoting; a singular system gives zeros.
-fn solve(mut a: Vec<f64>, mut b: Vec<f64>, k: usize) -> Vec<f64> {
-    for col in 0..k {
-        let pivot = (col..k).max_by(|&p, &q| a[p * k + col].abs().total_cmp(&a[q * k + col].abs())).unwrap();
-        if a[pivot * k + col].abs() < 1e-300 {
-            return vec![0.0; k];
-        }
-        for c in 0..k {
-            a.swap(col * k + c, pivot * k + c);
-        }
-        b.swap(col, pivot);
-        for r in col + 1..k {
-            let f = a[r * k + col] / a[col * k + col];
-            for c in col..k {
-                a[r * k + c] -= f * a[col * k + c];
-            }
-            b[r] -= f * b[col];
-        }
+/// `a x = b` for `k` unknowns; a singular system gives zeros.
+fn solve(a: Vec<f64>, mut b: Vec<f64>, k: usize) -> Vec<f64> {
+    if solve_in_place(a, k, &mut b, 1, 1e-300) {
+        b
+    } else {
+        vec![0.0; k]
     }
-    let mut out = vec![0.0; k];
-    for r in (0..k).rev() {
-        let s: f64 = (r + 1..k).map(|c| a[r * k + c] * out[c]).sum();
-        out[r] = (b[r] - s) / a[r * k + r];
-    }
-    out
 }
 
 /// Mean `cos(2 pi d / l)` over the pairs with `|d| >= l / 2` (the ones that

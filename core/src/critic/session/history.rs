@@ -50,13 +50,17 @@ pub struct RoundRecord {
     pub self_check: Option<SelfCheck>,
 }
 
+/// A corrected reward further than this from the observed one counts as changed (the
+/// Python hooks' `changed` counters use the same tolerance).
+pub const CHANGED_TOLERANCE: f64 = 1e-6;
+
 impl RoundRecord {
     /// The record of a round that just ended: `stats` after it, the batch's
     /// observed rewards and what the correction returned.
     pub(crate) fn new(stats: &Stats, observed: &[f32], corrected: &[f32], seconds: f64) -> Self {
         let n = observed.len().max(1) as f64;
         let diffs = observed.iter().zip(corrected).map(|(o, c)| f64::from((o - c).abs()));
-        let (changed, total) = diffs.fold((0usize, 0.0f64), |(k, s), d| (k + usize::from(d > 1e-6), s + d));
+        let (changed, total) = diffs.fold((0usize, 0.0f64), |(k, s), d| (k + usize::from(d > CHANGED_TOLERANCE), s + d));
         let unix_time = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
         RoundRecord {
             round: stats.rounds,
