@@ -133,10 +133,10 @@ impl Drop for Server {
 
 /// The README's Rust examples, compiled (and, where not `no_run`, run) as doc tests.
 #[cfg(doctest)]
-#[doc = include_str!("../../README.md")]
+#[doc = include_str!("../../../README.md")]
 pub struct ReadmeDoctests;
 
 /// The Rust client guide's examples, as doc tests.
 #[cfg(doctest)]
-#[doc = include_str!("../../docs/rust.md")]
+#[doc = include_str!("../../../docs/rust.md")]
 pub struct RustGuideDoctests;
