@@ -100,6 +100,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=56_000)
     ap.add_argument("--round-size", type=int, default=4000)
     ap.add_argument("--draws", type=int, default=8, help="draws of the noise the final critic corrects")
+    ap.add_argument("--decoders", nargs="+", choices=list(DECODERS), default=list(DECODERS))
     ap.add_argument("--out", help="JSON file for the results")
     args = ap.parse_args()
     ro = rollouts.load_or_record("Reacher-v5", args.seed, args.steps)
@@ -112,7 +113,8 @@ def main() -> None:
         draws = draws_of(p, ro.rewards, range(args.seed, args.seed + 1000 * args.draws, 1000))
         lo, hi = p.range_for("Reacher-v5")
         tol = 0.05 * (hi - lo) / 10
-        for name, kwargs in DECODERS.items():
+        for name in args.decoders:
+            kwargs = DECODERS[name]
             streamed, final = used_rewards(client, ro, draws, kwargs, args.round_size)
             n = len(streamed)
             recovered = float((np.abs(streamed[n - n // 3 :] - ro.rewards[n - n // 3 : n]) < tol).mean())
