@@ -17,27 +17,31 @@ pub struct Gcm {
     pub matrix: Vec<Vec<f64>>,
 }
 
+/// A GCM matrix (rows: true bin): `1 - omega` on the diagonal, each row's other
+/// `n - 1` entries uniform random numbers scaled to sum to `omega`.
+pub fn gcm_matrix(n: usize, omega: f64, rng: &mut (impl Rng + ?Sized)) -> Vec<Vec<f64>> {
+    (0..n)
+        .map(|i| {
+            let raw: Vec<f64> = (0..n).map(|j| if i == j { 0.0 } else { rng.random::<f64>() }).collect();
+            let sum: f64 = raw.iter().sum();
+            (0..n)
+                .map(|j| {
+                    if i == j {
+                        1.0 - omega
+                    } else if sum > 0.0 {
+                        omega * raw[j] / sum
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        })
+        .collect()
+}
+
 impl Gcm {
     pub fn new(n: u32, omega: f64, lo: f32, hi: f32, rng: &mut (impl Rng + ?Sized)) -> Self {
-        let n_us = n as usize;
-        let matrix = (0..n_us)
-            .map(|i| {
-                let raw: Vec<f64> = (0..n_us).map(|j| if i == j { 0.0 } else { rng.random::<f64>() }).collect();
-                let sum: f64 = raw.iter().sum();
-                (0..n_us)
-                    .map(|j| {
-                        if i == j {
-                            1.0 - omega
-                        } else if sum > 0.0 {
-                            omega * raw[j] / sum
-                        } else {
-                            0.0
-                        }
-                    })
-                    .collect()
-            })
-            .collect();
-        Gcm { disc: Discretization::new(lo, hi, n), matrix }
+        Gcm { disc: Discretization::new(lo, hi, n), matrix: gcm_matrix(n as usize, omega, rng) }
     }
 
     /// `r~ = r + l * (y~ - y)` with `y~` drawn from row `y` (the clipped label of `r`).

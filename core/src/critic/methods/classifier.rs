@@ -578,18 +578,10 @@ mod tests {
         }
     }
 
-    /// A GCM matrix as the synthetic tasks draw it: `1 - omega` on the diagonal,
-    /// `omega` spread over the rest by uniform weights.
+    /// A GCM matrix as the synthetic tasks draw it.
     fn gcm(n: usize, omega: f64, seed: u64) -> Vec<Vec<f64>> {
-        use rand::{RngExt, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        (0..n)
-            .map(|i| {
-                let raw: Vec<f64> = (0..n).map(|j| if i == j { 0.0 } else { rng.random::<f64>() }).collect();
-                let sum: f64 = raw.iter().sum();
-                (0..n).map(|j| if i == j { 1.0 - omega } else { omega * raw[j] / sum }).collect()
-            })
-            .collect()
+        use rand::SeedableRng;
+        reward_critic_synthetic::gcm_matrix(n, omega, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))
     }
 
     #[test]
