@@ -5,7 +5,8 @@
 
 Variants: plain PPO (no callback), PPO + DRC (n_r 10 on the paper's range), PPO + GDRC
 (default: bins on the lattice), the same with the round trained in the background while
-the next rollout is collected (``pipelined=True``), and PPO + GDRC with the paper's
+the next rollout is collected (``pipelined=True``), the same never waiting for a round
+(``merge_rounds=True``: a rollout that ends while a round trains goes with the next), and PPO + GDRC with the paper's
 candidate ensemble. ``--n-envs`` steps several envs per rollout step (the rollout keeps
 the paper's 4000 steps in all: ``n_steps = 4000 // n_envs``). Every
 variant trains on the same GCM-perturbed env (n_r 10, omega 0.3) with the paper's PPO
@@ -34,6 +35,7 @@ VARIANTS = {
     "PPO + DRC": dict(method="drc", n_bins=10, reward_range=(0.5, 6.5)),
     "PPO + GDRC (lattice)": dict(method="gdrc"),
     "PPO + GDRC pipelined": dict(method="gdrc", pipelined=True),
+    "PPO + GDRC pipelined, merged": dict(method="gdrc", pipelined=True, merge_rounds=True),
     "PPO + GDRC (candidates)": dict(method="gdrc", bins="candidates"),
 }
 
@@ -46,12 +48,14 @@ def one(client: rc.Client, kw: dict | None, steps: int, seed: int, n_envs: int =
     if kw is not None:
         kw = dict(kw)
         pipelined = kw.pop("pipelined", False)
+        merge_rounds = kw.pop("merge_rounds", False)
         session = client.create_session(obs_dim=11, act_dim=action_dim(env.action_space), seed=seed, **kw)
-        callback = RewardCorrectionCallback(session, pipelined=pipelined)
+        callback = RewardCorrectionCallback(session, pipelined=pipelined, merge_rounds=merge_rounds)
     t0 = time.perf_counter()
     model.learn(steps, callback=callback)
     took = time.perf_counter() - t0
     if session is not None:
+        print(f"  rounds {session.stats().rounds}", flush=True)
         session.delete()
     env.close()
     return took

@@ -11,6 +11,12 @@ before, never by one trained on themselves.
 Nothing is lost: samples are sent in order, the remainder is sent by :meth:`flush`
 (on ``close``), and a failed training call is raised in the loop's thread at the next
 :meth:`submit`, :meth:`wait` or :meth:`flush`.
+
+With ``merge=True`` the loop never waits for a round: a batch that comes while a round
+still trains is queued, and the next batch that finds the server idle is sent together
+with it, as one training call (up to ``MERGE_LIMIT`` samples). Rounds then come as fast
+as the server trains them, each on more samples, instead of one per batch. Use it where
+a round outlasts the loop's work between two batches (fast simulators, many envs).
 """
 
 from __future__ import annotations
@@ -23,6 +29,10 @@ import numpy.typing as npt
 
 from .client import Correction, Session
 
+#: Samples one merged training call holds at most (the server's default
+#: ``--max-batch-samples`` is 100,000): more stays queued for the next call.
+MERGE_LIMIT = 65_536
+
 
 class BackgroundRounds:
     """Sends training samples of ``session`` from a background thread, ``chunk`` at a time.
@@ -30,11 +40,14 @@ class BackgroundRounds:
     :param chunk: samples per training call (the session's ``round_size``, when it has
         one, makes each call one round); None sends each :meth:`submit` as it comes
         (a session without ``round_size``: each call is one round).
+    :param merge: never wait for a round: what comes while one trains goes with the next
+        call (see above).
     """
 
-    def __init__(self, session: Session, chunk: int | None = None) -> None:
+    def __init__(self, session: Session, chunk: int | None = None, *, merge: bool = False) -> None:
         self.session = session
         self.chunk = chunk
+        self.merge = merge
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="reward-critic-rounds")
         self._pending: concurrent.futures.Future[Correction] | None = None
         self._parts: list[dict[str, npt.NDArray[Any]]] = []
@@ -52,10 +65,22 @@ class BackgroundRounds:
             return
         self._parts.append(part)
         self._buffered += len(part["rewards"])
+        if self.merge:
+            if not self.busy():
+                self._send_merged()
+            return
         if self.chunk is None:
             self._send(self._take(self._buffered))
         while self.chunk is not None and self._buffered >= self.chunk:
             self._send(self._take(self.chunk))  # one round per chunk, as the steps would have sent them
+
+    def _send_merged(self) -> None:
+        """Sends what is queued as one call: whole chunks (all of it without a chunk), at
+        most MERGE_LIMIT samples (or one chunk); nothing while short of a chunk."""
+        rows = self._buffered if self.chunk is None else self._buffered - self._buffered % self.chunk
+        limit = MERGE_LIMIT if self.chunk is None else max(self.chunk, MERGE_LIMIT - MERGE_LIMIT % self.chunk)
+        if rows > 0:
+            self._send(self._take(min(rows, limit)))
 
     def busy(self) -> bool:
         """A training call is still running."""
@@ -71,6 +96,8 @@ class BackgroundRounds:
 
     def flush(self) -> Correction | None:
         """Sends what is queued (even short of a chunk) and waits for it."""
+        while self._buffered > MERGE_LIMIT:
+            self._send(self._take(MERGE_LIMIT))
         if self._parts:
             self._send(self._take(self._buffered))
         return self.wait()

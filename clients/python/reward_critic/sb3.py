@@ -86,18 +86,23 @@ class RewardCorrectionCallback(BaseCallback):
     server has committed, trained on the rollouts before it, and the rollout then trains
     on the server while the next one is collected (:mod:`reward_critic.pipeline`); the
     loop waits only if a round outlasts a rollout. The first rollout is corrected by an
-    untrained critic (GDRC passes it through).
+    untrained critic (GDRC passes it through). With ``merge_rounds`` it never waits: a
+    rollout that ends while a round trains goes with the next rollout's round.
 
     :param session: a session without ``round_size`` (one round per rollout).
     :param pipelined: train each round in the background (see above).
+    :param merge_rounds: pipelined: never wait for a round (rounds may hold several rollouts).
     """
 
     model: OnPolicyAlgorithm  # PPO, A2C: the algorithms with a rollout buffer
 
-    def __init__(self, session: Session, verbose: int = 0, *, pipelined: bool = False) -> None:
+    def __init__(self, session: Session, verbose: int = 0, *, pipelined: bool = False, merge_rounds: bool = False) -> None:
         super().__init__(verbose)
+        if merge_rounds and not pipelined:
+            raise ValueError("merge_rounds needs pipelined=True: a synchronous round is the rollout's own")
         self.session = session
         self.pipelined = pipelined
+        self.merge_rounds = merge_rounds
         self._rounds: BackgroundRounds | None = None
         self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = []
         #: Observed and corrected rewards of the latest rollout, ``[n_steps, n_envs]``, and the
@@ -110,7 +115,7 @@ class RewardCorrectionCallback(BaseCallback):
         if self.session.round_size is not None:
             raise ValueError("RewardCorrectionCallback needs a session without round_size: each rollout is one round")
         if self.pipelined and self._rounds is None:
-            self._rounds = BackgroundRounds(self.session)
+            self._rounds = BackgroundRounds(self.session, merge=self.merge_rounds)
 
     def _on_training_end(self) -> None:
         if self._rounds is not None:

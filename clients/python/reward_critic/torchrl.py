@@ -47,6 +47,8 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         the background (default); False makes each step a training call.
     :param observation_key: the observation entry the critic reads.
     :param chunk: samples per background training call; default the session's ``round_size``.
+    :param merge_rounds: pipelined: never wait for a round; chunks that come while one
+        trains go with the next call (:class:`~reward_critic.pipeline.BackgroundRounds`).
     """
 
     def __init__(
@@ -57,6 +59,7 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         pipelined: bool = True,
         observation_key: str = "observation",
         chunk: int | None = None,
+        merge_rounds: bool = False,
     ) -> None:
         super().__init__(in_keys=[("next", "reward")], out_keys=[("next", "reward")])
         chunk = chunk if chunk is not None else session.round_size
@@ -67,7 +70,7 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         self.pipelined = pipelined
         self.observation_key = observation_key
         self._uses_next_obs = "next_obs" in list(session.config.features)
-        self._rounds = BackgroundRounds(session, chunk) if training else None
+        self._rounds = BackgroundRounds(session, chunk, merge=merge_rounds) if training else None
         #: Transitions corrected, and rewards changed by the correction.
         self.seen = self.changed = 0
         self._trained_in_step = 0  # sent by synchronous env steps

@@ -47,10 +47,19 @@ class VectorRewardCorrection(VectorWrapper):
     :param pipelined: correct with the committed critic while rounds train in the
         background (default); False: each step is a training call.
     :param chunk: samples per background training call; default the session's ``round_size``.
+    :param merge_rounds: pipelined: never wait for a round; chunks that come while one
+        trains go with the next call (:class:`~reward_critic.pipeline.BackgroundRounds`).
     """
 
     def __init__(
-        self, env: VectorEnv[Any, Any, Any], session: Session, *, training: bool = True, pipelined: bool = True, chunk: int | None = None
+        self,
+        env: VectorEnv[Any, Any, Any],
+        session: Session,
+        *,
+        training: bool = True,
+        pipelined: bool = True,
+        chunk: int | None = None,
+        merge_rounds: bool = False,
     ) -> None:
         super().__init__(env)
         self.session = session
@@ -63,7 +72,7 @@ class VectorRewardCorrection(VectorWrapper):
         if training and not pipelined and session.round_size is None:
             raise ValueError("pipelined=False sends every step for training: the session needs round_size=...")
         self._uses_next_obs = "next_obs" in list(session.config.features)
-        self._rounds = BackgroundRounds(session, chunk) if training and pipelined else None
+        self._rounds = BackgroundRounds(session, chunk, merge=merge_rounds) if training and pipelined else None
         self._obs: npt.NDArray[np.float32] | None = None
         # NEXT_STEP: sub-envs whose next step is the reset step (not a transition).
         self._resets_next = np.zeros(self.num_envs, dtype=bool)
