@@ -23,7 +23,6 @@ import pathlib
 
 import gymnasium as gym
 import numpy as np
-
 import reward_critic as rc
 from reward_critic_experiments.algos import make_model
 from reward_critic_experiments.rollouts import _Recorder, cache_dir

@@ -24,10 +24,9 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.vec_env import DummyVecEnv
-
 from reward_critic_experiments.algos import make_model
 from reward_critic_experiments.runner import evaluate
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 ENV, STEPS, EPISODES = "CartPole-v1", 50_000, 20
 
@@ -47,7 +46,7 @@ def main() -> None:
             if (scale, seed) in done:
                 continue
             t0 = time.perf_counter()
-            venv = DummyVecEnv([lambda: gym.wrappers.TransformReward(gym.make(ENV), lambda r: scale * r)])
+            venv = DummyVecEnv([lambda scale=scale: gym.wrappers.TransformReward(gym.make(ENV), lambda r: scale * r)])
             model = make_model("dqn", ENV, venv, seed, {})
             model.learn(STEPS)
             returns = evaluate(model, ENV, EPISODES, seed)

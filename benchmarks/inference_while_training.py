@@ -20,7 +20,6 @@ import threading
 import time
 
 import numpy as np
-
 import reward_critic as rc
 
 OBS, ACT, ROUND = 11, 3, 4000

@@ -14,14 +14,13 @@ import time
 
 import gymnasium as gym
 import numpy as np
+import reward_critic as rc
 import torch
+from reward_critic import perturb
+from reward_critic.sb3 import ReplayRelabelCallback, VecRewardCorrection
 from stable_baselines3 import DDPG
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
-
-import reward_critic as rc
-from reward_critic import perturb
-from reward_critic.sb3 import ReplayRelabelCallback, VecRewardCorrection
 
 
 def evaluate(model, episodes=10, seed=1000):

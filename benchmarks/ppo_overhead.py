@@ -22,13 +22,12 @@ import statistics
 import time
 
 import gymnasium as gym
-import torch
-from stable_baselines3.common.vec_env import DummyVecEnv
-
 import reward_critic as rc
+import torch
 from reward_critic import perturb
-from reward_critic_experiments.algos import make_model
 from reward_critic.sb3 import RewardCorrectionCallback, action_dim
+from reward_critic_experiments.algos import make_model
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 VARIANTS = {
     "plain PPO": None,

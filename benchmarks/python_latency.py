@@ -8,7 +8,6 @@ import sys
 import time
 
 import numpy as np
-
 import reward_critic as rc
 
 

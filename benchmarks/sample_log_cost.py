@@ -19,7 +19,6 @@ import tempfile
 import time
 
 import numpy as np
-
 import reward_critic as rc
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -50,7 +49,7 @@ def main() -> None:
         }
         times: dict[str, list[float]] = {k: [] for k in sessions}
         obs, act, rew = rng.normal(size=(args.rows, 11)), rng.normal(size=(args.rows, 3)), rng.uniform(0.5, 6.5, args.rows)
-        for block in range(args.calls // args.block):
+        for _block in range(args.calls // args.block):
             for k, s in sessions.items():
                 for _ in range(args.block):
                     t0 = time.perf_counter()

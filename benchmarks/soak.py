@@ -19,7 +19,6 @@ import threading
 import time
 
 import numpy as np
-
 import reward_critic as rc
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

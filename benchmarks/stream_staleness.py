@@ -14,11 +14,10 @@ import argparse
 import time
 
 import numpy as np
-
 import reward_critic as rc
+from reward_critic.pipeline import BackgroundRounds
 from reward_critic_experiments import replay, rollouts
 from reward_critic_experiments.spec import Perturbation
-from reward_critic.pipeline import BackgroundRounds
 
 ROWS_PER_STEP, ROUND = 8, 4000
 
