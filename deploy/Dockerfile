@@ -22,7 +22,7 @@ COPY proto proto
 COPY server server
 COPY clients/rust clients/rust
 COPY synthetic synthetic
-COPY tests tests
+COPY tests/e2e tests/e2e
 RUN cargo build --release --locked -p reward-critic-server --bin reward-critic-server
 
 FROM ${RUNTIME_IMAGE}

@@ -18,7 +18,7 @@ COPY proto proto
 COPY server server
 COPY clients/rust clients/rust
 COPY synthetic synthetic
-COPY tests tests
+COPY tests/e2e tests/e2e
 RUN cargo build --release --locked -p reward-critic-server --bin reward-critic-server
 RUN apt-get update && apt-get install -y --no-install-recommends python3-venv && rm -rf /var/lib/apt/lists/*
 COPY clients/python clients/python
