@@ -28,10 +28,9 @@ import json
 import pathlib
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from reward_critic.client import Client
-from reward_critic_experiments import rollouts
+from reward_critic_experiments import replay, rollouts
 from reward_critic_experiments.spec import Perturbation
 
 #: Decoders compared: None is the observed reward (no session).
@@ -44,13 +43,8 @@ DECODERS: dict[str, dict[str, Any] | None] = {
 
 
 def draws_of(p: Perturbation, rewards: np.ndarray, seeds: range) -> list[np.ndarray]:
-    """The rewards perturbed under each seed's draw of the noise."""
-    out = []
-    for seed in seeds:
-        env = p.wrap(gym.make("Reacher-v5"), seed=seed)
-        out.append(np.array([env.perturb(float(r)) for r in rewards], np.float32))
-        env.close()
-    return out
+    """The rewards perturbed under each seed's draw of the noise (as the replay suite does)."""
+    return [replay.perturbed(replay.Setting("Reacher-v5", seed, len(rewards), p), rewards) for seed in seeds]
 
 
 def used_rewards(
@@ -111,8 +105,7 @@ def main() -> None:
     for omega in args.omegas:
         p = Perturbation("gcm", omega=omega, n_bins=10, matrix_seed=0)
         draws = draws_of(p, ro.rewards, range(args.seed, args.seed + 1000 * args.draws, 1000))
-        lo, hi = p.range_for("Reacher-v5")
-        tol = 0.05 * (hi - lo) / 10
+        tol = replay.tolerance(replay.Setting("Reacher-v5", args.seed, args.steps, p))
         for name in args.decoders:
             kwargs = DECODERS[name]
             streamed, final = used_rewards(client, ro, draws, kwargs, args.round_size)

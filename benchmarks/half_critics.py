@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import argparse
 
-import gymnasium as gym
 import numpy as np
 from reward_critic.client import Client
-from reward_critic_experiments import rollouts
+from reward_critic_experiments import replay, rollouts
 from reward_critic_experiments.spec import Perturbation
 
 
@@ -36,11 +35,9 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- | --- |")
     for omega in args.omegas:
         p = Perturbation("gcm", omega=omega, n_bins=10, matrix_seed=0)
-        lo, hi = p.range_for("Reacher-v5")
-        tol = 0.05 * (hi - lo) / 10
-        env = p.wrap(gym.make("Reacher-v5"), seed=0)
-        observed = np.array([env.perturb(float(r)) for r in ro.rewards], np.float32)
-        env.close()
+        setting = replay.Setting("Reacher-v5", 0, len(ro.rewards), p)
+        tol = replay.tolerance(setting)
+        observed = replay.perturbed(setting, ro.rewards)
         full, *halves = (client.create_session(ro.obs.shape[1], ro.actions.shape[1], method="gdrc", seed=s) for s in (0, 1, 2))
         try:
             for k in range(0, n, size):

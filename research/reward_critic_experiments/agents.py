@@ -90,8 +90,9 @@ def settings(records: Iterable[dict[str, Any]]) -> list[Setting]:
         label = RunSpec.from_dict(spec).perturbation.label
         key = (*_agent_key(spec), label)
         s = out.setdefault(key, Setting(spec["env"], spec["algo"], int(spec["steps"]), label))
-        s.returns.setdefault(method_label(spec), []).append(float(r["eval_mean"]))
-        s.seconds.setdefault(method_label(spec), []).append(float(r["train_seconds"]))
+        method = method_label(spec)
+        s.returns.setdefault(method, []).append(float(r["eval_mean"]))
+        s.seconds.setdefault(method, []).append(float(r["train_seconds"]))
     for key, s in out.items():
         for r in clean.get(key[:4], []):
             s.returns.setdefault("clean", []).append(float(r["eval_mean"]))
