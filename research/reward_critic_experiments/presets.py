@@ -84,9 +84,12 @@ def _continuous() -> tuple[Perturbation, ...]:
 #: The settings screened for a cost of corruption to a reliable agent (Pendulum-v1, RL Zoo's
 #: SAC at its 20k steps): GCM with one matrix for every seed, at strengths where its rows'
 #: expectations are shuffled (0.5-0.9); the mode-preserving matrix that sends the best
-#: rewards down; and zero-mean noise, for do-no-harm.
+#: rewards down; and zero-mean noise, for do-no-harm. Omega 0.8 sits between 0.7, where the
+#: corruption's cost did not separate at 10 seeds, and 0.9, where 9 of the matrix's 17 rows
+#: peak off the diagonal (no mode-taking method can recover those); at 0.8 every row still
+#: peaks on it (margin 0.079).
 AGENT_SCREEN = (
-    *(Perturbation("gcm", omega=w, n_bins=17, matrix_seed=0) for w in (0.5, 0.7, 0.9)),
+    *(Perturbation("gcm", omega=w, n_bins=17, matrix_seed=0) for w in (0.5, 0.7, 0.8, 0.9)),
     Perturbation("sink", omega=0.5, n_bins=17),
     Perturbation("gaussian", omega=1.0),
 )
