@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method};
+use reward_critic::critic::{Batch, Bins, CandidateBins, Critic, CriticConfig, Discretization, GdrcConfig, MethodConfig};
 use reward_critic_synthetic::{draw, Gcm, SmoothReward};
 
 fn main() {
@@ -21,16 +21,13 @@ fn main() {
     let reward = SmoothReward::new(obs_dim + act_dim, 0.0, 6.0, &mut rng);
     let gcm = Gcm::new(10, 0.3, 0.0, 6.0, &mut rng);
     let mode = std::env::args().nth(2).unwrap_or_else(|| "candidates".into());
-    let mut config = CriticConfig::new(if mode == "drc" { Method::Drc } else { Method::Gdrc }, obs_dim, act_dim);
-    match mode.as_str() {
-        "candidates" => config.bins = Bins::Candidates,
-        "lattice" => {}
-        "drc" => {
-            config.n_bins = Some(10);
-            config.reward_range = Some((0.0, 6.0));
-        }
+    let method = match mode.as_str() {
+        "candidates" => MethodConfig::Gdrc(GdrcConfig { bins: Bins::Candidates(CandidateBins::default()), ..Default::default() }),
+        "lattice" => MethodConfig::gdrc(),
+        "drc" => MethodConfig::drc(Discretization::new(0.0, 6.0, 10)),
         other => panic!("unknown mode {other:?}: candidates, lattice or drc"),
-    }
+    };
+    let config = CriticConfig::new(method, obs_dim, act_dim);
     let mut critic = Critic::new(config).unwrap();
     for _ in 0..rounds {
         let gcm = gcm.clone();

@@ -7,7 +7,7 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Critic, CriticConfig, Method};
+use reward_critic::critic::{Batch, Critic, CriticConfig, Discretization, MethodConfig};
 use reward_critic_synthetic::{draw, keys, share_within, Gcm, Samples, SmoothReward};
 
 const N_R: u32 = 10;
@@ -37,9 +37,7 @@ fn main() {
     for continuous in [false, true] {
         for (name, skew) in [("balanced", 1.0f32), ("skewed (r^4)", 4.0), ("very skewed (r^8)", 8.0)] {
             let (train, eval, gcm) = rounds(skew, continuous, 3, 12, 3000);
-            let mut c = CriticConfig::new(Method::Drc, DIM - 1, 1);
-            c.n_bins = Some(N_R);
-            c.reward_range = Some((0.0, 1.0));
+            let mut c = CriticConfig::new(MethodConfig::drc(Discretization::new(0.0, 1.0, N_R)), DIM - 1, 1);
             c.hidden = Some(vec![96, 96]);
             let mut critic = Critic::new(c).unwrap();
             for s in &train {

@@ -11,11 +11,10 @@
 //!   forward/backward over `gemm`, and Adam).
 //!
 //! ```
-//! use reward_critic::critic::{Batch, Critic, CriticConfig, Method};
+//! use reward_critic::critic::{Batch, Critic, CriticConfig, Discretization, MethodConfig};
 //!
-//! let mut config = CriticConfig::new(Method::Drc, 2, 1);
-//! config.n_bins = Some(4);
-//! config.reward_range = Some((0.0, 1.0));
+//! // DRC on 4 bins over (0, 1); the settings of a method live in its variant.
+//! let mut config = CriticConfig::new(MethodConfig::drc(Discretization::new(0.0, 1.0, 4)), 2, 1);
 //! config.hidden = Some(vec![16, 16]);
 //! let mut critic = Critic::new(config).unwrap();
 //! let (obs, actions, rewards) = (vec![0.1f32; 8], vec![1.0f32; 4], vec![0.3f32; 4]);

@@ -2,7 +2,10 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Feature, Method, Regime, StateError};
+use reward_critic::critic::{
+    Batch, Bins, BinsKind, Critic, CriticConfig, DecodingKind, Feature, FlatConfig, InvalidArgument, MatrixDecoder, Method,
+    MethodConfig, Regime, StateError,
+};
 use reward_critic_synthetic::{draw, Gcm, KeyedGcmTask, Samples, SmoothReward};
 
 fn samples(rows: usize, seed: u64) -> Samples {
@@ -16,8 +19,9 @@ fn batch(s: &Samples) -> Batch<'_> {
     Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
 }
 
-fn config(method: Method) -> CriticConfig {
-    let mut c = CriticConfig::new(method, 3, 1);
+/// A small config of `method`, in the flat form every test here varies a field of.
+fn config(method: Method) -> FlatConfig {
+    let mut c = FlatConfig::new(method, 3, 1);
     c.hidden = Some(vec![32, 16]);
     c.train_steps = Some(5);
     c.candidates = vec![2, 4, 6];
@@ -31,24 +35,29 @@ fn config(method: Method) -> CriticConfig {
     c
 }
 
+/// The critic of a flat config: checked as the server checks a wire config.
+fn critic(c: FlatConfig) -> Result<Critic, InvalidArgument> {
+    Critic::new(c.try_into()?)
+}
+
 const ALL: [Method; 6] = [Method::None, Method::Re, Method::SrW, Method::Sr, Method::Drc, Method::Gdrc];
 
 /// Every method's config, and DRC with a known confusion matrix (both decoders).
-fn every_config() -> Vec<CriticConfig> {
+fn every_config() -> Vec<FlatConfig> {
     let mut drc_w = config(Method::Drc);
     // At omega 0.9 rows peak off the diagonal, so likelihood and mode decoding differ.
     drc_w.confusion_matrix = Some(Gcm::new(4, 0.9, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
     let mut candidates = config(Method::Gdrc);
-    candidates.bins = Bins::Candidates;
+    candidates.bins = BinsKind::Candidates;
     let mut margin = config(Method::Drc);
     margin.margin = 0.3;
     let mut drc_w_mixture = drc_w.clone();
-    drc_w_mixture.decoder = reward_critic::critic::MatrixDecoder::Mixture;
+    drc_w_mixture.decoder = MatrixDecoder::Mixture;
     // The posterior decoder reads the self-check, which the state must carry.
     let mut posterior = config(Method::Drc);
-    posterior.decoding = reward_critic::critic::Decoding::Posterior;
+    posterior.decoding = DecodingKind::Posterior;
     let mut gdrc_posterior = config(Method::Gdrc);
-    gdrc_posterior.decoding = reward_critic::critic::Decoding::Posterior;
+    gdrc_posterior.decoding = DecodingKind::Posterior;
     ALL.into_iter().map(config).chain([drc_w, drc_w_mixture, candidates, margin, posterior, gdrc_posterior]).collect()
 }
 
@@ -56,7 +65,7 @@ fn every_config() -> Vec<CriticConfig> {
 fn save_load_gives_bit_identical_corrections_and_next_round() {
     for config in every_config() {
         let method = (config.method, config.confusion_matrix.is_some());
-        let mut critic = Critic::new(config).unwrap();
+        let mut critic = critic(config).unwrap();
         for seed in 0..2 {
             critic.train_round(&batch(&samples(200, seed))).unwrap();
         }
@@ -83,7 +92,7 @@ fn bits(v: &[f32]) -> Vec<u32> {
 fn lattice_gdrc_round_trips_with_its_grid_and_windows() {
     // Repeated keys: nearest neighbours are copies, so the lattice (width 0.5) shows at once.
     let mut task = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9);
-    let mut critic = Critic::new(config(Method::Gdrc)).unwrap();
+    let mut critic = critic(config(Method::Gdrc)).unwrap();
     for _ in 0..2 {
         critic.train_round(&batch(&task.round(600))).unwrap();
     }
@@ -103,7 +112,7 @@ fn lattice_gdrc_round_trips_with_its_grid_and_windows() {
 #[test]
 fn lattice_state_from_before_the_fit_residual_window_loads() {
     let mut task = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9);
-    let mut critic = Critic::new(config(Method::Gdrc)).unwrap();
+    let mut critic = critic(config(Method::Gdrc)).unwrap();
     critic.train_round(&batch(&task.round(600))).unwrap();
     // The same state as a server before `pairs.fit_residual` wrote it.
     let bytes = critic.to_bytes();
@@ -123,7 +132,7 @@ fn lattice_state_from_before_the_fit_residual_window_loads() {
 
 #[test]
 fn corrupt_or_truncated_state_is_an_error_not_a_panic() {
-    let mut critic = Critic::new(config(Method::Gdrc)).unwrap();
+    let mut critic = critic(config(Method::Gdrc)).unwrap();
     critic.train_round(&batch(&samples(100, 1))).unwrap();
     let bytes = critic.to_bytes();
     for cut in [0, 7, 8, 100, bytes.len() / 2, bytes.len() - 1] {
@@ -140,7 +149,7 @@ fn same_seed_same_results_other_seed_differs() {
     let run = |seed: u64| {
         let mut c = config(Method::Gdrc);
         c.seed = seed;
-        let mut critic = Critic::new(c).unwrap();
+        let mut critic = critic(c).unwrap();
         let out = critic.train_round(&batch(&samples(400, 3))).unwrap();
         (bits(&out.rewards), critic.to_bytes())
     };
@@ -148,14 +157,14 @@ fn same_seed_same_results_other_seed_differs() {
     assert_ne!(run(1).1, run(2).1);
 }
 
-fn field_of(c: CriticConfig) -> String {
-    Critic::new(c).expect_err("config should be rejected").field
+fn field_of(c: FlatConfig) -> String {
+    critic(c).expect_err("config should be rejected").field
 }
 
 #[test]
 fn bad_configs_name_their_field() {
     let drc = config(Method::Drc);
-    let with = |f: &dyn Fn(&mut CriticConfig)| {
+    let with = |f: &dyn Fn(&mut FlatConfig)| {
         let mut c = drc.clone();
         f(&mut c);
         c
@@ -184,7 +193,7 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.confusion_matrix = Some(vec![vec![1.0]]))), "confusion_matrix"); // 1 x 1 for 4 bins
 
     let gdrc = config(Method::Gdrc);
-    let with = |f: &dyn Fn(&mut CriticConfig)| {
+    let with = |f: &dyn Fn(&mut FlatConfig)| {
         let mut c = gdrc.clone();
         f(&mut c);
         c
@@ -206,15 +215,19 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(drc_w_margin), "margin");
     // A decoder without a matrix to decode with is ignored: one value, so equal sessions have equal states.
     let mut mixture_without_matrix = config(Method::Drc);
-    mixture_without_matrix.decoder = reward_critic::critic::MatrixDecoder::Mixture;
-    assert_eq!(Critic::new(mixture_without_matrix).unwrap().config().decoder, reward_critic::critic::MatrixDecoder::Likelihood);
+    mixture_without_matrix.decoder = MatrixDecoder::Mixture;
+    let kept = critic(mixture_without_matrix.clone()).unwrap();
+    assert_eq!(kept.config().matrix_decoding(), None);
+    assert_eq!(FlatConfig::from(kept.config()).decoder, MatrixDecoder::Likelihood);
+    mixture_without_matrix.decoder = MatrixDecoder::Likelihood;
+    assert_eq!(kept.config(), critic(mixture_without_matrix).unwrap().config());
     let mut gdrc_matrix_margin = config(Method::Gdrc);
     gdrc_matrix_margin.confusion_matrix = config(Method::SrW).confusion_matrix;
     gdrc_matrix_margin.margin = 0.2;
     assert_eq!(field_of(gdrc_matrix_margin), "confusion_matrix", "the matrix is the problem there");
     // A confusion matrix is for the known-discretization methods only (sr_w, drc).
     let matrix = config(Method::SrW).confusion_matrix;
-    let e = Critic::new(with(&|c| c.confusion_matrix = matrix.clone())).unwrap_err();
+    let e = critic(with(&|c| c.confusion_matrix = matrix.clone())).unwrap_err();
     assert_eq!((e.field.as_str(), e.reason.as_str()), ("confusion_matrix", "only used by sr_w and drc"));
     let mut drc_w = config(Method::Drc);
     drc_w.confusion_matrix = Some(vec![vec![0.5, 0.5, 0.5, 0.5]; 4]);
@@ -231,15 +244,50 @@ fn bad_configs_name_their_field() {
     assert_eq!("bogus".parse::<Method>().unwrap_err().field, "method");
     assert_eq!("sr_w".parse::<Method>().unwrap(), Method::SrW);
     // Serde: unknown fields are refused, defaults fill the rest.
-    assert!(serde_json::from_str::<CriticConfig>(r#"{"method":"gdrc","obs_dim":3,"act_dim":1,"typo":1}"#).is_err());
-    let parsed: CriticConfig = serde_json::from_str(r#"{"method":"gdrc","obs_dim":3,"act_dim":1}"#).unwrap();
+    assert!(serde_json::from_str::<FlatConfig>(r#"{"method":"gdrc","obs_dim":3,"act_dim":1,"typo":1}"#).is_err());
+    let parsed: FlatConfig = serde_json::from_str(r#"{"method":"gdrc","obs_dim":3,"act_dim":1}"#).unwrap();
     // A stored config without `bins` predates the lattice and keeps the paper's candidates;
     // one without `decoder` predates the mixture and keeps the likelihood.
-    let mut legacy = CriticConfig::new(Method::Gdrc, 3, 1);
-    legacy.bins = Bins::Candidates;
-    legacy.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
+    let mut legacy = FlatConfig::new(Method::Gdrc, 3, 1);
+    legacy.bins = BinsKind::Candidates;
+    legacy.decoder = MatrixDecoder::Likelihood;
     assert_eq!(parsed, legacy);
     assert_eq!(parsed.candidates, vec![2, 4, 6, 8, 10, 12, 14, 16, 18]);
+}
+
+#[test]
+fn a_config_keeps_only_what_its_method_uses() {
+    for flat in every_config() {
+        let typed = CriticConfig::try_from(flat.clone()).unwrap();
+        assert_eq!(typed.method(), flat.method);
+        // The flat form and back is the same config, and the same flat form again.
+        let again = FlatConfig::from(&typed);
+        assert_eq!(CriticConfig::try_from(again.clone()).unwrap(), typed, "{:?}", flat.method);
+        assert_eq!(FlatConfig::from(&CriticConfig::try_from(again.clone()).unwrap()), again);
+    }
+    // Settings of other methods are dropped, not carried: equal sessions, equal configs.
+    let mut drc = config(Method::Drc);
+    let plain = CriticConfig::try_from(drc.clone()).unwrap();
+    drc.candidates = vec![3, 5];
+    drc.bins = BinsKind::Lattice;
+    drc.range_window = 7;
+    let typed = CriticConfig::try_from(drc).unwrap();
+    assert_eq!(typed, plain);
+    let MethodConfig::Drc(d) = &typed.method else { panic!("drc") };
+    assert_eq!((d.discretization.n, d.discretization.lo, d.discretization.hi), (4, 0.0, 2.0));
+    // A margin is part of the mode's decoding; GDRC's candidates carry their selector.
+    let mut gdrc = config(Method::Gdrc);
+    gdrc.margin = 0.5;
+    gdrc.bins = BinsKind::Candidates;
+    gdrc.selector = reward_critic::critic::Selector::Knee;
+    let MethodConfig::Gdrc(g) = CriticConfig::try_from(gdrc).unwrap().method else { panic!("gdrc") };
+    assert_eq!(g.decoding, reward_critic::critic::Decoding::Mode { margin: 0.5 });
+    let Bins::Candidates(c) = g.bins else { panic!("candidates") };
+    assert_eq!((c.counts, c.selector), (vec![2, 4, 6], reward_critic::critic::Selector::Knee));
+    // A typed config built in code is checked as a flat one is.
+    let mut typed = CriticConfig::new(MethodConfig::gdrc(), 3, 1);
+    typed.lr = f32::NAN;
+    assert_eq!(Critic::new(typed).unwrap_err().field, "lr");
 }
 
 #[test]
@@ -247,7 +295,7 @@ fn bad_batches_are_rejected_and_change_nothing() {
     for method in ALL {
         let mut c = config(method);
         c.features = vec![Feature::Obs, Feature::Action, Feature::NextObs];
-        let mut critic = Critic::new(c).unwrap();
+        let mut critic = critic(c).unwrap();
         let good = samples(20, 1);
         let next = good.obs.clone();
         let ok = Batch { obs: &good.obs, actions: &good.actions, rewards: &good.observed, next_obs: Some(&next) };
@@ -286,7 +334,7 @@ fn a_session_stores_its_resolved_network_settings_not_unset() {
         let mut c = config(method);
         c.hidden = None;
         c.train_steps = None;
-        let critic = Critic::new(c).unwrap();
+        let critic = critic(c).unwrap();
         let want = if method == Method::Re { (vec![64, 64], 80) } else { (vec![256, 256], 40) };
         assert_eq!(
             (critic.config().hidden.clone(), critic.config().train_steps),
@@ -299,17 +347,17 @@ fn a_session_stores_its_resolved_network_settings_not_unset() {
     // Methods without a network keep them unset.
     let mut sr = config(Method::Sr);
     sr.hidden = None;
-    assert_eq!(Critic::new(sr).unwrap().config().hidden, None);
+    assert_eq!(critic(sr).unwrap().config().hidden, None);
 }
 
 #[test]
 fn a_drc_state_from_before_the_decoder_setting_keeps_decoding_by_likelihood() {
     let mut c = config(Method::Drc);
     c.confusion_matrix = Some(Gcm::new(4, 0.9, 0.0, 2.0, &mut ChaCha8Rng::seed_from_u64(0)).matrix);
-    assert_eq!(c.decoder, reward_critic::critic::MatrixDecoder::Likelihood, "the default");
+    assert_eq!(c.decoder, MatrixDecoder::Likelihood, "the default");
     let mut likelihood = c.clone();
-    likelihood.decoder = reward_critic::critic::MatrixDecoder::Likelihood;
-    let mut critic = Critic::new(likelihood).unwrap();
+    likelihood.decoder = MatrixDecoder::Likelihood;
+    let mut critic = critic(likelihood).unwrap();
     critic.train_round(&batch(&samples(200, 3))).unwrap();
     // The same state as a server before the setting wrote it: no `decoder` in the config.
     let bytes = critic.to_bytes();
@@ -320,7 +368,7 @@ fn a_drc_state_from_before_the_decoder_setting_keeps_decoding_by_likelihood() {
     let info = std::collections::HashMap::from([("reward_critic.state".to_string(), doc.to_string())]);
     let older = safetensors::serialize(st.tensors(), Some(info)).unwrap();
     let restored = Critic::from_bytes(&older).unwrap();
-    assert_eq!(restored.config().decoder, reward_critic::critic::MatrixDecoder::Likelihood);
+    assert_eq!(restored.config().matrix_decoding().map(|(_, d)| d), Some(MatrixDecoder::Likelihood));
     let probe = samples(300, 4);
     assert_eq!(bits(&restored.correct(&batch(&probe)).unwrap().rewards), bits(&critic.correct(&batch(&probe)).unwrap().rewards));
 }

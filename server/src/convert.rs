@@ -3,8 +3,8 @@
 
 use crate::pb;
 use reward_critic::critic::{
-    BinValue, Bins, CriticConfig, Decoding, Feature, InvalidArgument, Loss, MatrixDecoder, Method, RangeEstimate, Regime,
-    RoundRecord, Samples, Selector, SelfCheck, Stats,
+    BinValue, BinsKind, CriticConfig, DecodingKind, Feature, FlatConfig, InvalidArgument, Loss, MatrixDecoder, Method,
+    RangeEstimate, Regime, RoundRecord, Samples, Selector, SelfCheck, Stats,
 };
 
 fn invalid(field: &str, reason: impl Into<String>) -> InvalidArgument {
@@ -104,10 +104,16 @@ fn method_name(m: Method) -> &'static str {
     }
 }
 
-/// A wire config to a core config (not yet validated as a whole: `Critic::new` does that).
+/// A wire config to a core config, checked as a whole.
 pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgument> {
+    flat_config_from_pb(c)?.try_into()
+}
+
+/// The wire config's fields in the core's flat form (each field parsed, not yet
+/// checked against the others).
+fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgument> {
     let method: Method = c.method.parse()?;
-    let mut out = CriticConfig::new(method, c.obs_dim as usize, c.act_dim as usize);
+    let mut out = FlatConfig::new(method, c.obs_dim as usize, c.act_dim as usize);
     if !c.features.is_empty() {
         out.features = c.features.iter().map(|f| parse_feature(f)).collect::<Result<_, _>>()?;
     }
@@ -147,8 +153,8 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
         other => return Err(invalid("selector", format!("unknown selector {other:?}; expected paper or knee"))),
     };
     out.bins = match c.bins.as_str() {
-        "" | "lattice" => Bins::Lattice,
-        "candidates" => Bins::Candidates,
+        "" | "lattice" => BinsKind::Lattice,
+        "candidates" => BinsKind::Candidates,
         other => return Err(invalid("bins", format!("unknown bins {other:?}; expected lattice or candidates"))),
     };
     out.range_estimate = match c.range_estimate.as_str() {
@@ -178,8 +184,8 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
         ("", ..) => {}
         ("mixture", true, _) => out.decoder = MatrixDecoder::Mixture,
         ("likelihood", true, _) => out.decoder = MatrixDecoder::Likelihood,
-        ("mode", _, true) => out.decoding = Decoding::Mode,
-        ("posterior", _, true) => out.decoding = Decoding::Posterior,
+        ("mode", _, true) => out.decoding = DecodingKind::Mode,
+        ("posterior", _, true) => out.decoding = DecodingKind::Posterior,
         ("mixture" | "likelihood", false, _) => {
             return Err(invalid("decoder", format!("{:?} is for drc with a confusion_matrix", c.decoder)))
         }
@@ -197,7 +203,8 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
 }
 
 /// The settings in effect, defaults filled in.
-pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
+pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
+    let c = &FlatConfig::from(config);
     pb::SessionConfig {
         method: method_name(c.method).into(),
         obs_dim: c.obs_dim as u32,
@@ -207,9 +214,9 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         reward_range: c.reward_range.map(|(lo, hi)| pb::Range { lo, hi }),
         candidates: if c.method == Method::Gdrc { c.candidates.clone() } else { Vec::new() },
         confusion_matrix: c.confusion_matrix.iter().flatten().flatten().copied().collect(),
-        hidden: c.hidden_widths().iter().map(|&h| h as u32).collect(),
+        hidden: config.hidden_widths().iter().map(|&h| h as u32).collect(),
         lr: Some(c.lr),
-        train_steps: Some(c.steps_per_round()),
+        train_steps: Some(config.steps_per_round()),
         loss: match c.loss {
             Loss::Plain => "plain",
             Loss::Ordinal => "ordinal",
@@ -227,8 +234,8 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         .into(),
         bins: if c.method == Method::Gdrc {
             match c.bins {
-                Bins::Lattice => "lattice",
-                Bins::Candidates => "candidates",
+                BinsKind::Lattice => "lattice",
+                BinsKind::Candidates => "candidates",
             }
         } else {
             ""
@@ -253,8 +260,8 @@ pub fn config_to_pb(c: &CriticConfig) -> pb::SessionConfig {
         decoder: match (c.uses_decoder(), c.decoder, c.decoding) {
             (true, MatrixDecoder::Likelihood, _) => "likelihood",
             (true, MatrixDecoder::Mixture, _) => "mixture",
-            (false, _, Decoding::Posterior) => "posterior",
-            (false, _, Decoding::Mode) => "",
+            (false, _, DecodingKind::Posterior) => "posterior",
+            (false, _, DecodingKind::Mode) => "",
         }
         .into(),
     }
@@ -333,7 +340,7 @@ mod tests {
     fn config_round_trips_with_defaults_filled() {
         let wire = pb::SessionConfig { method: "gdrc".into(), obs_dim: 3, act_dim: 2, ..Default::default() };
         let core = config_from_pb(&wire).unwrap();
-        assert_eq!(core, CriticConfig::new(Method::Gdrc, 3, 2));
+        assert_eq!(core, CriticConfig::new(reward_critic::critic::MethodConfig::gdrc(), 3, 2));
         let echoed = config_to_pb(&core);
         assert_eq!(echoed.hidden, vec![256, 256]);
         assert_eq!(echoed.candidates, (2..=18).step_by(2).collect::<Vec<u32>>());
@@ -345,13 +352,21 @@ mod tests {
 
     #[test]
     fn bad_fields_are_named() {
-        let base = pb::SessionConfig { method: "sr_w".into(), obs_dim: 1, act_dim: 1, n_bins: Some(2), ..Default::default() };
+        let base = pb::SessionConfig {
+            method: "sr_w".into(),
+            obs_dim: 1,
+            act_dim: 1,
+            n_bins: Some(2),
+            reward_range: Some(pb::Range { lo: 0.0, hi: 1.0 }),
+            ..Default::default()
+        };
         let e = config_from_pb(&pb::SessionConfig { confusion_matrix: vec![1.0; 3], ..base.clone() }).unwrap_err();
         assert_eq!(e.field, "confusion_matrix");
         let square = config_from_pb(&pb::SessionConfig { confusion_matrix: vec![0.9, 0.1, 0.2, 0.8], ..base.clone() }).unwrap();
-        assert_eq!(square.confusion_matrix, Some(vec![vec![0.9, 0.1], vec![0.2, 0.8]]), "row-major, n_bins per row");
+        let reward_critic::critic::MethodConfig::SrW { confusion_matrix, .. } = square.method else { panic!("sr_w") };
+        assert_eq!(confusion_matrix, vec![vec![0.9, 0.1], vec![0.2, 0.8]], "row-major, n_bins per row");
         let gdrc = pb::SessionConfig { method: "gdrc".into(), n_bins: None, confusion_matrix: vec![0.5; 4], ..base.clone() };
-        let e = config_from_pb(&gdrc).and_then(|c| c.validate().map(|_| c)).unwrap_err();
+        let e = config_from_pb(&gdrc).unwrap_err();
         assert_eq!((e.field.as_str(), e.reason.as_str()), ("confusion_matrix", "only used by sr_w and drc"));
         assert_eq!(config_from_pb(&pb::SessionConfig { method: "magic".into(), ..base.clone() }).unwrap_err().field, "method");
         assert_eq!(

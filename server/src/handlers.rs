@@ -198,7 +198,7 @@ impl RewardCritic for Handlers {
             let config = config_from_pb(&config).map_err(ServiceError::from)?;
             let ttl = (req.ttl_seconds > 0).then_some(req.ttl_seconds);
             let session = blocking(move || registry.create(&owner, config, ttl)).await?;
-            tracing::info!(session = %session.meta().id, method = ?session.config().method, "session created");
+            tracing::info!(session = %session.meta().id, method = ?session.config().method(), "session created");
             Ok(Response::new(session_pb(&session.resident, true)))
         })
         .await

@@ -5,16 +5,14 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, CriticConfig, Method, Rounds, Samples};
+use reward_critic::critic::{Batch, CriticConfig, Discretization, MethodConfig, Rounds, Samples};
 use reward_critic_server::convert::{config_from_pb, tensor};
 use reward_critic_server::pb;
 use reward_critic_server::registry::Limits;
 use reward_critic_server::store::{Loaded, SessionMeta, Store};
 
 fn streaming_session() -> (SessionMeta, Rounds) {
-    let mut c = CriticConfig::new(Method::Drc, 3, 1);
-    c.n_bins = Some(4);
-    c.reward_range = Some((0.0, 2.0));
+    let mut c = CriticConfig::new(MethodConfig::drc(Discretization::new(0.0, 2.0, 4)), 3, 1);
     c.hidden = Some(vec![8]);
     c.train_steps = Some(2);
     c.round_size = Some(50);

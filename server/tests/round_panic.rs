@@ -5,14 +5,12 @@
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::AtomicBool;
 
-use reward_critic::critic::{Batch, CriticConfig, Method};
+use reward_critic::critic::{Batch, CriticConfig, Discretization, MethodConfig};
 use reward_critic_server::registry::{Limits, Registry};
 use reward_critic_server::store::Store;
 
 fn config(obs_dim: usize) -> CriticConfig {
-    let mut c = CriticConfig::new(Method::Drc, obs_dim, 1);
-    c.n_bins = Some(4);
-    c.reward_range = Some((0.0, 2.0));
+    let mut c = CriticConfig::new(MethodConfig::drc(Discretization::new(0.0, 2.0, 4)), obs_dim, 1);
     c.hidden = Some(vec![8]);
     c.train_steps = Some(2);
     c

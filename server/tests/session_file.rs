@@ -5,14 +5,14 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, CriticConfig, Feature, Method, Rounds, Samples};
+use reward_critic::critic::{Batch, CriticConfig, Discretization, Feature, MethodConfig, Rounds, Samples};
 use reward_critic_server::store::{Loaded, SessionMeta, Store};
 use safetensors::{Dtype, SafeTensors};
 
 /// The session `tests/fixtures/session_v2.rcs` holds: written by the release
 /// before version 3 from exactly this construction.
 fn fixture_session() -> (SessionMeta, Rounds) {
-    let mut c = CriticConfig::new(Method::Gdrc, 3, 1);
+    let mut c = CriticConfig::new(MethodConfig::gdrc(), 3, 1);
     c.hidden = Some(vec![8]);
     c.train_steps = Some(2);
     c.round_size = Some(50);
@@ -98,10 +98,8 @@ fn version_3_is_prefixed_float_tensors_one_document_and_its_checksum() {
 /// A streaming session with `next_obs` features as a version 1 file (no
 /// checksum), its buffer changed by `damage`: what an old or hand-edited file can hold.
 fn version_1_with(damage: impl Fn(&mut Vec<(String, Vec<f32>)>)) -> Vec<u8> {
-    let mut c = CriticConfig::new(Method::Drc, 3, 1);
+    let mut c = CriticConfig::new(MethodConfig::drc(Discretization::new(0.0, 2.0, 4)), 3, 1);
     c.features = vec![Feature::Obs, Feature::Action, Feature::NextObs];
-    c.n_bins = Some(4);
-    c.reward_range = Some((0.0, 2.0));
     c.hidden = Some(vec![8]);
     c.train_steps = Some(2);
     c.round_size = Some(50);

@@ -19,7 +19,9 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Critic, CriticConfig, Discretization, MatrixDecoder, Method};
+use reward_critic::critic::{
+    Batch, Critic, CriticConfig, Discretization, DrcConfig, DrcDecoding, Loss, MatrixDecoder, MethodConfig,
+};
 use reward_critic_synthetic::{draw, keys, share_within, Gcm, Samples, SmoothReward};
 
 const OBS: usize = 5;
@@ -48,12 +50,11 @@ fn run(s: &Setting) -> String {
     } else {
         Gcm::new(s.n_r, s.omega, lo, hi, &mut rng)
     };
-    let mut config = CriticConfig::new(Method::Drc, OBS, ACT);
-    config.n_bins = Some(gcm.disc.n);
-    config.reward_range = Some((lo, hi));
+    let decoding = DrcDecoding::Matrix { confusion_matrix: gcm.matrix.clone(), decoder: MatrixDecoder::default() };
+    let drc = DrcConfig { discretization: Discretization::new(lo, hi, gcm.disc.n), loss: Loss::default(), decoding };
+    let mut config = CriticConfig::new(MethodConfig::Drc(drc), OBS, ACT);
     config.hidden = Some(vec![64, 64]);
     config.lr = 3e-3;
-    config.confusion_matrix = Some(gcm.matrix.clone());
     let mut critic = Critic::new(config).unwrap();
     let mut round = |rows: usize| -> Samples {
         let g = gcm.clone();

@@ -13,7 +13,9 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
 use reward_critic::critic::select::{select, Votes};
-use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, Method, RangeEstimate, Selector};
+use reward_critic::critic::{
+    Batch, Bins, CandidateBins, Critic, CriticConfig, Discretization, GdrcConfig, MethodConfig, RangeEstimate, Selector,
+};
 
 #[derive(Clone, Debug)]
 pub struct Setting {
@@ -155,10 +157,9 @@ impl Drawn {
     /// DRC told the true discretization, trained on the rounds: the ceiling.
     fn ceiling(&self, setting: &Setting, size: Size) -> Option<(f64, f64)> {
         self.gcm.as_ref().map(|g| {
-            let mut c = CriticConfig::new(Method::Drc, setting.dim - 1, 1);
+            let disc = Discretization::new(setting.lo, setting.hi, g.disc.n);
+            let mut c = CriticConfig::new(MethodConfig::drc(disc), setting.dim - 1, 1);
             c.hidden = Some(vec![size.hidden; 2]);
-            c.n_bins = Some(g.disc.n);
-            c.reward_range = Some((setting.lo, setting.hi));
             c.seed = setting.seed;
             let mut critic = Critic::new(c).unwrap();
             for s in &self.rounds {
@@ -181,11 +182,11 @@ pub fn run(setting: &Setting, size: Size, estimates: &[Estimate]) -> Vec<Setting
     estimates
         .iter()
         .map(|&(estimate, how, percentiles)| {
-            let mut c = CriticConfig::new(Method::Gdrc, setting.dim - 1, 1);
-            c.bins = Bins::Candidates;
+            let bins =
+                Bins::Candidates(CandidateBins { range_estimate: how, range_percentiles: percentiles, ..Default::default() });
+            let method = MethodConfig::Gdrc(GdrcConfig { bins, ..Default::default() });
+            let mut c = CriticConfig::new(method, setting.dim - 1, 1);
             c.hidden = Some(vec![size.hidden; 2]);
-            c.range_estimate = how;
-            c.range_percentiles = percentiles;
             c.seed = setting.seed;
             let mut critic = Critic::new(c).unwrap();
             let mut curves = Vec::new();
@@ -234,7 +235,7 @@ pub struct LatticeResult {
 /// held-out samples as [`run`] draws.
 pub fn run_lattice(setting: &Setting, size: Size) -> LatticeResult {
     let drawn = Drawn::new(setting, size);
-    let mut c = CriticConfig::new(Method::Gdrc, setting.dim - 1, 1);
+    let mut c = CriticConfig::new(MethodConfig::gdrc(), setting.dim - 1, 1);
     c.hidden = Some(vec![size.hidden; 2]);
     c.seed = setting.seed;
     let mut critic = Critic::new(c).unwrap();

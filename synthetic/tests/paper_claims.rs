@@ -3,7 +3,7 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use reward_critic::critic::{Batch, Bins, Critic, CriticConfig, MatrixDecoder, Method};
+use reward_critic::critic::{Batch, BinsKind, Critic, FlatConfig, InvalidArgument, MatrixDecoder, Method};
 use reward_critic_synthetic::{mean_abs_error, share_within, Gcm, KeyedGcmTask, Samples};
 
 const OBS: usize = 5;
@@ -13,8 +13,13 @@ fn batch(s: &Samples) -> Batch<'_> {
     Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
 }
 
-fn small(method: Method) -> CriticConfig {
-    let mut c = CriticConfig::new(method, OBS, ACT);
+/// The critic of a flat config, checked as a wire config is.
+fn critic(c: FlatConfig) -> Result<Critic, InvalidArgument> {
+    Critic::new(c.try_into()?)
+}
+
+fn small(method: Method) -> FlatConfig {
+    let mut c = FlatConfig::new(method, OBS, ACT);
     c.hidden = Some(vec![64, 64]);
     c.lr = 3e-3;
     c
@@ -51,7 +56,7 @@ fn theorem_1_drc_recovers_true_rewards_exactly_and_re_does_not() {
     let mut drc = small(Method::Drc);
     drc.n_bins = Some(n_r);
     drc.reward_range = Some((lo, hi));
-    let mut drc = Critic::new(drc).unwrap();
+    let mut drc = critic(drc).unwrap();
     let (corrected, eval) = train_and_eval(&mut drc, &mut task, 12, 3000);
     let exact = share_within(&corrected, &eval.true_rewards, 1e-4);
     let observed_exact = share_within(&eval.observed, &eval.true_rewards, 1e-4);
@@ -59,7 +64,7 @@ fn theorem_1_drc_recovers_true_rewards_exactly_and_re_does_not() {
     assert!(exact >= 0.99, "DRC recovered {exact:.4} exactly (observed: {observed_exact:.3})");
 
     let mut task = Task::new(60, n_r, omega, lo, hi, 11);
-    let mut re = Critic::new(small(Method::Re)).unwrap();
+    let mut re = critic(small(Method::Re)).unwrap();
     let (re_corrected, eval) = train_and_eval(&mut re, &mut task, 12, 3000);
     let re_exact = share_within(&re_corrected, &eval.true_rewards, 1e-4);
     let (drc_mae, re_mae) = (mean_abs_error(&corrected, &eval.true_rewards), mean_abs_error(&re_corrected, &eval.true_rewards));
@@ -75,7 +80,7 @@ fn drc_error(n_o: u32) -> f64 {
     let mut c = small(Method::Drc);
     c.n_bins = Some(n_o);
     c.reward_range = Some((lo, hi));
-    let mut critic = Critic::new(c).unwrap();
+    let mut critic = critic(c).unwrap();
     let (corrected, eval) = train_and_eval(&mut critic, &mut task, 12, 2500);
     mean_abs_error(&corrected, &eval.true_rewards)
 }
@@ -99,9 +104,9 @@ fn theorem_2_cross_entropy_rises_steeply_to_n_r_then_slowly_and_gdrc_bookkeeping
     let (n_r, lo, hi) = (6, -1.0, 2.0);
     let mut task = Task::new(80, n_r, 0.3, lo, hi, 23);
     let mut c = small(Method::Gdrc);
-    c.bins = Bins::Candidates;
+    c.bins = BinsKind::Candidates;
     c.candidates = (2..=14).step_by(2).collect(); // 2, 4, 6 (= n_r), 8, ..., 14
-    let mut critic = Critic::new(c).unwrap();
+    let mut critic = critic(c).unwrap();
     let rounds = 10;
     let mut all_observed = Vec::new();
     for _ in 0..rounds {
@@ -128,7 +133,7 @@ fn theorem_2_cross_entropy_rises_steeply_to_n_r_then_slowly_and_gdrc_bookkeeping
         let (i, f) = (pos.floor() as usize, pos.fract());
         (sorted[i] as f64 * (1.0 - f) + sorted[(i + 1).min(sorted.len() - 1)] as f64 * f) as f32
     };
-    let (p_lo, p_hi) = CriticConfig::new(Method::Gdrc, OBS, ACT).range_percentiles;
+    let (p_lo, p_hi) = FlatConfig::new(Method::Gdrc, OBS, ACT).range_percentiles;
     let (est_lo, est_hi) = st.reward_range.unwrap();
     assert!((est_lo - pct(p_lo)).abs() < 1e-5 && (est_hi - pct(p_hi)).abs() < 1e-5, "range {:?}", st.reward_range);
     assert_eq!((est_lo, est_hi), (sorted[0], sorted[sorted.len() - 1]), "the default range is the min and max");
@@ -148,11 +153,11 @@ fn sr_w_with_known_confusion_is_unbiased_on_discrete_rewards() {
     // Rewards {0, 1, 2, 3}: range [-0.5, 3.5) with 4 bins puts each in its own bin.
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let gcm = Gcm::new(4, 0.3, -0.5, 3.5, &mut rng);
-    let mut c = CriticConfig::new(Method::SrW, 1, 1);
+    let mut c = FlatConfig::new(Method::SrW, 1, 1);
     c.n_bins = Some(4);
     c.reward_range = Some((-0.5, 3.5));
     c.confusion_matrix = Some(gcm.matrix.clone());
-    let mut critic = Critic::new(c).unwrap();
+    let mut critic = critic(c).unwrap();
     let draws = 40_000;
     for value in [0.0f32, 1.0, 2.0, 3.0] {
         let observed: Vec<f32> = (0..draws).map(|_| gcm.perturb(value, &mut rng)).collect();
@@ -170,10 +175,10 @@ fn sr_estimates_the_confusion_from_repeated_keys() {
     // the estimated C gets close to the true one, so SR is nearly unbiased.
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let gcm = Gcm::new(3, 0.3, -0.5, 2.5, &mut rng);
-    let mut c = CriticConfig::new(Method::Sr, 1, 1);
+    let mut c = FlatConfig::new(Method::Sr, 1, 1);
     c.n_bins = Some(3);
     c.reward_range = Some((-0.5, 2.5));
-    let mut critic = Critic::new(c).unwrap();
+    let mut critic = critic(c).unwrap();
     let rows = 30_000;
     let obs: Vec<f32> = (0..rows).map(|i| (i % 30) as f32).collect();
     let truth: Vec<f32> = obs.iter().map(|o| (*o as usize % 3) as f32).collect();
@@ -196,7 +201,7 @@ fn none_passes_through_and_nothing_corrects_before_its_first_round() {
     let mut task = Task::new(10, 4, 0.2, 0.0, 1.0, 1);
     let s = task.round(50);
     for method in [Method::None, Method::Re, Method::Gdrc] {
-        let mut critic = Critic::new(small(method)).unwrap();
+        let mut critic = critic(small(method)).unwrap();
         let before = critic.correct(&batch(&s)).unwrap();
         assert!(!before.corrected);
         assert_eq!(before.rewards, s.observed);
@@ -228,7 +233,7 @@ fn drc_with_known_confusion_decodes_right_where_the_mode_is_wrong() {
             c.confusion_matrix = Some(matrix.clone());
             c.decoder = d;
         }
-        let mut critic = Critic::new(c).unwrap();
+        let mut critic = critic(c).unwrap();
         let (corrected, eval) = train_and_eval(&mut critic, &mut task(), 15, 4000);
         share_within(&corrected, &eval.true_rewards, 1e-3)
     };

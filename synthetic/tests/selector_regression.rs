@@ -3,12 +3,12 @@
 //! against the paper's (rule and 1/99 percentiles), or fall far from DRC with
 //! the true discretization.
 
-use reward_critic::critic::{CriticConfig, Method, RangeEstimate, Selector};
+use reward_critic::critic::{CandidateBins, RangeEstimate, Selector};
 use reward_critic_synthetic::suite::{run, settings, Estimate, Setting, Size};
 
 #[test]
 fn default_gdrc_stays_near_the_drc_ceiling_and_ahead_of_the_papers_settings() {
-    let defaults = CriticConfig::new(Method::Gdrc, 1, 1);
+    let defaults = CandidateBins::default();
     let default_estimate: Estimate = ("default", defaults.range_estimate, defaults.range_percentiles);
     let paper_estimate: Estimate = ("paper", RangeEstimate::Percentile, (1.0, 99.0));
     let size = Size { rounds: 12, rows: 3000, hidden: 96 };

@@ -12,7 +12,10 @@ mod state;
 
 pub use methods::{lattice, select};
 
-pub use config::{BinValue, Bins, CriticConfig, Decoding, Feature, Loss, MatrixDecoder, Method, RangeEstimate, Selector};
+pub use config::{
+    BinValue, Bins, BinsKind, CandidateBins, CriticConfig, Decoding, DecodingKind, DrcConfig, DrcDecoding, Feature, FlatConfig,
+    GdrcConfig, Loss, MatrixDecoder, Method, MethodConfig, RangeEstimate, Selector,
+};
 pub use error::{InvalidArgument, StateError};
 pub use methods::gdrc::{Grid, Regime};
 pub use methods::labels::Discretization;
@@ -101,50 +104,48 @@ impl Critic {
     /// When the config is invalid (the error names the field).
     pub fn new(mut config: CriticConfig) -> Result<Self, InvalidArgument> {
         config.validate()?;
-        // A decoder only applies to DRC with a matrix; elsewhere one value, so that
-        // equal sessions have equal states.
-        if !config.uses_decoder() {
-            config.decoder = MatrixDecoder::default();
-        }
         // Store the resolved network settings, not "unset": a later change of a default
         // must not change a restored session.
-        if matches!(config.method, Method::Re | Method::Drc | Method::Gdrc) {
+        if matches!(config.method(), Method::Re | Method::Drc | Method::Gdrc) {
             config.hidden = Some(config.hidden_widths());
             config.train_steps = Some(config.steps_per_round());
         }
         let input = config.feature_dim();
-        let disc = || {
-            let (lo, hi) = config.reward_range.expect("validated");
-            Discretization::new(lo, hi, config.n_bins.expect("validated"))
-        };
-        let settings = ClassifierSettings {
-            lr: config.lr,
-            steps: config.steps_per_round(),
-            loss: config.loss,
-            selector: config.selector,
-            vote_decay: config.vote_decay,
-            margin: config.margin,
-            // A range the user gave is the truth's: outliers are real rewards. Estimated
-            // ranges (GDRC without one) keep pulling outliers inside.
-            clip_outliers: config.reward_range.is_some(),
-            decoding: config.decoding,
-            seed: config.seed,
-        };
-        let model = match config.method {
-            Method::None => Model::None,
-            Method::Re => {
+        let settings =
+            |loss: Loss, decoding: Decoding, candidates: Option<&CandidateBins>, known_range: bool| ClassifierSettings {
+                lr: config.lr,
+                steps: config.steps_per_round(),
+                loss,
+                selector: candidates.map_or(Selector::default(), |c| c.selector),
+                vote_decay: candidates.map_or(CandidateBins::default().vote_decay, |c| c.vote_decay),
+                decoding,
+                // A range the user gave is the truth's: outliers are real rewards. Estimated
+                // ranges (GDRC without one) keep pulling outliers inside.
+                clip_outliers: known_range,
+                seed: config.seed,
+            };
+        let model = match &config.method {
+            MethodConfig::None => Model::None,
+            MethodConfig::Re => {
                 Model::Re(Regressor::new(input, config.hidden_widths(), config.lr, config.steps_per_round(), config.seed))
             }
-            Method::SrW => Model::Confusion(ConfusionCorrector::known(
-                disc(),
-                config.confusion_matrix.clone().expect("validated"),
-                config.sr_bin_value,
-            )),
-            Method::Sr => Model::Confusion(ConfusionCorrector::estimated(disc(), config.sr_key_step, config.sr_bin_value)),
-            Method::Drc => {
-                let d = disc();
-                let decode =
-                    config.confusion_matrix.as_deref().map_or(Decode::of(&settings), |c| Decode::with_matrix(config.decoder, c));
+            MethodConfig::SrW { discretization, confusion_matrix, bin_value } => {
+                Model::Confusion(ConfusionCorrector::known(*discretization, confusion_matrix.clone(), *bin_value))
+            }
+            MethodConfig::Sr { discretization, key_step, bin_value } => {
+                Model::Confusion(ConfusionCorrector::estimated(*discretization, *key_step, *bin_value))
+            }
+            MethodConfig::Drc(drc) => {
+                let d = drc.discretization;
+                let (settings, decode) = match &drc.decoding {
+                    DrcDecoding::Critic(decoding) => {
+                        let s = settings(drc.loss, *decoding, None, true);
+                        (s, Decode::of(&s))
+                    }
+                    DrcDecoding::Matrix { confusion_matrix, decoder } => {
+                        (settings(drc.loss, Decoding::default(), None, true), Decode::with_matrix(*decoder, confusion_matrix))
+                    }
+                };
                 Model::Classifier(Box::new(Classifier::new(
                     input,
                     config.hidden_widths(),
@@ -154,31 +155,34 @@ impl Critic {
                     decode,
                 )))
             }
-            Method::Gdrc if config.bins == Bins::Lattice => Model::Lattice(Box::new(LatticeGdrc::new(
-                input,
-                config.hidden_widths(),
-                settings,
-                config.range_window,
-                config.reward_range,
-            ))),
-            Method::Gdrc => {
-                let range = match config.reward_range {
-                    Some((lo, hi)) => RangeSource::Known(lo, hi),
-                    None => RangeSource::Estimated {
-                        window: RangeWindow::new(config.range_window),
-                        percentiles: config.range_percentiles,
-                        how: config.range_estimate,
-                    },
-                };
-                Model::Classifier(Box::new(Classifier::new(
+            MethodConfig::Gdrc(g) => match &g.bins {
+                Bins::Lattice => Model::Lattice(Box::new(LatticeGdrc::new(
                     input,
                     config.hidden_widths(),
-                    config.candidates.clone(),
-                    settings,
-                    range,
-                    Decode::of(&settings),
-                )))
-            }
+                    settings(g.loss, g.decoding, None, g.reward_range.is_some()),
+                    g.range_window,
+                    g.reward_range,
+                ))),
+                Bins::Candidates(c) => {
+                    let range = match g.reward_range {
+                        Some((lo, hi)) => RangeSource::Known(lo, hi),
+                        None => RangeSource::Estimated {
+                            window: RangeWindow::new(g.range_window),
+                            percentiles: c.range_percentiles,
+                            how: c.range_estimate,
+                        },
+                    };
+                    let s = settings(g.loss, g.decoding, Some(c), g.reward_range.is_some());
+                    Model::Classifier(Box::new(Classifier::new(
+                        input,
+                        config.hidden_widths(),
+                        c.counts.clone(),
+                        s,
+                        range,
+                        Decode::of(&s),
+                    )))
+                }
+            },
         };
         Ok(Critic { config, model, samples_seen: 0, rounds: 0 })
     }
@@ -278,7 +282,7 @@ impl Critic {
     #[doc(hidden)]
     pub fn correct_decoded(&self, batch: &Batch, decoder: Option<MatrixDecoder>) -> Result<Option<Vec<f32>>, InvalidArgument> {
         batch.check(&self.config)?;
-        let (Model::Classifier(c), Some(matrix)) = (&self.model, &self.config.confusion_matrix) else { return Ok(None) };
+        let (Model::Classifier(c), Some((matrix, _))) = (&self.model, self.config.matrix_decoding()) else { return Ok(None) };
         let decode = decoder.map_or(Decode::Mode, |d| Decode::with_matrix(d, matrix));
         Ok(c.correct_with(&batch.features(&self.config), batch.rewards, &decode).map(|c| c.rewards))
     }
@@ -317,10 +321,10 @@ impl Critic {
 
     pub fn stats(&self) -> Stats {
         let mut s = Stats {
-            method: self.config.method,
+            method: self.config.method(),
             samples_seen: self.samples_seen,
             rounds: self.rounds,
-            reward_range: self.config.reward_range,
+            reward_range: self.config.known_range(),
             candidates: Vec::new(),
             chosen_bins: None,
             round_choice: None,

@@ -18,7 +18,7 @@ compile_error!("states are stored as little-endian float32 by a plain cast: litt
 
 use super::error::StateError;
 use super::methods::classifier::RangeSource;
-use super::{Critic, CriticConfig, Grid, Lattice, Model, RangeWindow, Regime, SelfCheck};
+use super::{Critic, FlatConfig, Grid, Lattice, MethodConfig, Model, RangeWindow, Regime, SelfCheck};
 use crate::nn::{Adam, Ensemble};
 
 const META_KEY: &str = "reward_critic.state";
@@ -27,7 +27,7 @@ const VERSION: u32 = 1;
 #[derive(Serialize, Deserialize)]
 struct Meta {
     version: u32,
-    config: CriticConfig,
+    config: FlatConfig,
     samples_seen: u64,
     rounds: u64,
     #[serde(default)]
@@ -164,7 +164,7 @@ impl Critic {
     pub fn to_parts(&self) -> StateParts<'_> {
         let mut meta = Meta {
             version: VERSION,
-            config: self.config.clone(),
+            config: FlatConfig::from(&self.config),
             samples_seen: self.samples_seen,
             rounds: self.rounds,
             adam_step: 0,
@@ -242,9 +242,13 @@ impl Critic {
         if meta.version != VERSION {
             return Err(StateError::Version(meta.version));
         }
-        let mut critic = Critic::new(meta.config)?;
+        let mut critic = Critic::new(meta.config.try_into()?)?;
         critic.samples_seen = meta.samples_seen;
         critic.rounds = meta.rounds;
+        let range_window = match &critic.config.method {
+            MethodConfig::Gdrc(g) => g.range_window,
+            _ => 0,
+        };
         match &mut critic.model {
             Model::None => {}
             Model::Re(re) => {
@@ -275,11 +279,11 @@ impl Critic {
                 c.round_choice = meta.round_choice;
                 c.check = meta.self_check;
                 if let RangeSource::Estimated { window, .. } = &mut c.range_source {
-                    *window = RangeWindow::from_rewards(critic.config.range_window, &st.require("range.window")?);
+                    *window = RangeWindow::from_rewards(range_window, &st.require("range.window")?);
                 }
             }
             Model::Lattice(g) => {
-                g.rewards = RangeWindow::from_rewards(critic.config.range_window, &st.require("range.window")?);
+                g.rewards = RangeWindow::from_rewards(range_window, &st.require("range.window")?);
                 for (i, name) in PAIR_TENSORS.iter().enumerate() {
                     let window = match st.get(name)? {
                         Some(w) => w,

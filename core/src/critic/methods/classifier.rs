@@ -49,7 +49,7 @@ pub struct Classifier {
     /// How a distribution over observed bins becomes a true bin (likelihood:
     /// a one-candidate DRC critic only, whose bins are the matrix's).
     pub(crate) decode: Decode,
-    /// See `CriticConfig::margin`.
+    /// Log-probability lead a move needs (`Decoding::Mode`; 0 otherwise).
     pub(crate) margin: f32,
     /// The range is the user's (not estimated): a reward outside it is in the
     /// nearest edge bin, so a right critic leaves it where it is.
@@ -113,7 +113,7 @@ impl Decode {
     /// The matrix-free decoder the settings ask for.
     pub fn of(settings: &ClassifierSettings) -> Self {
         match settings.decoding {
-            Decoding::Mode => Decode::Mode,
+            Decoding::Mode { .. } => Decode::Mode,
             Decoding::Posterior => Decode::Posterior,
         }
     }
@@ -277,7 +277,10 @@ impl Classifier {
             cross_entropy: Vec::new(),
             round_choice: None,
             decode,
-            margin: settings.margin,
+            margin: match settings.decoding {
+                Decoding::Mode { margin } => margin,
+                Decoding::Posterior => 0.0,
+            },
             clip_outliers: settings.clip_outliers,
             check: None,
         }
@@ -395,11 +398,10 @@ pub struct ClassifierSettings {
     pub loss: Loss,
     pub selector: Selector,
     pub vote_decay: f64,
-    /// See `CriticConfig::margin`.
-    pub margin: f32,
     /// The user gave the range: outliers take their edge bin's label (see [`Classifier`]).
     pub clip_outliers: bool,
-    /// How a session without a known matrix decodes (see `CriticConfig::decoding`).
+    /// How a session without a known matrix decodes, with its margin ([`Decoding`]);
+    /// with a matrix, the mode without a margin.
     pub decoding: Decoding,
     pub seed: u64,
 }

@@ -234,10 +234,10 @@ fn recorded_round(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::critic::Method;
+    use crate::critic::{BinsKind, FlatConfig, Method, MethodConfig};
 
     fn config(round_size: Option<usize>, replay: Option<usize>) -> CriticConfig {
-        let mut c = CriticConfig::new(Method::Re, 1, 1);
+        let mut c = CriticConfig::new(MethodConfig::Re, 1, 1);
         c.hidden = Some(vec![4]);
         c.train_steps = Some(1);
         c.round_size = round_size;
@@ -269,13 +269,13 @@ mod tests {
         // Issue 15, defect 3: with replay each reward entered GDRC's range window and SR's
         // counts once per round it was replayed (4x at round 1000, replay 4000).
         let streaming = |method: Method| {
-            let mut c = config(Some(10), Some(40));
+            let mut c = FlatConfig::from(&config(Some(10), Some(40)));
             c.method = method;
             c.n_bins = Some(2);
             c.reward_range = (method == Method::Sr).then_some((0.0, 2.0));
             c.candidates = vec![2, 3];
-            c.bins = crate::critic::Bins::Candidates;
-            let mut r = Rounds::new(c).unwrap();
+            c.bins = BinsKind::Candidates;
+            let mut r = Rounds::new(c.try_into().unwrap()).unwrap();
             for _ in 0..10 {
                 submit(&mut r, 10, true); // a round per call, each on the latest 40 samples
             }

@@ -1,161 +1,46 @@
-//! The one config type of a critic session, with every setting of
-//! `docs/algorithms.md` and its default. `validate` checks it whole; errors name the field.
+//! The flat shape of a config: every setting in one struct, as the wire message and the
+//! stored state (version 1) carry it. Its serde defaults are the stored state's
+//! migrations: a field a state written before the setting existed lacks takes the value
+//! that state ran with. Changing a field's meaning here needs a new state version.
 
 use serde::{Deserialize, Serialize};
 
-use super::error::{invalid, InvalidArgument};
+use super::{
+    BinValue, Bins, CandidateBins, CriticConfig, Decoding, DrcConfig, DrcDecoding, Feature, GdrcConfig, Loss, MatrixDecoder,
+    Method, MethodConfig, RangeEstimate, Selector,
+};
+use crate::critic::error::{invalid, InvalidArgument};
+use crate::critic::methods::labels::Discretization;
 
-/// Correction method.
+/// GDRC's bin layout, by name (the settings of each are in [`Bins`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Method {
-    /// Pass-through, for A/B runs through the same code path.
-    None,
-    /// Regression critic (Romoff et al. 2018).
-    Re,
-    /// Known confusion matrix (Wang et al. 2020).
-    SrW,
-    /// Confusion matrix estimated by majority vote over discretized keys.
-    Sr,
-    /// Distributional reward critic, known discretization.
-    Drc,
-    /// General DRC: unknown discretization and range.
-    Gdrc,
-}
-
-impl std::str::FromStr for Method {
-    type Err = InvalidArgument;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Ok(match s {
-            "none" => Method::None,
-            "re" => Method::Re,
-            "sr_w" => Method::SrW,
-            "sr" => Method::Sr,
-            "drc" => Method::Drc,
-            "gdrc" => Method::Gdrc,
-            other => {
-                return Err(invalid("method", format!("unknown method {other:?}; expected none, re, sr_w, sr, drc or gdrc")))
-            }
-        })
-    }
-}
-
-/// Which parts of a sample form the critic's input, concatenated in this order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Feature {
-    Obs,
-    Action,
-    NextObs,
-}
-
-/// Classification loss of DRC/GDRC critics.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum Loss {
-    /// Plain cross-entropy (the paper's text and Theorem 1). Default: see `docs/algorithms.md`.
-    #[default]
-    Plain,
-    /// The reference code's `(1 + |argmax p - y| / (n - 1)) * CE`.
-    Ordinal,
-}
-
-/// How GDRC picks a round's candidate from the per-candidate cross-entropies.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum Selector {
-    /// The paper's rule: the first rise of the CE differences (`docs/algorithms.md`).
-    /// Default: with the min/max range it wins the selector suite overall
-    /// (`benchmarks/README.md`), most clearly with continuous features.
-    #[default]
-    Paper,
-    /// The plateau after the knee of the CE curve, entered at its first
-    /// candidate, then the lowest CE from there (`select::knee_rule`). Better
-    /// when states repeat (the suite's finite-key tasks), worse otherwise.
-    Knee,
-}
-
-/// How GDRC lays out its bins.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Bins {
-    /// Estimate the spacing the perturbation moves rewards along and lay one
-    /// critic's bins on it; pass rewards through where no lattice shows
-    /// (`critic::lattice`). Default: it wins the MuJoCo replay suite
-    /// (`benchmarks/README.md`).
+pub enum BinsKind {
     Lattice,
-    /// The paper: one critic per candidate bin count over the estimated range,
-    /// chosen by `selector` and discounted votes.
     Candidates,
 }
 
-/// How GDRC estimates the range of the discretization from observed rewards.
+/// DRC without a matrix and GDRC: the decoding, by name ([`Decoding`]; its margin is
+/// [`FlatConfig::margin`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
-pub enum RangeEstimate {
-    /// The low/high percentiles of the window, as the paper.
-    #[default]
-    Percentile,
-    /// The percentiles extrapolated to the edge of the support: `lo = 2 p_lo - p_2lo`
-    /// (and mirrored at the top). Percentiles sit inside the support by about
-    /// `p/100` of the range; a locally flat density puts the edge one more such
-    /// step out, so this removes that bias while staying robust to outliers.
-    Edge,
-}
-
-/// The value each bin stands for in SR / SR_W's `phi = C^-1 R`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum BinValue {
-    /// The bin's centre. Default: with the centred discrete-reward ranges of
-    /// `docs/algorithms.md` (every reward value inside its own bin), the centre is the
-    /// reward value itself, so `phi` is unbiased for the true reward.
-    #[default]
-    Center,
-    /// The bin's upper edge, as the paper writes `R` (`docs/algorithms.md`; biased by half a bin
-    /// for centred discrete rewards).
-    UpperEdge,
-}
-
-/// DRC with a known confusion matrix: how the critic's predicted distribution
-/// over observed bins names the true bin (`docs/algorithms.md`, "Decoding").
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum MatrixDecoder {
-    /// `argmax_y sum_k p_k ln C[y][k]`. The default: the synthetic suite favours the
-    /// mixture on continuous states, but Pendulum in the loop favours this one at 4
-    /// seeds (`benchmarks/README.md`), so it stays.
-    #[default]
-    Likelihood,
-    /// The heaviest row of the mixture `p ~ pi C` (`pi` by EM).
-    Mixture,
-}
-
-/// DRC without a confusion matrix and GDRC: how a reward's true bin is named.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum Decoding {
-    /// The mode of the critic's distribution of observed bins (the paper).
+pub enum DecodingKind {
     #[default]
     Mode,
-    /// The Bayes choice given the critic and the observed reward, under symmetric
-    /// noise of the strength the held-out self-check estimates
-    /// (`critic::posterior`): a critic too weak to trust leaves rewards as observed.
     Posterior,
 }
 
-impl MatrixDecoder {
-    /// What a stored state without the setting decoded with.
-    fn stored_before_the_setting() -> Self {
-        MatrixDecoder::Likelihood
-    }
+/// What a stored state without the setting decoded with.
+fn stored_decoder() -> MatrixDecoder {
+    MatrixDecoder::Likelihood
 }
 
-/// Every setting of a critic session. Optional fields left `None` take the
-/// method's default (see the accessors).
+/// Every setting of a critic session in one flat struct; which apply depends on
+/// `method` ([`CriticConfig`] says it by its shape). Optional fields left `None` take
+/// the method's default.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CriticConfig {
+pub struct FlatConfig {
     pub method: Method,
     pub obs_dim: usize,
     /// Width of the action vector (discrete actions arrive one-hot encoded).
@@ -172,7 +57,7 @@ pub struct CriticConfig {
     /// GDRC: how the bins are laid out. Default `lattice` for new sessions; a
     /// stored config without the field predates it and keeps `candidates`.
     #[serde(default = "stored_bins")]
-    pub bins: Bins,
+    pub bins: BinsKind,
     /// GDRC candidate bin counts, increasing (`bins = candidates`). Default `2, 4, ..., 18`.
     #[serde(default = "default_candidates")]
     pub candidates: Vec<u32>,
@@ -223,11 +108,11 @@ pub struct CriticConfig {
     /// DRC with a `confusion_matrix`: its decoder (elsewhere ignored, and set to the
     /// default by `Critic::new`). A state stored before the setting existed decoded
     /// by likelihood, and loads so.
-    #[serde(default = "MatrixDecoder::stored_before_the_setting")]
+    #[serde(default = "stored_decoder")]
     pub decoder: MatrixDecoder,
     /// DRC without a matrix and GDRC: mode (the paper) or posterior.
     #[serde(default)]
-    pub decoding: Decoding,
+    pub decoding: DecodingKind,
     /// Streaming: run a round once this many new training samples arrived.
     #[serde(default)]
     pub round_size: Option<usize>,
@@ -238,25 +123,25 @@ pub struct CriticConfig {
     pub seed: u64,
 }
 
-fn default_features() -> Vec<Feature> {
+pub(super) fn default_features() -> Vec<Feature> {
     vec![Feature::Obs, Feature::Action]
 }
-fn stored_bins() -> Bins {
-    Bins::Candidates
+fn stored_bins() -> BinsKind {
+    BinsKind::Candidates
 }
-fn default_candidates() -> Vec<u32> {
+pub(super) fn default_candidates() -> Vec<u32> {
     (2..=18).step_by(2).collect()
 }
-fn default_lr() -> f32 {
+pub(super) fn default_lr() -> f32 {
     1e-3
 }
-fn default_vote_decay() -> f64 {
+pub(super) fn default_vote_decay() -> f64 {
     0.9
 }
-fn default_percentiles() -> (f64, f64) {
+pub(super) fn default_percentiles() -> (f64, f64) {
     (0.0, 100.0)
 }
-fn default_range_window() -> usize {
+pub(super) fn default_range_window() -> usize {
     80_000
 }
 fn default_sr_key_step() -> f32 {
@@ -267,17 +152,18 @@ fn default_sr_key_step() -> f32 {
 /// absurd allocations.
 const MAX_WIDTH: usize = 1 << 16;
 
-impl CriticConfig {
-    /// A config with every default for `method` on `obs_dim` / `act_dim` inputs.
+impl FlatConfig {
+    /// A config with every default of a new session for `method` on `obs_dim` /
+    /// `act_dim` inputs.
     pub fn new(method: Method, obs_dim: usize, act_dim: usize) -> Self {
-        CriticConfig {
+        FlatConfig {
             method,
             obs_dim,
             act_dim,
             features: default_features(),
             n_bins: None,
             reward_range: None,
-            bins: Bins::Lattice,
+            bins: BinsKind::Lattice,
             candidates: default_candidates(),
             confusion_matrix: None,
             hidden: None,
@@ -293,7 +179,7 @@ impl CriticConfig {
             sr_bin_value: BinValue::default(),
             margin: 0.0,
             decoder: MatrixDecoder::default(),
-            decoding: Decoding::default(),
+            decoding: DecodingKind::default(),
             round_size: None,
             replay: None,
             seed: 0,
@@ -310,34 +196,9 @@ impl CriticConfig {
         self.train_steps.unwrap_or(if self.method == Method::Re { 80 } else { 40 })
     }
 
-    /// Parameters of every network this config builds (weights and biases), in
-    /// u64 so absurd widths do not wrap; the lattice critic counted at its most
-    /// bins. For admission limits, before anything is allocated.
-    pub fn param_count(&self) -> u64 {
-        let mlp = |outputs: u64| -> u64 {
-            let mut widths: Vec<u64> = vec![self.feature_dim() as u64];
-            widths.extend(self.hidden_widths().iter().map(|&h| h as u64));
-            widths.push(outputs);
-            widths.windows(2).fold(0u64, |acc, w| acc.saturating_add(w[0].saturating_mul(w[1]).saturating_add(w[1])))
-        };
-        match self.method {
-            Method::None | Method::Sr | Method::SrW => 0,
-            Method::Re => mlp(1),
-            Method::Drc => mlp(self.n_bins.unwrap_or(2) as u64),
-            Method::Gdrc if self.bins == Bins::Lattice => mlp(super::methods::gdrc::MAX_BINS as u64),
-            Method::Gdrc => self.candidates.iter().fold(0u64, |acc, &n| acc.saturating_add(mlp(n as u64))),
-        }
-    }
-
     /// Whether `decoder` applies: DRC with a known confusion matrix.
     pub fn uses_decoder(&self) -> bool {
         self.method == Method::Drc && self.confusion_matrix.is_some()
-    }
-
-    /// Whether decoding costs more than the forward pass: the mixture decoder runs
-    /// up to 60 EM steps of `n_bins^2` per reward (~30 us a reward at 17 bins).
-    pub fn decodes_slowly(&self) -> bool {
-        self.uses_decoder() && self.decoder == MatrixDecoder::Mixture
     }
 
     /// Width of the critic's input vector.
@@ -446,7 +307,7 @@ impl CriticConfig {
         match (self.method, &self.confusion_matrix) {
             (Method::SrW, None) => return Err(invalid("confusion_matrix", "required for sr_w")),
             (Method::SrW | Method::Drc, Some(c)) => {
-                super::methods::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?
+                crate::critic::methods::confusion::validate_matrix(c, self.n_bins.unwrap_or(0) as usize)?
             }
             (_, Some(_)) => return Err(invalid("confusion_matrix", "only used by sr_w and drc")),
             _ => {}
@@ -462,7 +323,7 @@ impl CriticConfig {
                 return Err(invalid("margin", "decoding with a confusion_matrix has no margin"));
             }
         }
-        if self.decoding == Decoding::Posterior {
+        if self.decoding == DecodingKind::Posterior {
             if !matches!(self.method, Method::Drc | Method::Gdrc) || self.confusion_matrix.is_some() {
                 return Err(invalid("decoder", "posterior is for drc without a confusion_matrix and gdrc"));
             }
@@ -471,5 +332,135 @@ impl CriticConfig {
             }
         }
         Ok(())
+    }
+
+    /// The typed config: the method's settings in its variant, the rest dropped.
+    ///
+    /// # Panics
+    /// When a setting the method requires is missing: call [`FlatConfig::validate`] first.
+    pub(super) fn into_typed(self) -> CriticConfig {
+        let discretization = || {
+            let (lo, hi) = self.reward_range.expect("validated");
+            Discretization::new(lo, hi, self.n_bins.expect("validated"))
+        };
+        let decoding = match self.decoding {
+            DecodingKind::Mode => Decoding::Mode { margin: self.margin },
+            DecodingKind::Posterior => Decoding::Posterior,
+        };
+        let method = match self.method {
+            Method::None => MethodConfig::None,
+            Method::Re => MethodConfig::Re,
+            Method::SrW => MethodConfig::SrW {
+                discretization: discretization(),
+                confusion_matrix: self.confusion_matrix.clone().expect("validated"),
+                bin_value: self.sr_bin_value,
+            },
+            Method::Sr => {
+                MethodConfig::Sr { discretization: discretization(), key_step: self.sr_key_step, bin_value: self.sr_bin_value }
+            }
+            Method::Drc => MethodConfig::Drc(DrcConfig {
+                discretization: discretization(),
+                loss: self.loss,
+                decoding: match self.confusion_matrix.clone() {
+                    Some(confusion_matrix) => DrcDecoding::Matrix { confusion_matrix, decoder: self.decoder },
+                    None => DrcDecoding::Critic(decoding),
+                },
+            }),
+            Method::Gdrc => MethodConfig::Gdrc(GdrcConfig {
+                bins: match self.bins {
+                    BinsKind::Lattice => Bins::Lattice,
+                    BinsKind::Candidates => Bins::Candidates(CandidateBins {
+                        counts: self.candidates.clone(),
+                        selector: self.selector,
+                        vote_decay: self.vote_decay,
+                        range_percentiles: self.range_percentiles,
+                        range_estimate: self.range_estimate,
+                    }),
+                },
+                reward_range: self.reward_range,
+                range_window: self.range_window,
+                loss: self.loss,
+                decoding,
+            }),
+        };
+        CriticConfig {
+            method,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            features: self.features,
+            hidden: self.hidden,
+            lr: self.lr,
+            train_steps: self.train_steps,
+            round_size: self.round_size,
+            replay: self.replay,
+            seed: self.seed,
+        }
+    }
+}
+
+impl From<&CriticConfig> for FlatConfig {
+    /// The flat form: the method's settings in their fields, every other field at its
+    /// default, so that equal configs have equal flat forms.
+    fn from(c: &CriticConfig) -> Self {
+        let mut flat = FlatConfig::new(c.method(), c.obs_dim, c.act_dim);
+        flat.features = c.features.clone();
+        flat.hidden = c.hidden.clone();
+        flat.lr = c.lr;
+        flat.train_steps = c.train_steps;
+        flat.round_size = c.round_size;
+        flat.replay = c.replay;
+        flat.seed = c.seed;
+        fn known(flat: &mut FlatConfig, d: &Discretization) {
+            flat.n_bins = Some(d.n);
+            flat.reward_range = Some((d.lo, d.hi));
+        }
+        fn decoding(flat: &mut FlatConfig, d: &Decoding) {
+            match *d {
+                Decoding::Mode { margin } => flat.margin = margin,
+                Decoding::Posterior => flat.decoding = DecodingKind::Posterior,
+            }
+        }
+        match &c.method {
+            MethodConfig::None | MethodConfig::Re => {}
+            MethodConfig::SrW { discretization, confusion_matrix, bin_value } => {
+                known(&mut flat, discretization);
+                flat.confusion_matrix = Some(confusion_matrix.clone());
+                flat.sr_bin_value = *bin_value;
+            }
+            MethodConfig::Sr { discretization, key_step, bin_value } => {
+                known(&mut flat, discretization);
+                flat.sr_key_step = *key_step;
+                flat.sr_bin_value = *bin_value;
+            }
+            MethodConfig::Drc(drc) => {
+                known(&mut flat, &drc.discretization);
+                flat.loss = drc.loss;
+                match &drc.decoding {
+                    DrcDecoding::Critic(d) => decoding(&mut flat, d),
+                    DrcDecoding::Matrix { confusion_matrix, decoder } => {
+                        flat.confusion_matrix = Some(confusion_matrix.clone());
+                        flat.decoder = *decoder;
+                    }
+                }
+            }
+            MethodConfig::Gdrc(g) => {
+                flat.reward_range = g.reward_range;
+                flat.range_window = g.range_window;
+                flat.loss = g.loss;
+                decoding(&mut flat, &g.decoding);
+                match &g.bins {
+                    Bins::Lattice => flat.bins = BinsKind::Lattice,
+                    Bins::Candidates(cb) => {
+                        flat.bins = BinsKind::Candidates;
+                        flat.candidates = cb.counts.clone();
+                        flat.selector = cb.selector;
+                        flat.vote_decay = cb.vote_decay;
+                        flat.range_percentiles = cb.range_percentiles;
+                        flat.range_estimate = cb.range_estimate;
+                    }
+                }
+            }
+        }
+        flat
     }
 }
