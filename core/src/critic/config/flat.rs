@@ -105,8 +105,8 @@ pub struct FlatConfig {
     /// (`Correction::held`). 0: always the mode (the paper).
     #[serde(default)]
     pub margin: f32,
-    /// DRC with a `confusion_matrix`: its decoder (elsewhere ignored, and set to the
-    /// default by `Critic::new`). A state stored before the setting existed decoded
+    /// DRC with a `confusion_matrix`: its decoder (elsewhere ignored: the typed config
+    /// has no place for it, so it comes back at the default). A state stored before the setting existed decoded
     /// by likelihood, and loads so.
     #[serde(default = "stored_decoder")]
     pub decoder: MatrixDecoder,
