@@ -21,14 +21,20 @@ from reward_critic import perturb
 
 from .spec import RunSpec
 
-METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc")
+METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc", "gdrc_relabel")
 #: Experiment methods that are a server method with more knowledge (or, for clean, a better reward).
-SERVER_METHOD = {"drc_w": "drc", "clean": "none"}
+SERVER_METHOD = {"drc_w": "drc", "clean": "none", "gdrc_relabel": "gdrc"}
 #: Methods told the perturbation's bins, and those also told its confusion matrix.
 KNOWN_BINS = ("drc", "drc_w", "sr_w", "sr")
 KNOWN_MATRIX = ("sr_w", "drc_w")
 #: Streaming rounds for per-step (off-policy) hooks: train every 1000 steps on the latest 4000.
 OFF_POLICY_STREAM = {"round_size": 1000, "replay": 4000}
+#: Off-policy methods whose hook is ReplayRelabelCallback: the same rounds as
+#: OFF_POLICY_STREAM (every 1000 steps, on the latest 4000), and after each the whole replay
+#: buffer re-corrected by the latest critic. Insert-time correction leaves a reward as the
+#: critic of its step corrected it; GDRC's lattice can show only after thousands of steps.
+RELABEL = ("gdrc_relabel",)
+RELABEL_ROUNDS = {"every": 1000, "window": 4000}
 
 
 def confusion_matrix(spec: RunSpec) -> npt.NDArray[np.float64]:
@@ -63,11 +69,13 @@ def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
         kw["n_bins"], kw["reward_range"] = known
         if spec.method in KNOWN_MATRIX:
             kw["confusion_matrix"] = confusion_matrix(spec)
-    if spec.method == "gdrc":
+    if spec.method in RELABEL and not off_policy:
+        raise ValueError(f"{spec.method} relabels a replay buffer: an off-policy algorithm only")
+    if SERVER_METHOD.get(spec.method, spec.method) == "gdrc":
         # Named, so that runs recorded before the lattice default (the paper's candidates)
         # and after it never share a run key.
         kw["bins"] = "lattice"
-    if off_policy:
+    if off_policy and spec.method not in RELABEL:
         kw.update(OFF_POLICY_STREAM)
     if spec.method not in ("none", "clean"):
         kw.update(spec.session_kwargs)

@@ -178,11 +178,11 @@ PRESETS: dict[str, Preset] = {
         Preset(
             "pendulum-td3-agents",
             "Pendulum-v1, TD3 (RL Zoo), 20k steps, the screen's settings with every method; "
-            "10 seeds for clean/none/gdrc, run drc/drc_w with --seeds 0 1 2 3 4",
+            "10 seeds for clean/none/gdrc, run drc/drc_w/gdrc_relabel with --seeds 0 1 2 3 4",
             ("Pendulum-v1",),
             "td3",
             AGENT_SCREEN,
-            ("clean", "none", "gdrc", "drc", "drc_w"),
+            ("clean", "none", "gdrc", "drc", "drc_w", "gdrc_relabel"),
             seeds=tuple(range(10)),
             steps=20_000,
         ),
@@ -285,7 +285,7 @@ PRESETS: dict[str, Preset] = {
             ("CartPole-v1",),
             "dqn",
             (Perturbation("flip", omega=0.3),),
-            ("none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc"),
+            ("none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc", "gdrc_relabel"),
             seeds=(0,),
             steps=3000,
             eval_episodes=3,

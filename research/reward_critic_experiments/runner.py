@@ -4,7 +4,9 @@ session, then evaluate it on the true reward.
 Every method, ``none`` included, goes through the server and the same hook, so a
 comparison differs only in the method. The hook is the one the package recommends:
 :class:`~reward_critic.sb3.RewardCorrectionCallback` (one round per rollout) for PPO,
-:class:`~reward_critic.sb3.VecRewardCorrection` (streaming rounds) for DQN/DDPG.
+:class:`~reward_critic.sb3.VecRewardCorrection` (streaming rounds) for DQN/DDPG, and
+:class:`~reward_critic.sb3.ReplayRelabelCallback` for the relabelling methods
+(``methods.RELABEL``; their ``windows`` hold the rewards as stored, before relabelling).
 
 What a run records besides the final evaluation:
 - ``episodes``: ``[timestep, true return]`` of every training episode (the learning curve;
@@ -26,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from reward_critic.client import Client, Correction, Session
-from reward_critic.sb3 import RewardCorrectionCallback, VecRewardCorrection, action_dim
+from reward_critic.sb3 import ReplayRelabelCallback, RewardCorrectionCallback, VecRewardCorrection, action_dim
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
@@ -186,10 +188,16 @@ def _delete_quietly(session: Session) -> None:
 def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: bool, progress: bool) -> dict[str, Any]:
     started = time.monotonic()
     hook: RewardCorrectionCallback | None = None
-    if off_policy:
+    relabel: ReplayRelabelCallback | None = None
+    latest: Callable[[], Correction | None]
+    if off_policy and spec.method in methods.RELABEL:
+        relabel = ReplayRelabelCallback(session, **methods.RELABEL_ROUNDS)
+        window = methods.RELABEL_ROUNDS["every"]
+        latest = lambda: None  # noqa: E731  # the relabelling callback keeps no answer
+    elif off_policy:
         venv = wrapper = VecRewardCorrection(venv, session)
         window = session.round_size or methods.OFF_POLICY_STREAM["round_size"]
-        latest: Callable[[], Correction | None] = lambda: wrapper.last_answer  # noqa: E731
+        latest = lambda: wrapper.last_answer  # noqa: E731
     else:
         hook = on_policy = RewardCorrectionCallback(session)
         latest = lambda: on_policy.last_answer  # noqa: E731
@@ -199,7 +207,7 @@ def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: 
         window = model.n_steps
     with tqdm(total=spec.steps, desc=f"{spec.env} {spec.method} s{spec.seed}", leave=False, disable=not progress, unit="step") as bar:
         recorder = RunRecorder(latest, methods.recovery_tolerance(spec), window, hook, bar)
-        model.learn(total_timesteps=spec.steps, callback=CallbackList([c for c in (hook, recorder) if c is not None]))
+        model.learn(total_timesteps=spec.steps, callback=CallbackList([c for c in (hook, relabel, recorder) if c is not None]))
     train_seconds = time.monotonic() - started
     returns = evaluate(model, spec.env, spec.eval_episodes, spec.seed)
     stats = session.stats()

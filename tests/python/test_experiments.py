@@ -42,9 +42,13 @@ def test_quick_preset_records_every_run_with_its_curves(quick_results):
         if spec["method"] in KNOWN_MATRIX:  # the true matrix reached the server
             n = r["session_config"]["n_bins"]
             assert len(r["session_config"]["confusion_matrix"]) == n and all(len(row) == n for row in r["session_config"]["confusion_matrix"])
+        if spec["method"] == "gdrc_relabel":  # ReplayRelabelCallback's own rounds: every 1000 steps on the latest 4000
+            assert r["session_config"]["round_size"] is None
+            # SB3 stores a step after the callbacks saw it: rounds at steps 1000, 2000, 3000 hold one fewer.
+            assert [h["samples"] for h in r["history"]] == [999, 1999, 2999], "each round on the stored transitions, up to 4000"
         if spec["method"] == "none":  # pass-through: the corrected rewards are the observed ones
             assert all(w["mae_corrected"] == pytest.approx(w["mae_observed"]) for w in r["windows"])
-        if spec["method"] == "gdrc":  # bins on the lattice: one critic once a lattice shows, none before
+        if spec["method"] in ("gdrc", "gdrc_relabel"):  # bins on the lattice: one critic once a lattice shows, none before
             assert r["session_config"]["bins"] == "lattice"
             assert all(w["chosen_bins"] is None or w["chosen_bins"] >= 2 for w in r["windows"])
     flips = [w["observed_true"] for r in records if r["spec"]["perturbation"]["kind"] == "flip" for w in r["windows"]]
