@@ -115,4 +115,4 @@ def test_sink_matrix_keeps_the_mode_and_sends_the_best_rewards_down():
     assert np.allclose(expected[: 17 - 5], centres[: 17 - 5]), "the other bins are left alone"
     env = Perturbation("sink", omega=0.5, n_bins=17).wrap(gym.make("Pendulum-v1"), 0)
     assert np.array_equal(env.matrix, m)
-    assert "sink" in PRESETS["pendulum-sac-screen"].perturbations[3].kind
+    assert "sink" in [p.kind for p in PRESETS["pendulum-sac-screen"].perturbations]
