@@ -188,12 +188,12 @@ impl FlatConfig {
 
     /// Hidden widths in effect.
     pub fn hidden_widths(&self) -> Vec<usize> {
-        self.hidden.clone().unwrap_or_else(|| if self.method == Method::Re { vec![64, 64] } else { vec![256, 256] })
+        super::hidden_in_effect(self.method, self.hidden.as_deref())
     }
 
     /// Adam steps per round in effect.
     pub fn steps_per_round(&self) -> u32 {
-        self.train_steps.unwrap_or(if self.method == Method::Re { 80 } else { 40 })
+        super::steps_in_effect(self.method, self.train_steps)
     }
 
     /// Whether `decoder` applies: DRC with a known confusion matrix.
@@ -203,13 +203,7 @@ impl FlatConfig {
 
     /// Width of the critic's input vector.
     pub fn feature_dim(&self) -> usize {
-        self.features
-            .iter()
-            .map(|f| match f {
-                Feature::Obs | Feature::NextObs => self.obs_dim,
-                Feature::Action => self.act_dim,
-            })
-            .sum()
+        super::feature_width(&self.features, self.obs_dim, self.act_dim)
     }
 
     /// Checks the whole config.

@@ -345,12 +345,12 @@ impl CriticConfig {
 
     /// Hidden widths in effect.
     pub fn hidden_widths(&self) -> Vec<usize> {
-        self.hidden.clone().unwrap_or_else(|| if self.method() == Method::Re { vec![64, 64] } else { vec![256, 256] })
+        hidden_in_effect(self.method(), self.hidden.as_deref())
     }
 
     /// Adam steps per round in effect.
     pub fn steps_per_round(&self) -> u32 {
-        self.train_steps.unwrap_or(if self.method() == Method::Re { 80 } else { 40 })
+        steps_in_effect(self.method(), self.train_steps)
     }
 
     /// The range the user gave: the discretization's (SR_W, SR, DRC) or GDRC's known one.
@@ -402,12 +402,27 @@ impl CriticConfig {
 
     /// Width of the critic's input vector.
     pub fn feature_dim(&self) -> usize {
-        self.features
-            .iter()
-            .map(|f| match f {
-                Feature::Obs | Feature::NextObs => self.obs_dim,
-                Feature::Action => self.act_dim,
-            })
-            .sum()
+        feature_width(&self.features, self.obs_dim, self.act_dim)
     }
+}
+
+/// Hidden widths in effect for `method` (both config shapes resolve them here).
+fn hidden_in_effect(method: Method, hidden: Option<&[usize]>) -> Vec<usize> {
+    hidden.map_or_else(|| if method == Method::Re { vec![64, 64] } else { vec![256, 256] }, <[usize]>::to_vec)
+}
+
+/// Adam steps per round in effect for `method`.
+fn steps_in_effect(method: Method, train_steps: Option<u32>) -> u32 {
+    train_steps.unwrap_or(if method == Method::Re { 80 } else { 40 })
+}
+
+/// Width of the critic's input: the chosen features' widths added up.
+fn feature_width(features: &[Feature], obs_dim: usize, act_dim: usize) -> usize {
+    features
+        .iter()
+        .map(|f| match f {
+            Feature::Obs | Feature::NextObs => obs_dim,
+            Feature::Action => act_dim,
+        })
+        .sum()
 }
