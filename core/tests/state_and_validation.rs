@@ -110,6 +110,37 @@ fn lattice_gdrc_round_trips_with_its_grid_and_windows() {
 }
 
 #[test]
+fn a_held_lattice_counts_its_missed_rounds_across_a_restart() {
+    // A lattice on repeated keys, then rounds of continuous rewards that show none.
+    let mut c = config(Method::Gdrc);
+    c.lattice_hold = 2;
+    let mut critic = critic(c).unwrap();
+    critic.train_round(&batch(&KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9).round(600))).unwrap();
+    assert_eq!(critic.stats().regime, Some(Regime::Lattice));
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut continuous = || {
+        use rand::RngExt;
+        Samples {
+            obs: (0..3 * 6000).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
+            actions: (0..6000).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
+            observed: (0..6000).map(|_| rng.random_range(0.0f32..2.0)).collect(),
+            ..Samples::default()
+        }
+    };
+    for _ in 0..2 {
+        let s = continuous();
+        let out = critic.train_round(&batch(&s)).unwrap();
+        assert_eq!(critic.stats().regime, Some(Regime::Held));
+        assert_ne!(out.rewards, s.observed, "the held critic corrects");
+    }
+    // Restored, the session knows it has missed two rounds: the third lets go.
+    let mut restored = Critic::from_bytes(&critic.to_bytes()).unwrap();
+    let s = continuous();
+    assert_eq!(restored.train_round(&batch(&s)).unwrap().rewards, s.observed);
+    assert_eq!(restored.stats().regime, Some(Regime::NoLattice));
+}
+
+#[test]
 fn lattice_state_from_before_the_fit_residual_window_loads() {
     let mut task = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9);
     let mut critic = critic(config(Method::Gdrc)).unwrap();
@@ -251,6 +282,8 @@ fn bad_configs_name_their_field() {
     let mut legacy = FlatConfig::new(Method::Gdrc, 3, 1);
     legacy.bins = BinsKind::Candidates;
     legacy.decoder = MatrixDecoder::Likelihood;
+    // One without `lattice_hold` passed rewards through at the first round without a lattice.
+    legacy.lattice_hold = 0;
     assert_eq!(parsed, legacy);
     assert_eq!(parsed.candidates, vec![2, 4, 6, 8, 10, 12, 14, 16, 18]);
 }
@@ -271,6 +304,7 @@ fn a_config_keeps_only_what_its_method_uses() {
     drc.candidates = vec![3, 5];
     drc.bins = BinsKind::Lattice;
     drc.range_window = 7;
+    drc.lattice_hold = 5;
     let typed = CriticConfig::try_from(drc).unwrap();
     assert_eq!(typed, plain);
     let MethodConfig::Drc(d) = &typed.method else { panic!("drc") };
@@ -284,6 +318,16 @@ fn a_config_keeps_only_what_its_method_uses() {
     assert_eq!(g.decoding, reward_critic::critic::Decoding::Mode { margin: 0.5 });
     let Bins::Candidates(c) = g.bins else { panic!("candidates") };
     assert_eq!((c.counts, c.selector), (vec![2, 4, 6], reward_critic::critic::Selector::Knee));
+    // The lattice carries its hold.
+    let mut held = config(Method::Gdrc);
+    held.lattice_hold = 4;
+    let MethodConfig::Gdrc(g) = CriticConfig::try_from(held.clone()).unwrap().method else { panic!("gdrc") };
+    assert_eq!(g.bins, Bins::Lattice { hold: 4 });
+    held.bins = BinsKind::Candidates;
+    assert_eq!(
+        FlatConfig::from(&CriticConfig::try_from(held).unwrap()).lattice_hold,
+        reward_critic::critic::DEFAULT_LATTICE_HOLD
+    );
     // A typed config built in code is checked as a flat one is.
     let mut typed = CriticConfig::new(MethodConfig::gdrc(), 3, 1);
     typed.lr = f32::NAN;

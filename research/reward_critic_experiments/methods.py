@@ -21,9 +21,9 @@ from reward_critic import perturb
 
 from .spec import RunSpec
 
-METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc", "gdrc_relabel")
+METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc", "gdrc_relabel", "gdrc_hold")
 #: Experiment methods that are a server method with more knowledge (or, for clean, a better reward).
-SERVER_METHOD = {"drc_w": "drc", "clean": "none", "gdrc_relabel": "gdrc"}
+SERVER_METHOD = {"drc_w": "drc", "clean": "none", "gdrc_relabel": "gdrc", "gdrc_hold": "gdrc"}
 #: Methods told the perturbation's bins, and those also told its confusion matrix.
 KNOWN_BINS = ("drc", "drc_w", "sr_w", "sr")
 KNOWN_MATRIX = ("sr_w", "drc_w")
@@ -35,6 +35,9 @@ OFF_POLICY_STREAM = {"round_size": 1000, "replay": 4000}
 #: critic of its step corrected it; GDRC's lattice can show only after thousands of steps.
 RELABEL = ("gdrc_relabel",)
 RELABEL_ROUNDS = {"every": 1000, "window": 4000}
+#: ``gdrc_hold``: GDRC whose lattice, once found, holds through rounds that find none
+#: (``lattice_hold``): on a random policy's data the search misses most rounds.
+HOLD_ROUNDS = 10
 
 
 def confusion_matrix(spec: RunSpec) -> npt.NDArray[np.float64]:
@@ -75,6 +78,8 @@ def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
         # Named, so that runs recorded before the lattice default (the paper's candidates)
         # and after it never share a run key.
         kw["bins"] = "lattice"
+    if spec.method == "gdrc_hold":
+        kw["lattice_hold"] = HOLD_ROUNDS
     if off_policy and spec.method not in RELABEL:
         kw.update(OFF_POLICY_STREAM)
     if spec.method not in ("none", "clean"):

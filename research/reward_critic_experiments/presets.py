@@ -182,7 +182,7 @@ PRESETS: dict[str, Preset] = {
             ("Pendulum-v1",),
             "td3",
             AGENT_SCREEN,
-            ("clean", "none", "gdrc", "drc", "drc_w", "gdrc_relabel"),
+            ("clean", "none", "gdrc", "drc", "drc_w", "gdrc_relabel", "gdrc_hold"),
             seeds=tuple(range(10)),
             steps=20_000,
         ),

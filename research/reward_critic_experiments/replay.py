@@ -30,12 +30,17 @@ from reward_critic import perturb
 from reward_critic.client import Client, Method, Session
 
 from . import rollouts
+from .methods import HOLD_ROUNDS
 from .spec import Perturbation
 
 #: A method is ``drc`` or ``gdrc`` with options: ``_next`` (features obs + action +
 #: next_obs), ``_candidates`` (gdrc: the paper's ensemble), ``_post`` (the posterior
-#: decoder, which weighs the observed reward).
-METHODS = ("none", "drc", "gdrc", "gdrc_next", "gdrc_candidates", "drc_post", "gdrc_post", "drc_next", "drc_next_post", "gdrc_next_post")
+#: decoder, which weighs the observed reward), ``_hold`` (gdrc: a lattice found holds through
+#: up to ``methods.HOLD_ROUNDS`` rounds that find none).
+METHODS = (
+    "none", "drc", "gdrc", "gdrc_next", "gdrc_candidates", "drc_post", "gdrc_post", "drc_next", "drc_next_post", "gdrc_next_post",
+    "gdrc_hold",
+)
 #: Envs outside the paper's four: high-dimensional observations (Ant 105 dims, most of them
 #: contact forces; Humanoid 348) and rewards that depend on the next state (forward
 #: velocity). Their GCM range is the rollout's own 1st-99th percentiles.
@@ -95,6 +100,8 @@ def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_di
         kwargs["decoder"] = "posterior"
     if "candidates" in options:
         kwargs["bins"] = "candidates"
+    if "hold" in options:
+        kwargs["lattice_hold"] = HOLD_ROUNDS
     if base == "drc":
         kwargs.update(n_bins=p.n_bins, reward_range=p.range_for(setting.env_id))
     return client.create_session(obs_dim, act_dim, method=cast(Method, base), **kwargs)

@@ -170,6 +170,9 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
     if let Some(w) = c.range_window {
         out.range_window = w as usize;
     }
+    if let Some(h) = c.lattice_hold {
+        out.lattice_hold = h;
+    }
     if let Some(s) = c.sr_key_step {
         out.sr_key_step = s;
     }
@@ -245,6 +248,7 @@ pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
         range_percentile_low: Some(c.range_percentiles.0),
         range_percentile_high: Some(c.range_percentiles.1),
         range_window: Some(c.range_window as u64),
+        lattice_hold: (c.method == Method::Gdrc && c.bins == BinsKind::Lattice).then_some(c.lattice_hold),
         sr_key_step: Some(c.sr_key_step),
         sr_bin_value: match c.sr_bin_value {
             BinValue::Center => "center",
@@ -271,6 +275,7 @@ fn regime_name(r: Option<Regime>) -> String {
     match r {
         Some(Regime::Lattice) => "lattice",
         Some(Regime::NoLattice) => "no_lattice",
+        Some(Regime::Held) => "held",
         None => "",
     }
     .into()

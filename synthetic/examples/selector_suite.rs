@@ -4,7 +4,8 @@
 //!
 //! `cargo run --release --example selector_suite -- [full|fast|lattice] [out.csv]`
 //!
-//! `lattice`: default GDRC (bins on the lattice) on the full suite's settings instead.
+//! `lattice`: default GDRC (bins on the lattice) on the full suite's settings instead
+//! (`SUITE_LATTICE_HOLD=h`: with that `lattice_hold`).
 //!
 //! Selection does not change training (every candidate trains on every round),
 //! so each setting trains one GDRC ensemble per range estimate, records each

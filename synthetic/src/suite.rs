@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::{draw, keys, mean_abs_error, share_within, Gcm, Samples, SmoothReward};
 use reward_critic::critic::select::{select, Votes};
 use reward_critic::critic::{
-    Batch, Bins, CandidateBins, Critic, CriticConfig, Discretization, GdrcConfig, MethodConfig, RangeEstimate, Selector,
+    Batch, Bins, CandidateBins, Critic, CriticConfig, Discretization, GdrcConfig, MethodConfig, RangeEstimate, Regime, Selector,
 };
 
 #[derive(Clone, Debug)]
@@ -235,7 +235,12 @@ pub struct LatticeResult {
 /// held-out samples as [`run`] draws.
 pub fn run_lattice(setting: &Setting, size: Size) -> LatticeResult {
     let drawn = Drawn::new(setting, size);
-    let mut c = CriticConfig::new(MethodConfig::gdrc(), setting.dim - 1, 1);
+    let mut method = MethodConfig::gdrc();
+    // SUITE_LATTICE_HOLD: the session's lattice_hold, for comparing holds side by side.
+    if let (MethodConfig::Gdrc(g), Ok(hold)) = (&mut method, std::env::var("SUITE_LATTICE_HOLD")) {
+        g.bins = Bins::Lattice { hold: hold.parse().expect("SUITE_LATTICE_HOLD: a round count") };
+    }
+    let mut c = CriticConfig::new(method, setting.dim - 1, 1);
     c.hidden = Some(vec![size.hidden; 2]);
     c.seed = setting.seed;
     let mut critic = Critic::new(c).unwrap();
@@ -248,7 +253,8 @@ pub fn run_lattice(setting: &Setting, size: Size) -> LatticeResult {
         outcome: drawn.score(&critic.correct(&batch(&drawn.eval)).unwrap().rewards),
         ceiling: drawn.ceiling(setting, size),
         observed: drawn.score(&drawn.eval.observed),
-        found: stats.regime == Some(reward_critic::critic::Regime::Lattice),
+        // Held: the last round found none, but corrects on the lattice of an earlier one.
+        found: matches!(stats.regime, Some(Regime::Lattice | Regime::Held)),
         spacing: stats.lattice.map(|l| l.spacing),
     }
 }

@@ -211,6 +211,33 @@ def test_gdrc_default_corrects_a_flipped_discrete_reward_to_the_value_itself(cli
     s.delete()
 
 
+def test_a_held_lattice_corrects_through_rounds_that_find_none(client):
+    """``lattice_hold``: after a round with a lattice, rounds of continuous rewards (none
+    shows) keep correcting on it for that many rounds, then pass through."""
+    rng = np.random.default_rng(5)
+
+    def flips(rows):
+        return rng.normal(size=(rows, 4)), np.eye(2)[rng.integers(0, 2, rows)], np.where(rng.random(rows) < 0.3, -1.0, 1.0)
+
+    def continuous(rows):
+        return rng.normal(size=(rows, 4)), np.eye(2)[rng.integers(0, 2, rows)], rng.uniform(-1, 1, rows)
+
+    s = client.create_session(obs_dim=4, act_dim=2, hidden=(32,), train_steps=30, lattice_hold=2)
+    assert s.config.lattice_hold == 2
+    s.correct(*flips(1000))
+    assert s.stats().regime == "lattice"
+    seen = []
+    for _ in range(3):
+        obs, act, rewards = continuous(20000)
+        out = s.correct(obs, act, rewards)
+        seen.append((s.stats().regime, not np.array_equal(out, rewards.astype(np.float32))))
+    assert seen == [("held", True), ("held", True), ("no_lattice", False)]
+    s.delete()
+    assert client.create_session(obs_dim=4, act_dim=2).config.lattice_hold == 0, "the default, echoed"
+    assert client.create_session(obs_dim=4, act_dim=2, bins="candidates").config.lattice_hold is None
+    assert client.create_session(4, 2, method="drc", n_bins=2, reward_range=(-2, 2)).config.lattice_hold is None
+
+
 def test_a_margin_keeps_the_rewards_the_critic_is_unsure_of_and_counts_them(client):
     # A flip at omega 0.45 with no state signal: the critic's two probabilities stay close.
     rng = np.random.default_rng(3)

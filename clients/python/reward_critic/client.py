@@ -89,6 +89,8 @@ class SessionConfig:
     margin: float
     #: drc with a ``confusion_matrix``: ``"mixture"`` or ``"likelihood"``; ``""`` otherwise.
     decoder: str
+    #: gdrc on the lattice: rounds without a lattice that keep the last one; ``None`` elsewhere.
+    lattice_hold: int | None = None
 
     def __getitem__(self, key: str) -> Any:
         return getattr(self, key)
@@ -124,6 +126,7 @@ class SessionConfig:
             bins=c.bins,
             margin=c.margin,
             decoder=c.decoder,
+            lattice_hold=c.lattice_hold if c.HasField("lattice_hold") else None,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -640,6 +643,7 @@ class Client:
         bins: Bins | None = None,
         margin: float | None = None,
         decoder: Decoder | None = None,
+        lattice_hold: int | None = None,
         ttl: float | None = None,
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
@@ -669,6 +673,9 @@ class Client:
             (weigh the observed reward too: a reward moves only where the critic, as sure as
             its held-out self-check says it is, outweighs the observation; kept rewards are
             counted in ``Correction.held``; not with a ``margin``). See docs/algorithms.md.
+        :param lattice_hold: gdrc on the lattice: rounds in a row that may find no lattice
+            while the critic of the last one found keeps training and correcting on its grid
+            (``stats.regime == "held"``); 0 (default): rewards pass through from the first.
         :param ttl: seconds: the server deletes the session once it had no call for this long
             (for jobs that may end without deleting it; whole seconds, at least 1). ``None``:
             the server's ``--session-ttl`` (off by default).
@@ -713,6 +720,8 @@ class Client:
             c.margin = float(margin)
         if decoder is not None:
             c.decoder = decoder
+        if lattice_hold is not None:
+            c.lattice_hold = int(lattice_hold)
         ttl_seconds = 0 if ttl is None else max(1, round(ttl))
         msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c, ttl_seconds=ttl_seconds))
         return self._session(msg)
@@ -735,7 +744,7 @@ class Client:
             range_window=c.range_window, sr_key_step=c.sr_key_step,
             sr_bin_value=cast(BinValue, c.sr_bin_value) if c.sr_bin_value else None,
             bins=cast(Bins, c.bins) if c.bins else None, margin=c.margin,
-            decoder=cast(Decoder, c.decoder) if c.decoder else None, ttl=ttl,
+            decoder=cast(Decoder, c.decoder) if c.decoder else None, lattice_hold=c.lattice_hold, ttl=ttl,
         )
 
     def _session(self, msg: pb.Session) -> Session:

@@ -14,7 +14,7 @@ pub use methods::{lattice, select};
 
 pub use config::{
     BinValue, Bins, BinsKind, CandidateBins, CriticConfig, Decoding, DecodingKind, DrcConfig, DrcDecoding, Feature, FlatConfig,
-    GdrcConfig, Loss, MatrixDecoder, Method, MethodConfig, RangeEstimate, Selector,
+    GdrcConfig, Loss, MatrixDecoder, Method, MethodConfig, RangeEstimate, Selector, DEFAULT_LATTICE_HOLD,
 };
 pub use error::{InvalidArgument, StateError};
 pub use methods::gdrc::{Grid, Regime};
@@ -156,12 +156,13 @@ impl Critic {
                 )))
             }
             MethodConfig::Gdrc(g) => match &g.bins {
-                Bins::Lattice => Model::Lattice(Box::new(LatticeGdrc::new(
+                Bins::Lattice { hold } => Model::Lattice(Box::new(LatticeGdrc::new(
                     input,
                     config.hidden_widths(),
                     settings(g.loss, g.decoding, None, g.reward_range.is_some()),
                     g.range_window,
                     g.reward_range,
+                    *hold,
                 ))),
                 Bins::Candidates(c) => {
                     let range = match g.reward_range {
@@ -312,7 +313,7 @@ impl Critic {
         match &self.model {
             Model::Classifier(c) => (self.rounds > 0).then(|| c.candidates[c.leader()]),
             Model::Lattice(g) => match (g.grid, &g.critic) {
-                (Some(grid), Some(_)) if g.regime == Some(Regime::Lattice) => Some(grid.n),
+                (Some(grid), Some(_)) if matches!(g.regime, Some(Regime::Lattice | Regime::Held)) => Some(grid.n),
                 _ => None,
             },
             _ => None,

@@ -56,6 +56,9 @@ struct Meta {
     grid: Option<Grid>,
     #[serde(default)]
     regime: Option<Regime>,
+    /// GDRC on a lattice: rounds in a row that found none.
+    #[serde(default)]
+    missed_lattice: u32,
     /// DRC/GDRC: the critic's latest self-check (the posterior decoder's noise).
     #[serde(default)]
     self_check: Option<SelfCheck>,
@@ -179,6 +182,7 @@ impl Critic {
             lattice: None,
             grid: None,
             regime: None,
+            missed_lattice: 0,
             self_check: None,
         };
         let mut tensors: Vec<(&'static str, Cow<[f32]>)> = Vec::new();
@@ -226,6 +230,7 @@ impl Critic {
                 meta.lattice = g.lattice;
                 meta.grid = g.grid;
                 meta.regime = g.regime;
+                meta.missed_lattice = g.missed;
             }
         }
         StateParts { meta: serde_json::to_value(&meta).expect("state serialises"), tensors }
@@ -294,6 +299,7 @@ impl Critic {
                 }
                 g.lattice = meta.lattice;
                 g.regime = meta.regime;
+                g.missed = meta.missed_lattice;
                 g.grid = meta.grid;
                 if let Some(grid) = meta.grid {
                     let mut c = g.critic_for(&grid);

@@ -148,6 +148,64 @@ impl Ensemble {
         Ok(())
     }
 
+    /// This ensemble with member `k`'s head regrown to `source.len()` units: new unit
+    /// `j` takes old unit `source[j]` (its weights and bias), or is fresh where
+    /// `None` (initialised as in [`Ensemble::new`] from `seed`, its bias at the
+    /// lowest kept bias so it starts as the least likely unit). Every other
+    /// parameter is carried over. [`Ensemble::carry`] moves per-parameter state
+    /// (Adam's moments) the same way.
+    ///
+    /// # Panics
+    /// If `source` is empty or names a unit the head does not have.
+    pub fn regrow_head(&self, k: usize, source: &[Option<usize>], seed: u64) -> Ensemble {
+        let mut spec = self.spec.clone();
+        spec.outputs[k] = source.len();
+        let mut grown = Ensemble::new(spec, seed);
+        let fresh = grown.params.clone();
+        grown.params = self.carry(&grown, k, source, &self.params, &fresh);
+        // A head's biases end its member's slice.
+        let old_bias = &self.params[self.member_params(k).end - self.spec.outputs[k]..self.member_params(k).end];
+        let new_bias = grown.member_params(k).end - source.len();
+        if let Some(low) = source.iter().flatten().map(|&j| old_bias[j]).reduce(f32::min) {
+            for j in (0..source.len()).filter(|&j| source[j].is_none()) {
+                grown.params[new_bias + j] = low;
+            }
+        }
+        grown
+    }
+
+    /// `old` (laid out as this ensemble's parameters) in `into`'s layout, where
+    /// `into` is this ensemble with member `k`'s head regrown by `source`
+    /// ([`Ensemble::regrow_head`]): what `source` names comes from `old`, the rest
+    /// from `fill` (in `into`'s layout).
+    pub fn carry(&self, into: &Ensemble, k: usize, source: &[Option<usize>], old: &[f32], fill: &[f32]) -> Vec<f32> {
+        assert_eq!(old.len(), self.params.len());
+        assert_eq!(fill.len(), into.params.len());
+        assert_eq!(into.spec.outputs[k], source.len());
+        let mut out = fill.to_vec();
+        for m in 0..self.spec.outputs.len() {
+            let (from, to) = (self.member_params(m), into.member_params(m));
+            if m != k {
+                out[to].copy_from_slice(&old[from]);
+                continue;
+            }
+            let (fan_in, old_units) = *self.spec.layers(m).last().expect("a head");
+            // The hidden layers are the same shape: copy them as they are.
+            let body = from.len() - old_units * (fan_in + 1);
+            out[to.start..to.start + body].copy_from_slice(&old[from.start..from.start + body]);
+            let (old_w, new_w) = (from.start + body, to.start + body);
+            let (old_b, new_b) = (old_w + old_units * fan_in, new_w + source.len() * fan_in);
+            for (j, &s) in source.iter().enumerate() {
+                let Some(s) = s else { continue };
+                assert!(s < old_units, "unit {s} of a {old_units}-unit head");
+                out[new_w + j * fan_in..new_w + (j + 1) * fan_in]
+                    .copy_from_slice(&old[old_w + s * fan_in..old_w + (s + 1) * fan_in]);
+                out[new_b + j] = old[old_b + s];
+            }
+        }
+        out
+    }
+
     fn prepare(&self, rows: usize, members: Range<usize>, ws: &mut Workspace) {
         assert!(members.start < members.end && members.end <= self.spec.outputs.len(), "bad member range");
         ws.buffers.resize_with(members.len(), MemberBuffers::default);

@@ -23,7 +23,7 @@ class Range(_message.Message):
     def __init__(self, lo: _Optional[float] = ..., hi: _Optional[float] = ...) -> None: ...
 
 class SessionConfig(_message.Message):
-    __slots__ = ("method", "obs_dim", "act_dim", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "loss", "selector", "vote_decay", "range_percentile_low", "range_percentile_high", "range_window", "sr_key_step", "sr_bin_value", "round_size", "replay", "seed", "range_estimate", "bins", "margin", "decoder")
+    __slots__ = ("method", "obs_dim", "act_dim", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "loss", "selector", "vote_decay", "range_percentile_low", "range_percentile_high", "range_window", "sr_key_step", "sr_bin_value", "round_size", "replay", "seed", "range_estimate", "bins", "margin", "decoder", "lattice_hold")
     METHOD_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
     ACT_DIM_FIELD_NUMBER: _ClassVar[int]
@@ -50,6 +50,7 @@ class SessionConfig(_message.Message):
     BINS_FIELD_NUMBER: _ClassVar[int]
     MARGIN_FIELD_NUMBER: _ClassVar[int]
     DECODER_FIELD_NUMBER: _ClassVar[int]
+    LATTICE_HOLD_FIELD_NUMBER: _ClassVar[int]
     method: str
     obs_dim: int
     act_dim: int
@@ -76,7 +77,8 @@ class SessionConfig(_message.Message):
     bins: str
     margin: float
     decoder: str
-    def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ..., bins: _Optional[str] = ..., margin: _Optional[float] = ..., decoder: _Optional[str] = ...) -> None: ...
+    lattice_hold: int
+    def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ..., bins: _Optional[str] = ..., margin: _Optional[float] = ..., decoder: _Optional[str] = ..., lattice_hold: _Optional[int] = ...) -> None: ...
 
 class SelfCheck(_message.Message):
     __slots__ = ("agreement", "base_rate", "samples", "held_out", "noise", "temperature", "confident_agreement", "floor_noise")

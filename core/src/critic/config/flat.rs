@@ -94,6 +94,11 @@ pub struct FlatConfig {
     /// GDRC: how many recent rewards the range window holds (20 rounds of 4000).
     #[serde(default = "default_range_window")]
     pub range_window: usize,
+    /// GDRC on the lattice: rounds in a row without a lattice through which the
+    /// last one found keeps correcting. A state stored before the setting existed
+    /// passed rewards through at once, and loads so.
+    #[serde(default)]
+    pub lattice_hold: u32,
     /// SR: grid step of the state-action keys used for majority voting.
     #[serde(default = "default_sr_key_step")]
     pub sr_key_step: f32,
@@ -141,6 +146,8 @@ pub(super) fn default_vote_decay() -> f64 {
 pub(super) fn default_percentiles() -> (f64, f64) {
     (0.0, 100.0)
 }
+/// Rounds a lattice is held through rounds that find none (`Bins::Lattice`).
+pub const DEFAULT_LATTICE_HOLD: u32 = 0;
 pub(super) fn default_range_window() -> usize {
     80_000
 }
@@ -175,6 +182,7 @@ impl FlatConfig {
             range_percentiles: default_percentiles(),
             range_estimate: RangeEstimate::default(),
             range_window: default_range_window(),
+            lattice_hold: DEFAULT_LATTICE_HOLD,
             sr_key_step: default_sr_key_step(),
             sr_bin_value: BinValue::default(),
             margin: 0.0,
@@ -362,7 +370,7 @@ impl FlatConfig {
             }),
             Method::Gdrc => MethodConfig::Gdrc(GdrcConfig {
                 bins: match self.bins {
-                    BinsKind::Lattice => Bins::Lattice,
+                    BinsKind::Lattice => Bins::Lattice { hold: self.lattice_hold },
                     BinsKind::Candidates => Bins::Candidates(CandidateBins {
                         counts: self.candidates.clone(),
                         selector: self.selector,
@@ -443,7 +451,10 @@ impl From<&CriticConfig> for FlatConfig {
                 flat.loss = g.loss;
                 decoding(&mut flat, &g.decoding);
                 match &g.bins {
-                    Bins::Lattice => flat.bins = BinsKind::Lattice,
+                    Bins::Lattice { hold } => {
+                        flat.bins = BinsKind::Lattice;
+                        flat.lattice_hold = *hold;
+                    }
                     Bins::Candidates(cb) => {
                         flat.bins = BinsKind::Candidates;
                         flat.candidates = cb.counts.clone();

@@ -12,7 +12,7 @@ mod flat;
 
 use serde::{Deserialize, Serialize};
 
-pub use flat::{BinsKind, DecodingKind, FlatConfig};
+pub use flat::{BinsKind, DecodingKind, FlatConfig, DEFAULT_LATTICE_HOLD};
 
 use super::error::InvalidArgument;
 use super::methods::labels::Discretization;
@@ -206,7 +206,12 @@ pub enum Bins {
     /// critic's bins on it; pass rewards through where no lattice shows
     /// (`critic::lattice`). Default: it wins the MuJoCo replay suite
     /// (`benchmarks/README.md`).
-    Lattice,
+    Lattice {
+        /// Rounds in a row that may find no lattice while the critic of the last one
+        /// found keeps training and correcting (`Regime::Held`); 0: rewards pass
+        /// through from the first such round.
+        hold: u32,
+    },
     /// The paper: one critic per candidate bin count over the estimated range,
     /// chosen by `selector` and discounted votes.
     Candidates(CandidateBins),
@@ -227,7 +232,7 @@ pub struct GdrcConfig {
 impl Default for GdrcConfig {
     fn default() -> Self {
         GdrcConfig {
-            bins: Bins::Lattice,
+            bins: Bins::Lattice { hold: flat::DEFAULT_LATTICE_HOLD },
             reward_range: None,
             range_window: flat::default_range_window(),
             loss: Loss::default(),
@@ -387,7 +392,7 @@ impl CriticConfig {
             MethodConfig::None | MethodConfig::Sr { .. } | MethodConfig::SrW { .. } => 0,
             MethodConfig::Re => mlp(1),
             MethodConfig::Drc(drc) => mlp(drc.discretization.n as u64),
-            MethodConfig::Gdrc(GdrcConfig { bins: Bins::Lattice, .. }) => mlp(super::methods::gdrc::MAX_BINS as u64),
+            MethodConfig::Gdrc(GdrcConfig { bins: Bins::Lattice { .. }, .. }) => mlp(super::methods::gdrc::MAX_BINS as u64),
             MethodConfig::Gdrc(GdrcConfig { bins: Bins::Candidates(c), .. }) => {
                 c.counts.iter().fold(0u64, |acc, &n| acc.saturating_add(mlp(n as u64)))
             }

@@ -286,6 +286,30 @@ impl Classifier {
         }
     }
 
+    /// Adds `below` bins under a one-critic classifier's grid and `above` over it,
+    /// keeping what the critic learned: old bin `k` becomes bin `k + below` (its head
+    /// unit and Adam's moments for it carried over); the new bins start fresh, as its
+    /// least likely (`Ensemble::regrow_head`, drawn from `seed`). For GDRC's lattice
+    /// critic, whose grid grows with the rewards; the caller moves the range.
+    pub(crate) fn extend_bins(&mut self, below: u32, above: u32, seed: u64) {
+        assert_eq!(self.candidates.len(), 1, "bins are added to a one-critic classifier");
+        let n = self.candidates[0];
+        let source: Vec<Option<usize>> =
+            (0..below + n + above).map(|j| j.checked_sub(below).filter(|&k| k < n).map(|k| k as usize)).collect();
+        let grown = self.ensemble.regrow_head(0, &source, seed);
+        let zeros = vec![0.0; grown.params().len()];
+        self.adam.m = self.ensemble.carry(&grown, 0, &source, &self.adam.m, &zeros);
+        self.adam.v = self.ensemble.carry(&grown, 0, &source, &self.adam.v, &zeros);
+        self.ensemble = grown;
+        self.candidates[0] = below + n + above;
+        // The range grows with the bins, so the self-check before the next round reads
+        // the fresh samples in the critic's new bins.
+        if let Some((lo, hi)) = self.range {
+            let width = (hi - lo) / n as f32;
+            self.range = Some((lo - below as f32 * width, hi + above as f32 * width));
+        }
+    }
+
     /// The candidate that corrects (most votes).
     pub fn leader(&self) -> usize {
         self.votes.leader()
@@ -555,6 +579,50 @@ mod tests {
 
     fn logits_of(probs: &[f32]) -> Vec<f32> {
         probs.iter().map(|p| p.ln()).collect()
+    }
+
+    #[test]
+    fn added_bins_keep_what_the_critic_learned_of_the_old_ones() {
+        let settings = ClassifierSettings {
+            lr: 1e-2,
+            steps: 30,
+            loss: Loss::Plain,
+            selector: Selector::Paper,
+            vote_decay: 0.9,
+            clip_outliers: false,
+            decoding: Decoding::Mode { margin: 0.0 },
+            seed: 1,
+        };
+        let mut c = Classifier::new(2, vec![8], vec![4], settings, RangeSource::Known(0.0, 2.0), Decode::Mode);
+        let x: Vec<f32> = (0..200).map(|i| (i as f32 * 0.37).sin()).collect();
+        let rewards: Vec<f32> = x.chunks_exact(2).map(|p| (p[0] + 1.0).clamp(0.0, 1.99)).collect();
+        c.fit_round(&x, &rewards, rewards.len(), &|| false).unwrap();
+        let logits = |c: &Classifier| {
+            let mut ws = Workspace::default();
+            c.ensemble.forward(&x, rewards.len(), 0..1, &mut ws);
+            ws.output(0).to_vec()
+        };
+        let (before, moments) = (logits(&c), c.adam.m.clone());
+        c.extend_bins(2, 1, 7);
+        let after = logits(&c);
+        assert_eq!(c.candidates, vec![7]);
+        assert_eq!(c.range, Some((-1.0, 2.5)), "the range grows by whole bins of 0.5");
+        for (old, new) in before.chunks_exact(4).zip(after.chunks_exact(7)) {
+            assert_eq!(old, &new[2..6], "old bin k is bin k + 2, its logit unchanged");
+        }
+        let head_bias = |c: &Classifier, n: usize| c.ensemble.params()[c.ensemble.params().len() - n..].to_vec();
+        let bias = head_bias(&c, 7);
+        let lowest_kept = bias[2..6].iter().copied().fold(f32::INFINITY, f32::min);
+        assert!([0, 1, 6].iter().all(|&j| bias[j] == lowest_kept), "new bins start at the lowest bias: {bias:?}");
+        // The hidden layer's moments are carried as they were; the new units' are zero.
+        let hidden = 2 * 8 + 8;
+        assert_eq!(&c.adam.m[..hidden], &moments[..hidden]);
+        assert_eq!(c.adam.m.len(), c.ensemble.params().len());
+        assert!(c.adam.m[hidden..hidden + 16].iter().all(|&m| m == 0.0), "units 0-1: fresh");
+        assert_eq!(&c.adam.m[hidden + 16..hidden + 48], &moments[hidden..hidden + 32], "units 2-5 are the old 0-3");
+        // And it trains on in its new bins.
+        assert!(c.fit_round(&x, &rewards, rewards.len(), &|| false).is_some());
+        assert_eq!(c.adam.step, 60);
     }
 
     #[test]

@@ -7,7 +7,10 @@
 //! The grid is anchored once and kept while it covers the rewards, so labels
 //! stay stable across rounds: the bin width follows the refined spacing, the
 //! lower edge and the bin count stay. A grid that no longer covers the range
-//! (or a spacing that moved by more than [`RESPACE`]) gets a fresh critic.
+//! grows by whole steps at the end the rewards passed, and its critic keeps what
+//! it learned (the old bins' head units move to their new places: a fresh critic
+//! here cost Walker2d a third of its recovered rewards for several rounds). A
+//! spacing that moved by more than [`RESPACE`] gets a fresh grid and critic.
 //! Rewards whose positions inside a step are concentrated (discrete rewards)
 //! get bins centred on them, so a reward never sits on an edge.
 
@@ -25,6 +28,9 @@ pub enum Regime {
     Lattice,
     /// No lattice found: rewards pass through.
     NoLattice,
+    /// No lattice found this round, but one was within the session's `hold`: its
+    /// critic trains on and corrects, on the grid it had.
+    Held,
 }
 
 /// A spacing that moved by more than this share gets a fresh grid and critic.
@@ -55,6 +61,17 @@ impl Grid {
         self.lo <= lo && hi <= self.hi()
     }
 
+    /// This grid grown by whole steps (and [`HEADROOM`]) at the ends that do not
+    /// cover `[lo, hi]`, with the bins added below and above; `None` when it would
+    /// need too many bins.
+    fn extended(&self, lo: f64, hi: f64) -> Option<(Grid, u32, u32)> {
+        let steps = |gap: f64| if gap > 0.0 { (gap / self.spacing).ceil() as i64 + HEADROOM } else { 0 };
+        let (below, above) = (steps(self.lo - lo), steps(hi - self.hi()));
+        let n = self.n as i64 + below + above;
+        let grid = Grid { lo: self.lo - below as f64 * self.spacing, n: n as u32, spacing: self.spacing };
+        ((1..=MAX_BINS).contains(&n) && grid.covers(lo, hi)).then_some((grid, below as u32, above as u32))
+    }
+
     /// A grid of `spacing` over `[lo, hi]`, centred on `rewards` when their
     /// positions inside a step agree; `None` when it would need too many bins.
     fn new(spacing: f64, lo: f64, hi: f64, rewards: impl Iterator<Item = f32>) -> Option<Grid> {
@@ -82,6 +99,17 @@ impl Grid {
     }
 }
 
+/// What a round does with the critic of the grid before it.
+#[derive(Clone, Copy)]
+enum Carry {
+    /// The grid still covers the rewards: the same critic trains on.
+    Keep,
+    /// The rewards outgrew the grid: the critic gains the bins added at its ends.
+    Extend { below: u32, above: u32 },
+    /// A new grid: a fresh critic.
+    Fresh,
+}
+
 #[derive(Clone, Debug)]
 pub struct LatticeGdrc {
     pub(crate) input: usize,
@@ -99,6 +127,10 @@ pub struct LatticeGdrc {
     pub(crate) critic: Option<Classifier>,
     /// Whether the latest round found a lattice; `None` before the first round.
     pub(crate) regime: Option<Regime>,
+    /// Rounds in a row without a lattice that keep the last one (`Bins::Lattice`).
+    pub(crate) hold: u32,
+    /// Rounds in a row that found no lattice, up to the latest.
+    pub(crate) missed: u32,
 }
 
 impl LatticeGdrc {
@@ -108,6 +140,7 @@ impl LatticeGdrc {
         settings: ClassifierSettings,
         range_window: usize,
         known_range: Option<(f32, f32)>,
+        hold: u32,
     ) -> Self {
         LatticeGdrc {
             input,
@@ -120,6 +153,8 @@ impl LatticeGdrc {
             grid: None,
             critic: None,
             regime: None,
+            hold,
+            missed: 0,
         }
     }
 
@@ -143,33 +178,43 @@ impl LatticeGdrc {
         self.pairs.push_round(&x[old * self.input..], self.input, &rewards[old..]);
         let (lo, hi) = self.range();
         self.lattice = self.pairs.lattice(hi - lo);
-        let Some(lattice) = self.lattice else {
+        self.missed = if self.lattice.is_some() { 0 } else { self.missed.saturating_add(1) };
+        // A round that finds no lattice keeps the last grid while within the hold: on
+        // exploration data the search misses rounds of a lattice it finds in others.
+        let held = self.grid.filter(|_| self.lattice.is_none() && self.missed <= self.hold && self.critic.is_some());
+        let Some(spacing) = self.lattice.map(|l| l.spacing).or(held.map(|g| g.spacing)) else {
             self.regime = Some(Regime::NoLattice);
             return Some(Corrected::unheld(rewards.to_vec()));
         };
-        let keep = self.grid.filter(|g| {
-            let moved = (lattice.spacing / g.spacing - 1.0).abs();
-            let respaced = Grid { spacing: lattice.spacing, ..*g };
-            moved <= RESPACE && respaced.covers(lo, hi)
-        });
-        let grid = match keep {
-            Some(g) => Some(Grid { spacing: lattice.spacing, ..g }),
-            None => Grid::new(lattice.spacing, lo, hi, self.rewards.rewards()),
+        // The grid is kept while its spacing holds, grown (with its critic) where the
+        // rewards outgrew it, and laid afresh, with a fresh critic, otherwise.
+        let respaced = self.grid.filter(|g| (spacing / g.spacing - 1.0).abs() <= RESPACE).map(|g| Grid { spacing, ..g });
+        let (grid, carry) = match respaced {
+            Some(g) if g.covers(lo, hi) => (Some(g), Carry::Keep),
+            Some(g) => match g.extended(lo, hi) {
+                Some((grown, below, above)) => (Some(grown), Carry::Extend { below, above }),
+                None => (Grid::new(spacing, lo, hi, self.rewards.rewards()), Carry::Fresh),
+            },
+            None => (Grid::new(spacing, lo, hi, self.rewards.rewards()), Carry::Fresh),
         };
         let Some(grid) = grid else {
             self.regime = Some(Regime::NoLattice);
             self.lattice = None;
             return Some(Corrected::unheld(rewards.to_vec()));
         };
-        if keep.is_none() || self.critic.is_none() {
-            // The noise the self-check measured is the perturbation's, not the old grid's.
-            let check = self.critic.as_ref().and_then(|c| c.check);
-            let mut critic = self.critic_for(&grid);
-            critic.check = check;
-            self.critic = Some(critic);
+        match (carry, self.critic.as_mut()) {
+            (Carry::Keep, Some(_)) => {}
+            (Carry::Extend { below, above }, Some(critic)) => critic.extend_bins(below, above, self.settings.seed),
+            (_, old) => {
+                // The noise the self-check measured is the perturbation's, not the old grid's.
+                let check = old.and_then(|c| c.check);
+                let mut critic = self.critic_for(&grid);
+                critic.check = check;
+                self.critic = Some(critic);
+            }
         }
         self.grid = Some(grid);
-        self.regime = Some(Regime::Lattice);
+        self.regime = Some(if held.is_some() { Regime::Held } else { Regime::Lattice });
         let critic = self.critic.as_mut().expect("set above");
         critic.range_source = range_of(&grid);
         critic.fit_round(x, rewards, fresh, stop)
@@ -178,7 +223,9 @@ impl LatticeGdrc {
     /// Corrects with the lattice critic, or passes through in the no-lattice regime.
     pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Corrected {
         match (&self.regime, &self.critic) {
-            (Some(Regime::Lattice), Some(c)) => c.correct(x, rewards).unwrap_or_else(|| Corrected::unheld(rewards.to_vec())),
+            (Some(Regime::Lattice | Regime::Held), Some(c)) => {
+                c.correct(x, rewards).unwrap_or_else(|| Corrected::unheld(rewards.to_vec()))
+            }
             _ => Corrected::unheld(rewards.to_vec()),
         }
     }
@@ -196,6 +243,82 @@ fn range_of(grid: &Grid) -> RangeSource {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::critic::config::{Decoding, Loss, Selector};
+    use reward_critic_synthetic::{KeyedGcmTask, Samples};
+
+    fn features(s: &Samples) -> Vec<f32> {
+        s.obs.chunks_exact(3).zip(s.actions.chunks_exact(1)).flat_map(|(o, a)| o.iter().chain(a).copied()).collect()
+    }
+
+    fn lattice_gdrc() -> LatticeGdrc {
+        let settings = ClassifierSettings {
+            lr: 1e-3,
+            steps: 20,
+            loss: Loss::Plain,
+            selector: Selector::Paper,
+            vote_decay: 0.9,
+            clip_outliers: false,
+            decoding: Decoding::Mode { margin: 0.0 },
+            seed: 3,
+        };
+        LatticeGdrc::new(4, vec![16], settings, 100_000, None, 0)
+    }
+
+    #[test]
+    fn a_grid_the_rewards_outgrow_grows_and_keeps_its_critic() {
+        // Rewards on a lattice of 0.5 over [0, 2), then, with new states, over [0, 3).
+        let mut gdrc = lattice_gdrc();
+        let first = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9).round(600);
+        gdrc.fit_round(&features(&first), &first.observed, 600, &|| false).unwrap();
+        let before = gdrc.grid.expect("a lattice on repeated keys");
+        assert!((before.spacing - 0.5).abs() < 1e-3, "{before:?}");
+        let wider = KeyedGcmTask::new(3, 1, 40, 6, 0.3, 0.0, 3.0, 10).round(600);
+        let mut x = features(&first);
+        x.extend(features(&wider));
+        let rewards: Vec<f32> = first.observed.iter().chain(&wider.observed).copied().collect();
+        gdrc.fit_round(&x, &rewards, 600, &|| false).unwrap();
+        let after = gdrc.grid.expect("the lattice holds");
+        let added_below = ((before.lo - after.lo) / before.spacing).round();
+        assert!(after.n > before.n && after.hi() >= 3.0, "{before:?} -> {after:?}");
+        assert!(
+            ((before.lo - after.lo) / before.spacing - added_below).abs() < 1e-6,
+            "grown by whole steps: {before:?} -> {after:?}"
+        );
+        let critic = gdrc.critic.as_ref().unwrap();
+        assert_eq!(critic.adam.step, 40, "the critic trained on (a fresh one would have taken 20 steps)");
+        assert_eq!(critic.candidates, vec![after.n]);
+    }
+
+    #[test]
+    fn a_held_lattice_corrects_through_rounds_that_find_none() {
+        // A lattice on repeated keys, then rounds of continuous rewards, in which no
+        // lattice shows: held for `hold` rounds, then rewards pass through.
+        let lattice = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9).round(600);
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(4);
+        let continuous: Vec<(Vec<f32>, Vec<f32>)> = (0..4)
+            .map(|_| {
+                use rand::RngExt;
+                let x: Vec<f32> = (0..4 * 6000).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+                let r: Vec<f32> = (0..6000).map(|_| rng.random_range(0.0f32..2.0)).collect();
+                (x, r)
+            })
+            .collect();
+        let regimes = |hold: u32| {
+            let mut gdrc = lattice_gdrc();
+            gdrc.hold = hold;
+            gdrc.fit_round(&features(&lattice), &lattice.observed, 600, &|| false).unwrap();
+            let mut seen = vec![(gdrc.regime, false)];
+            for (x, r) in &continuous {
+                let out = gdrc.fit_round(x, r, r.len(), &|| false).unwrap();
+                assert_eq!(gdrc.correct(x, r), out, "correct() answers as the round did");
+                seen.push((gdrc.regime, out.rewards != *r));
+            }
+            seen
+        };
+        let (lat, none, held) = (Some(Regime::Lattice), Some(Regime::NoLattice), Some(Regime::Held));
+        assert_eq!(regimes(0), vec![(lat, false), (none, false), (none, false), (none, false), (none, false)]);
+        assert_eq!(regimes(2), vec![(lat, false), (held, true), (held, true), (none, false), (none, false)]);
+    }
 
     #[test]
     fn discrete_rewards_sit_at_bin_centres() {
