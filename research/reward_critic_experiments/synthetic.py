@@ -36,14 +36,15 @@ class Task:
         self.n_r, self.dim = n_r, dim
         rng = np.random.default_rng(seed)
         self.w: npt.NDArray[np.float64] = rng.normal(size=(dim, 16)) * 2.0 / np.sqrt(dim)
-        self.v = rng.normal(size=16)
+        self.v: npt.NDArray[np.float64] = rng.normal(size=16)
         self.reference = np.sort(self._z(rng.uniform(-1, 1, size=(100_000, dim))))
         self.matrix = gcm_matrix(n_r, omega, rng)
         self.width = (HI - LO) / n_r
         self.rng = np.random.default_rng(seed + 1)
 
-    def _z(self, x: np.ndarray) -> npt.NDArray[np.float64]:
-        return np.tanh(x @ self.w) @ self.v
+    def _z(self, x: npt.NDArray[np.floating]) -> npt.NDArray[np.float64]:
+        z: npt.NDArray[np.float64] = np.tanh(x @ self.w) @ self.v
+        return z
 
     def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(x, true reward, observed reward)`` of ``n`` fresh samples."""
