@@ -189,12 +189,12 @@ impl LatticeGdrc {
         // The grid is kept while its spacing holds, grown (with its critic) where the
         // rewards outgrew it, and laid afresh, with a fresh critic, otherwise.
         let respaced = self.grid.filter(|g| (spacing / g.spacing - 1.0).abs() <= RESPACE).map(|g| Grid { spacing, ..g });
-        let (grid, carry) = match respaced {
-            Some(g) if g.covers(lo, hi) => (Some(g), Carry::Keep),
-            Some(g) => match g.extended(lo, hi) {
-                Some((grown, below, above)) => (Some(grown), Carry::Extend { below, above }),
-                None => (Grid::new(spacing, lo, hi, self.rewards.rewards()), Carry::Fresh),
-            },
+        let carried = respaced.and_then(|g| match g.covers(lo, hi) {
+            true => Some((g, Carry::Keep)),
+            false => g.extended(lo, hi).map(|(grown, below, above)| (grown, Carry::Extend { below, above })),
+        });
+        let (grid, carry) = match carried {
+            Some((g, carry)) => (Some(g), carry),
             None => (Grid::new(spacing, lo, hi, self.rewards.rewards()), Carry::Fresh),
         };
         let Some(grid) = grid else {
