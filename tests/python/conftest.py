@@ -71,6 +71,17 @@ def auth_server(tmp_path_factory):
     s.stop()
 
 
+def wait_for_first_round(session, timeout=120.0):
+    """Waits until ``session`` has committed a round. A pipelined hook trains its rounds in
+    the background, so on a loaded machine the first one can still be training when the
+    steps a test judges are corrected; a test that judges corrections after the first
+    round calls this once that round's samples are sent."""
+    deadline = time.monotonic() + timeout
+    while session.stats().rounds < 1:
+        assert time.monotonic() < deadline, "the first round did not finish"
+        time.sleep(0.05)
+
+
 @pytest.fixture
 def client(server):
     with rc.Client(server.address) as c:

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import wait_for_first_round
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import GymWrapper, TransformedEnv
 from torchrl.envs.gym_like import default_info_dict_reader
@@ -42,7 +43,15 @@ def test_in_an_env_every_step_is_corrected_and_trained_on(client, pipelined):
     transform = RewardCorrection(session, pipelined=pipelined)
     env = TransformedEnv(flip_env(), transform)
     torch.manual_seed(0)
-    td = env.rollout(STEPS, break_when_any_done=False)  # random actions; resets inside
+    waited = []
+
+    def after_step(_env, _td):  # the steps judged below come after the first round
+        if not waited and transform.trained >= 1000:
+            wait_for_first_round(session)
+            waited.append(True)
+
+    td = env.rollout(STEPS, break_when_any_done=False, callback=after_step)  # random actions; resets inside
+    assert waited
     transform.flush()
     given = td["next", "reward"].reshape(-1).numpy()
     true = td["next", "true_reward"].reshape(-1).numpy()

@@ -5,6 +5,7 @@ counters against the session's."""
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import wait_for_first_round
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from reward_critic import perturb
@@ -37,13 +38,19 @@ class Spy:
 
 
 def run(env, wrapped, steps=STEPS, seed=0):
+    """Steps ``wrapped`` with random actions, waiting for the first round once its samples
+    are sent (a pipelined one could still be training when the judged steps come)."""
     rng = np.random.default_rng(seed)
     obs, _ = wrapped.reset(seed=seed)
     log = []
+    waited = False
     for _ in range(steps):
         actions = rng.integers(0, 2, size=N_ENVS)
         obs, rewards, term, trunc, infos = wrapped.step(actions)
         log.append({"obs": obs, "rewards": rewards, "ended": term | trunc, "infos": infos})
+        if not waited and wrapped.trained >= 1000:
+            wait_for_first_round(wrapped.session)
+            waited = True
     wrapped.flush()
     return log
 
@@ -72,7 +79,7 @@ def test_corrects_every_transition_and_only_transitions(client, mode, pipelined)
     assert (masks == ~resets).all()
     assert (rewards[resets] == 0).all(), "reset steps pass through"
     true = np.array([s["infos"]["true_reward"] for s in log])
-    late = slice(STEPS // 2, None)  # after the first round
+    late = slice(STEPS // 2, None)  # after the first round (run() waits for it at about step 250)
     keep = ~resets[late]
     observed_share = np.mean(observed[late][keep] == true[late][keep])
     recovered_share = np.mean(rewards[late][keep] == true[late][keep])
