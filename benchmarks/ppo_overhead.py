@@ -139,20 +139,23 @@ def main() -> None:
                 run = one(client, VARIANTS[v], args.steps, seed=r, n_envs=args.n_envs, server_pid=args.server_pid)
                 runs[v].append(run)
                 print(f"repeat {r} {v}: {run.wall:.1f} s (cpu: PPO {run.own_cpu:.1f} s, server {run.server_cpu:.1f} s; in hook {run.in_hook:.2f} s, flush {run.in_flush:.2f} s)", flush=True)
-    med = {v: (lambda field, rs=rs: statistics.median(getattr(r, field) for r in rs)) for v, rs in runs.items()}
-    base = med["plain PPO"]("wall") if "plain PPO" in med else None
+    def medians(rs: list[Run]) -> Run:
+        return Run(*(statistics.median(getattr(r, f.name) for r in rs) for f in dataclasses.fields(Run)))
+
+    base = medians(runs["plain PPO"]).wall if "plain PPO" in runs else None
     print(f"\n{args.steps} steps, {args.n_envs} envs, {args.repeats} repeats, medians\n")
     cores = os.cpu_count() or 1
     print(f"| variant | median s | runs | x plain PPO | in hook s | flush s | PPO cpu s | server cpu s | cpu bound ({cores} cores) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for v, rs in runs.items():
-        m = med[v]
-        own, srv = m("own_cpu"), m("server_cpu")
-        bound = max(own, (own + srv) / cores)
-        ratio = f"{m('wall') / base:.2f}" if base else ""
-        hook = f"{m('in_hook'):.2f}" + (f" ({m('in_hook') / base:.3f})" if base else "")
+        m = medians(rs)
+        bound = max(m.own_cpu, (m.own_cpu + m.server_cpu) / cores)
+        ratio = f"{m.wall / base:.2f}" if base else ""
+        hook = f"{m.in_hook:.2f}" + (f" ({m.in_hook / base:.3f})" if base else "")
         bound_text = f"{bound:.1f}" + (f" ({bound / base:.2f})" if base else "")
-        print(f"| {v} | {m('wall'):.1f} | {', '.join(f'{r.wall:.1f}' for r in rs)} | {ratio} | {hook} | {m('in_flush'):.2f} | {own:.1f} | {srv:.1f} | {bound_text} |")
+        runs_text = ", ".join(f"{r.wall:.1f}" for r in rs)
+        print(f"| {v} | {m.wall:.1f} | {runs_text} | {ratio} | {hook} | {m.in_flush:.2f} | {m.own_cpu:.1f} | {m.server_cpu:.1f} | {bound_text} |")
+
 
 if __name__ == "__main__":
     main()

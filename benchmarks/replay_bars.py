@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import pathlib
 import statistics
+
+from reward_critic_experiments import replay
 
 SUITE_ENVS = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Reacher-v5")
 
@@ -30,10 +31,8 @@ def records(paths: list[str]) -> dict[tuple[str, str], dict]:
     """``(setting, method) -> record``; a later file's record of a pair wins."""
     out = {}
     for path in paths:
-        for line in pathlib.Path(path).read_text().splitlines():
-            r = json.loads(line)
-            setting = r["key"].rsplit("|", 1)[0]
-            out[(setting, r["method"])] = r
+        for r in replay.load(pathlib.Path(path)):
+            out[(r["key"].rsplit("|", 1)[0], r["method"])] = r
     return out
 
 
