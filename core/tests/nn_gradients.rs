@@ -15,9 +15,18 @@ fn close(a: &[f32], b: &[f32], what: &str) {
 
 #[test]
 fn forward_and_gradients_match_candle_autograd() {
-    let spec = EnsembleSpec { input: 5, hidden: vec![7, 6], outputs: vec![3, 4, 2] };
+    check_against_candle(EnsembleSpec { input: 5, hidden: vec![7, 6], outputs: vec![3, 4, 2] }, 11);
+}
+
+#[test]
+fn a_lone_member_trained_in_two_halves_matches_candle_autograd() {
+    // A lone member's batch of at least 2 x 1024 rows trains as two halves whose
+    // gradients are summed (an odd count: the halves differ by a row).
+    check_against_candle(EnsembleSpec { input: 5, hidden: vec![7, 6], outputs: vec![4] }, 2 * 1024 + 7);
+}
+
+fn check_against_candle(spec: EnsembleSpec, rows: usize) {
     let net = Ensemble::new(spec.clone(), 7);
-    let rows = 11;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let x: Vec<f32> = (0..rows * spec.input).map(|_| rng.random_range(-2.0f32..2.0)).collect();
     let width: usize = spec.outputs.iter().sum();
@@ -26,17 +35,19 @@ fn forward_and_gradients_match_candle_autograd() {
 
     let mut ws = Workspace::default();
     let mut grads = vec![0.0; net.params().len()];
-    let offsets = [0, 3, 7];
-    net.forward_backward(&x, rows, &mut ws, &mut grads, |k, _out, d_out| {
+    let offsets: Vec<usize> = spec.outputs.iter().scan(0, |at, &n| Some(std::mem::replace(at, *at + n))).collect();
+    net.forward_backward(&x, rows, &mut ws, &mut grads, |k, block, _out, d_out| {
         let n = spec.outputs[k];
-        for i in 0..rows {
-            d_out[i * n..(i + 1) * n].copy_from_slice(&probe[i * width + offsets[k]..i * width + offsets[k] + n]);
+        for (local, i) in block.enumerate() {
+            d_out[local * n..(local + 1) * n].copy_from_slice(&probe[i * width + offsets[k]..i * width + offsets[k] + n]);
         }
     });
     // Our outputs, per member [rows, n_k], concatenated by row like candle's cat.
     let ours_out: Vec<f32> = (0..rows)
         .flat_map(|i| {
-            (0..3).flat_map(|k| ws.output(k)[i * spec.outputs[k]..(i + 1) * spec.outputs[k]].to_vec()).collect::<Vec<_>>()
+            (0..spec.outputs.len())
+                .flat_map(|k| ws.output(k)[i * spec.outputs[k]..(i + 1) * spec.outputs[k]].to_vec())
+                .collect::<Vec<_>>()
         })
         .collect();
 

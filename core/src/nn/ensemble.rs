@@ -10,7 +10,10 @@
 //! 4000x256x256 matmuls side by side reach ~340 GFLOP/s together, while one
 //! two-threaded matmul at a time reached 230-340 and paid a thread hand-off per
 //! call; a layer-0 matmul batched over all members gains nothing once members
-//! run in parallel (`benchmarks/README.md`).
+//! run in parallel (`benchmarks/README.md`). A lone member (the default GDRC, DRC,
+//! RE) trains the same way on the two halves of its rows side by side and sums
+//! their gradients: on the 2-core AMD EPYC VM a two-threaded matmul ran at 1.1-1.2x
+//! one thread, two halves side by side at 1.7x.
 
 use std::ops::Range;
 
@@ -18,7 +21,13 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::kernels::{add_bias, bias_tanh, col_sums, matmul, tanh_grad_sums, Mat, Threads};
+use super::kernels::{add_bias, add_row, bias_tanh, col_sums, matmul, tanh_grad_sums, Mat, Threads};
+
+/// A lone member's batch splits in two halves once each half has this many rows:
+/// below it the halves' matmuls are too small to gain from a core each. The split
+/// depends on the batch and the ensemble alone, never on the cores, so a round's
+/// numbers are the same on every machine.
+const SPLIT_ROWS: usize = 1024;
 
 /// Shapes of an ensemble.
 #[derive(Clone, Debug, PartialEq)]
@@ -67,11 +76,49 @@ struct MemberBuffers {
     d_out: Vec<f32>,
 }
 
+impl MemberBuffers {
+    /// The buffers as one pass over all their rows.
+    fn pass(&mut self) -> Pass<'_> {
+        Pass {
+            acts: self.acts.iter_mut().map(Vec::as_mut_slice).collect(),
+            grads: self.grads.iter_mut().map(Vec::as_mut_slice).collect(),
+            out: &mut self.out,
+            d_out: &mut self.d_out,
+        }
+    }
+
+    /// Two passes: the first `rows` rows and the rest (the buffers are row-major, so
+    /// each is a contiguous block of every buffer).
+    fn split(&mut self, rows: usize, hidden: &[usize], outputs: usize) -> (Pass<'_>, Pass<'_>) {
+        fn halves<'b>(bufs: &'b mut [Vec<f32>], hidden: &[usize], rows: usize) -> (Vec<&'b mut [f32]>, Vec<&'b mut [f32]>) {
+            bufs.iter_mut().zip(hidden).map(|(b, &h)| b.split_at_mut(rows * h)).unzip()
+        }
+        let (acts0, acts1) = halves(&mut self.acts, hidden, rows);
+        let (grads0, grads1) = halves(&mut self.grads, hidden, rows);
+        let (out0, out1) = self.out.split_at_mut(rows * outputs);
+        let (d_out0, d_out1) = self.d_out.split_at_mut(rows * outputs);
+        (
+            Pass { acts: acts0, grads: grads0, out: out0, d_out: d_out0 },
+            Pass { acts: acts1, grads: grads1, out: out1, d_out: d_out1 },
+        )
+    }
+}
+
+/// One member's buffers for a block of rows (all of them, or half of them).
+struct Pass<'a> {
+    acts: Vec<&'a mut [f32]>,
+    grads: Vec<&'a mut [f32]>,
+    out: &'a mut [f32],
+    d_out: &'a mut [f32],
+}
+
 /// Buffers of a pass over a range of members.
 #[derive(Default)]
 pub struct Workspace {
     members: Range<usize>,
     buffers: Vec<MemberBuffers>,
+    /// Gradients of a split member's second half.
+    second_half_grads: Vec<f32>,
 }
 
 impl Workspace {
@@ -233,7 +280,7 @@ impl Ensemble {
         let params = &self.params;
         let run = |(b, k): (&mut MemberBuffers, usize)| {
             let p = &params[self.member_params(k)];
-            member_forward(&self.spec, k, p, x, rows, b, threads);
+            member_forward(&self.spec, k, p, x, rows, &mut b.pass(), threads);
         };
         if super::calling_thread_only() {
             ws.buffers.iter_mut().zip(members).for_each(run);
@@ -242,17 +289,42 @@ impl Ensemble {
         }
     }
 
-    /// One training pass over every member: forward, `loss_grad(k, out, d_out)`
-    /// (which writes dL/d`out` of member `k` into `d_out`), backward. Writes
+    /// One training pass over every member: forward, `loss_grad(k, block, out,
+    /// d_out)` (which writes dL/d`out` of member `k` on the rows `block` of the batch
+    /// into `d_out`; a lone member's batch may come in two blocks), backward. Writes
     /// every parameter's gradient into `grads` (same layout as the parameters).
     pub fn forward_backward<F>(&self, x: &[f32], rows: usize, ws: &mut Workspace, grads: &mut [f32], loss_grad: F)
     where
-        F: Fn(usize, &[f32], &mut [f32]) + Sync,
+        F: Fn(usize, Range<usize>, &[f32], &mut [f32]) + Sync,
     {
         assert_eq!(x.len(), rows * self.spec.input, "x must be [rows, input]");
         assert_eq!(grads.len(), self.params.len());
         let members = 0..self.spec.outputs.len();
         self.prepare(rows, members.clone(), ws);
+        let step = |k: usize, block: Range<usize>, pass: &mut Pass, g: &mut [f32], threads: Threads| {
+            let p = &self.params[self.member_params(k)];
+            let x = &x[block.start * self.spec.input..block.end * self.spec.input];
+            member_forward(&self.spec, k, p, x, block.len(), pass, threads);
+            loss_grad(k, block.clone(), pass.out, pass.d_out);
+            member_backward(&self.spec, k, p, x, block.len(), pass, g, threads);
+        };
+        let Workspace { buffers, second_half_grads, .. } = ws;
+        if members.len() == 1 && rows >= 2 * SPLIT_ROWS {
+            let half = rows / 2;
+            let (mut first, mut second) = buffers[0].split(half, &self.spec.hidden, self.spec.outputs[0]);
+            second_half_grads.resize(grads.len(), 0.0);
+            let (first_grads, second_grads) = (&mut *grads, &mut second_half_grads[..]);
+            let mut first_half = move || step(0, 0..half, &mut first, first_grads, Threads::One);
+            let mut second_half = move || step(0, half..rows, &mut second, second_grads, Threads::One);
+            if super::calling_thread_only() {
+                first_half();
+                second_half();
+            } else {
+                rayon::join(first_half, second_half);
+            }
+            add_row(grads, second_half_grads);
+            return;
+        }
         let mut grad_slices = Vec::with_capacity(members.len());
         let mut rest = grads;
         for k in members.clone() {
@@ -260,22 +332,16 @@ impl Ensemble {
             grad_slices.push(mine);
             rest = tail;
         }
-        let step = |k: usize, b: &mut MemberBuffers, g: &mut [f32], threads: Threads| {
-            let p = &self.params[self.member_params(k)];
-            member_forward(&self.spec, k, p, x, rows, b, threads);
-            loss_grad(k, &b.out, &mut b.d_out);
-            member_backward(&self.spec, k, p, x, rows, b, g, threads);
-        };
         // Whole rounds of one member per thread, then the leftover members one at
         // a time on every thread (9 critics on 2 cores: 4 + 4 in parallel, then 1),
         // so no core idles while another works through an extra member.
         let threads = rayon::current_num_threads().max(1);
         let paired = members.len() - members.len() % threads;
-        let mut work: Vec<_> = ws.buffers.iter_mut().zip(grad_slices).enumerate().collect();
+        let mut work: Vec<_> = buffers.iter_mut().zip(grad_slices).enumerate().collect();
         let leftover = work.split_off(paired);
-        work.into_par_iter().for_each(|(k, (b, g))| step(k, b, g, Threads::One));
+        work.into_par_iter().for_each(|(k, (b, g))| step(k, 0..rows, &mut b.pass(), g, Threads::One));
         for (k, (b, g)) in leftover {
-            step(k, b, g, Threads::All);
+            step(k, 0..rows, &mut b.pass(), g, Threads::All);
         }
     }
 }
@@ -293,14 +359,14 @@ fn layer_offsets(layers: &[(usize, usize)]) -> Vec<(usize, usize)> {
         .collect()
 }
 
-fn member_forward(spec: &EnsembleSpec, k: usize, p: &[f32], x: &[f32], rows: usize, b: &mut MemberBuffers, threads: Threads) {
+fn member_forward(spec: &EnsembleSpec, k: usize, p: &[f32], x: &[f32], rows: usize, b: &mut Pass, threads: Threads) {
     let layers = spec.layers(k);
     let offsets = layer_offsets(&layers);
     let last = layers.len() - 1;
     for (l, (&(fan_in, fan_out), &(w, bias))) in layers.iter().zip(&offsets).enumerate() {
         let (below, here) = b.acts.split_at_mut(l.min(last));
-        let input = if l == 0 { x } else { &below[l - 1][..] };
-        let dst = if l == last { &mut b.out } else { &mut here[0] };
+        let input = if l == 0 { x } else { &*below[l - 1] };
+        let dst = if l == last { &mut *b.out } else { &mut *here[0] };
         let weight_t = Mat::rows(&p[w..], 0, fan_in).t();
         matmul(dst, 0, fan_out, rows, fan_out, fan_in, Mat::rows(input, 0, fan_in), weight_t, threads);
         let bias = &p[bias..bias + fan_out];
@@ -319,7 +385,7 @@ fn member_backward(
     p: &[f32],
     x: &[f32],
     rows: usize,
-    b: &mut MemberBuffers,
+    b: &mut Pass,
     g: &mut [f32],
     threads: Threads,
 ) {
@@ -331,19 +397,19 @@ fn member_backward(
         // dZ of this layer: the head's is d_out; a hidden layer's is dH * (1 - H^2).
         // db = column sums of dZ.
         if l < last {
-            tanh_grad_sums(&mut b.grads[l], &b.acts[l], &mut g[bias..bias + fan_out]);
+            tanh_grad_sums(b.grads[l], b.acts[l], &mut g[bias..bias + fan_out]);
         } else {
-            col_sums(&b.d_out, rows, 0, fan_out, &mut g[bias..bias + fan_out]);
+            col_sums(b.d_out, rows, 0, fan_out, &mut g[bias..bias + fan_out]);
         }
         let (below, here) = b.grads.split_at_mut(l.min(last));
-        let d_z: &[f32] = if l == last { &b.d_out } else { &here[0] };
-        let input = if l == 0 { x } else { &b.acts[l - 1][..] };
+        let d_z: &[f32] = if l == last { b.d_out } else { here[0] };
+        let input = if l == 0 { x } else { &*b.acts[l - 1] };
         // dW [out, in] = dZ^T X_in.
         matmul(g, w, fan_in, fan_out, fan_in, rows, Mat::rows(d_z, 0, fan_out).t(), Mat::rows(input, 0, fan_in), threads);
         if l > 0 {
             // dH_{l-1} [rows, in] = dZ W.
             matmul(
-                &mut below[l - 1],
+                below[l - 1],
                 0,
                 fan_in,
                 rows,

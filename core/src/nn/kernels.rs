@@ -160,6 +160,18 @@ dispatch! {
     }
 }
 
+dispatch! {
+    /// `dist[j] += (a - col[j])^2`: one feature's term of the squared distances from
+    /// a point to every row, with the columns of the rows stored contiguously so the
+    /// loop runs across rows in vector lanes.
+    pub fn add_squared_differences(dist: &mut [f32], a: f32, col: &[f32]) {
+        for (d, &c) in dist.iter_mut().zip(col) {
+            let diff = a - c;
+            *d += diff * diff;
+        }
+    }
+}
+
 /// `z[i, j] = tanh(z[i, j] + bias[j])` for a row-major `[rows x bias.len()]` matrix.
 pub(crate) fn bias_tanh(z: &mut [f32], bias: &[f32]) {
     for row in z.chunks_exact_mut(bias.len()) {
@@ -208,7 +220,7 @@ pub(crate) fn col_sums(m: &[f32], rows: usize, col: usize, rs: usize, out: &mut 
 
 dispatch! {
     /// `acc += row`.
-    fn add_row(acc: &mut [f32], row: &[f32]) {
+    pub(crate) fn add_row(acc: &mut [f32], row: &[f32]) {
         for (a, v) in acc.iter_mut().zip(row) {
             *a += v;
         }

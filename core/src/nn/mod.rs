@@ -17,7 +17,7 @@ mod kernels;
 
 pub use adam::Adam;
 pub use ensemble::{Ensemble, EnsembleSpec, ParamCountMismatch, Workspace};
-pub use kernels::tanh_inplace;
+pub use kernels::{add_squared_differences, tanh_inplace};
 
 use std::cell::Cell;
 

@@ -345,8 +345,8 @@ impl Classifier {
             if stop() {
                 return None;
             }
-            self.ensemble.forward_backward(x, rows, &mut ws, &mut grads, |k, out, d_out| {
-                cross_entropy_grad(out, &targets[k], ordinal, d_out)
+            self.ensemble.forward_backward(x, rows, &mut ws, &mut grads, |k, block, out, d_out| {
+                cross_entropy_grad(out, &targets[k][block], rows, ordinal, d_out)
             });
             self.adam.step(self.ensemble.params_mut(), &grads);
         }
@@ -463,10 +463,11 @@ fn log_softmax_at(logits: &[f32], y: usize) -> f64 {
 }
 
 /// `d_out = dL/dlogits` of the mean (plain or ordinal) cross-entropy of one
-/// critic's logits `out` (`[rows, n]`).
-fn cross_entropy_grad(out: &[f32], targets: &[u32], ordinal: bool, d_out: &mut [f32]) {
+/// critic over a batch of `batch_rows` rows, on the logits `out` (`[rows, n]`) of
+/// a block of that batch whose labels are `targets`.
+fn cross_entropy_grad(out: &[f32], targets: &[u32], batch_rows: usize, ordinal: bool, d_out: &mut [f32]) {
     let n = out.len() / targets.len();
-    let scale = 1.0 / targets.len() as f32;
+    let scale = 1.0 / batch_rows as f32;
     for ((logits, g), &y) in out.chunks_exact(n).zip(d_out.chunks_exact_mut(n)).zip(targets) {
         let y = y as usize;
         let weight = if ordinal { ordinal_weight(logits, y) } else { 1.0 };

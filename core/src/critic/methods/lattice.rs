@@ -21,6 +21,7 @@ use std::f64::consts::TAU;
 use serde::{Deserialize, Serialize};
 
 use super::linalg::solve_in_place;
+use crate::nn::add_squared_differences;
 
 /// A spacing found in the data, with how sure the estimate is.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -146,19 +147,29 @@ fn standardised(x: &[f32], width: usize) -> Vec<f32> {
     z
 }
 
-/// For each row, the index of its nearest other row (squared Euclidean).
+/// For each row, the index of its nearest other row (squared Euclidean; the lowest
+/// index on a tie). One row's distances to all rows are summed a feature at a time
+/// over a column-major copy, so the sums run across rows in vector lanes (a
+/// row-by-row loop spent a sixth of a default GDRC round here) and add the same
+/// terms in the same order as that loop: the neighbours are the same.
 fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
     let rows = z.len() / width.max(1);
+    let mut columns = vec![0.0f32; rows * width];
+    for (r, row) in z.chunks_exact(width).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            columns[c * rows + r] = v;
+        }
+    }
+    let mut dist = vec![0.0f32; rows];
     (0..rows)
         .map(|i| {
-            let a = &z[i * width..(i + 1) * width];
+            dist.fill(0.0);
+            for (&a, column) in z[i * width..(i + 1) * width].iter().zip(columns.chunks_exact(rows)) {
+                add_squared_differences(&mut dist, a, column);
+            }
             let mut best = (f32::INFINITY, if i == 0 { 1.min(rows - 1) } else { 0 });
-            for (j, b) in z.chunks_exact(width).enumerate() {
-                if j == i {
-                    continue;
-                }
-                let d: f32 = a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum();
-                if d < best.0 {
+            for (j, &d) in dist.iter().enumerate() {
+                if j != i && d < best.0 {
                     best = (d, j);
                 }
             }
@@ -471,6 +482,37 @@ mod tests {
         let d = pair_differences(PairSource::Consecutive, &[], 0, &r);
         let est = estimate(&d, 2.0, PairSource::Consecutive).unwrap();
         assert!((est.spacing - 2.0).abs() < 1e-6 && est.confidence > 0.99, "{est:?}");
+    }
+
+    /// The row-by-row search [`nearest_neighbours`] replaced, as the reference.
+    fn nearest_neighbours_by_rows(z: &[f32], width: usize) -> Vec<usize> {
+        let rows = z.len() / width;
+        (0..rows)
+            .map(|i| {
+                let a = &z[i * width..(i + 1) * width];
+                let mut best = (f32::INFINITY, if i == 0 { 1.min(rows - 1) } else { 0 });
+                for (j, b) in z.chunks_exact(width).enumerate() {
+                    let d: f32 = a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum();
+                    if j != i && d < best.0 {
+                        best = (d, j);
+                    }
+                }
+                best.1
+            })
+            .collect()
+    }
+
+    #[test]
+    fn nearest_neighbours_match_the_row_by_row_search_ties_included() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for (rows, width) in [(1, 3), (2, 1), (37, 5), (500, 22), (1000, 1)] {
+            // Coarse values, so many distances tie and the tie rule is exercised.
+            let z: Vec<f32> = (0..rows * width).map(|_| rng.random_range(0..4) as f32 * 0.5).collect();
+            assert_eq!(nearest_neighbours(&z, width), nearest_neighbours_by_rows(&z, width), "{rows}x{width}");
+            let z: Vec<f32> = (0..rows * width).map(|_| rng.random_range(-3.0f32..3.0)).collect();
+            assert_eq!(nearest_neighbours(&z, width), nearest_neighbours_by_rows(&z, width), "{rows}x{width}");
+        }
     }
 
     #[test]

@@ -30,8 +30,8 @@ impl Regressor {
             if stop() {
                 return None;
             }
-            self.net.forward_backward(x, rows, &mut ws, &mut grads, |_, pred, d_out| {
-                for ((g, p), r) in d_out.iter_mut().zip(pred).zip(rewards) {
+            self.net.forward_backward(x, rows, &mut ws, &mut grads, |_, block, pred, d_out| {
+                for ((g, p), r) in d_out.iter_mut().zip(pred).zip(&rewards[block]) {
                     *g = scale * (p - r);
                 }
             });
