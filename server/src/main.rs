@@ -113,6 +113,11 @@ struct Args {
     /// Log lines on stderr: human-readable text, or one JSON object per line (for log shippers).
     #[arg(long, env = "REWARD_CRITIC_LOG_FORMAT", value_enum, default_value = "text")]
     log_format: LogFormat,
+    /// Threads a training round may use (the rounds' pool; default: one per core, or
+    /// RAYON_NUM_THREADS). A server that shares its cores with the trainer it serves
+    /// does better with fewer: a round on every core slows the trainer's own steps.
+    #[arg(long, env = "REWARD_CRITIC_TRAIN_THREADS", value_parser = clap::value_parser!(u16).range(1..))]
+    train_threads: Option<u16>,
     /// Instead of serving: ask the server at --listen for its gRPC health and
     /// exit 0 when SERVING, 1 otherwise (for container health checks).
     #[arg(long)]
@@ -212,6 +217,10 @@ async fn main() -> ExitCode {
         return health_check(&args).await;
     }
     init_logging(args.log_format);
+    if let Err(e) = reward_critic::nn::init_training_threads(args.train_threads.map(usize::from)) {
+        tracing::error!(error = %e, "cannot start the training threads");
+        return ExitCode::FAILURE;
+    }
 
     let auth = match &args.auth_token_file {
         Some(path) => match Auth::from_file(path) {

@@ -116,6 +116,55 @@ async fn drc_recovers_through_unary_and_gdrc_matches_the_core_through_a_stream()
     assert!(stats.reward_range.is_some());
 }
 
+/// The server's training threads (`rc-train-N`), from /proc.
+fn training_threads(server: &Server) -> usize {
+    let tasks = std::fs::read_dir(format!("/proc/{}/task", server.pid())).expect("the server's threads");
+    tasks
+        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("comm")).ok())
+        .filter(|name| name.starts_with("rc-train-"))
+        .count()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn train_threads_sizes_the_round_pool_and_a_lone_critic_trains_to_the_same_numbers_on_any() {
+    let (one_dir, all_dir) = (tmp(), tmp());
+    let one = Server::start(one_dir.path(), &["--train-threads", "1"]);
+    let all = Server::start(all_dir.path(), &[]);
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    assert_eq!((training_threads(&one), training_threads(&all)), (1, cores));
+
+    // Rounds of 3000: a lone critic trains on two halves of 1500 rows, on one thread
+    // or two; the in-process reference runs on this test's pool.
+    let drc = drc_config(4);
+    let mut reference = Rounds::new(core_config(&drc)).unwrap();
+    let (mut on_one, mut on_all) = (one.client().await, all.client().await);
+    let (a, b) = (on_one.create_session(drc.clone()).await.unwrap(), on_all.create_session(drc).await.unwrap());
+    let mut task = Task::new(10, -2.0, 3.0, 21);
+    for _ in 0..3 {
+        let s = task.round(3000);
+        let want = bits(&reference.submit(&core_batch(&s), true).unwrap().correction.rewards);
+        assert_eq!(bits(&on_one.correct(&a.id, &batch(&s), true).await.unwrap().rewards), want, "one training thread");
+        assert_eq!(bits(&on_all.correct(&b.id, &batch(&s), true).await.unwrap().rewards), want, "one per core");
+        // The loss after training is continuous: any change in the sums shows in its bits.
+        let want = reference.critic().stats().cross_entropy;
+        for (client, id, threads) in [(&mut on_one, &a.id, "one"), (&mut on_all, &b.id, "all")] {
+            let got = client.get_session(id).await.unwrap().stats.unwrap().cross_entropy;
+            assert_eq!(
+                got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "{threads}"
+            );
+        }
+    }
+
+    let refused = std::process::Command::new(reward_critic_e2e::server_bin())
+        .args(["--train-threads", "0", "--listen", "127.0.0.1:0", "--data-dir"])
+        .arg(one_dir.path())
+        .output()
+        .unwrap();
+    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("--train-threads"));
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_session_survives_sigkill_and_sigterm_keeps_pending_samples() {
     let dir = tmp();

@@ -18,6 +18,7 @@ mod kernels;
 pub use adam::Adam;
 pub use ensemble::{Ensemble, EnsembleSpec, ParamCountMismatch, Workspace};
 pub use kernels::{add_squared_differences, tanh_inplace};
+pub use rayon::ThreadPoolBuildError;
 
 use std::cell::Cell;
 
@@ -37,6 +38,17 @@ pub fn on_calling_thread<T>(f: impl FnOnce() -> T) -> T {
     }
     let _restore = Restore(CALLING_THREAD_ONLY.with(|c| c.replace(true)));
     f()
+}
+
+/// Sizes the thread pool that training rounds run on (rayon's global pool):
+/// `threads` workers, or rayon's default where `None` (`RAYON_NUM_THREADS`, else
+/// one per core). The workers are named `rc-train-N`. Call it once, before the
+/// first round; a second call fails.
+///
+/// # Errors
+/// When the pool was already built.
+pub fn init_training_threads(threads: Option<usize>) -> Result<(), rayon::ThreadPoolBuildError> {
+    rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).thread_name(|i| format!("rc-train-{i}")).build_global()
 }
 
 /// Whether this thread is inside [`on_calling_thread`].
