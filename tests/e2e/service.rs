@@ -130,8 +130,13 @@ async fn train_threads_sizes_the_round_pool_and_a_lone_critic_trains_to_the_same
     let (one_dir, all_dir) = (tmp(), tmp());
     let one = Server::start(one_dir.path(), &["--train-threads", "1"]);
     let all = Server::start(all_dir.path(), &[]);
-    let cores = std::thread::available_parallelism().map_or(1, usize::from);
-    assert_eq!((training_threads(&one), training_threads(&all)), (1, cores));
+    // The default is rayon's: RAYON_NUM_THREADS (or the flag's variable) where this test
+    // runs with one, else a thread per core.
+    let from_env = ["REWARD_CRITIC_TRAIN_THREADS", "RAYON_NUM_THREADS"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok()?.parse::<usize>().ok().filter(|&n| n > 0));
+    let default = from_env.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from));
+    assert_eq!((training_threads(&one), training_threads(&all)), (1, default));
 
     // Rounds of 3000: a lone critic trains on two halves of 1500 rows, on one thread
     // or two; the in-process reference runs on this test's pool.
@@ -157,12 +162,27 @@ async fn train_threads_sizes_the_round_pool_and_a_lone_critic_trains_to_the_same
         }
     }
 
-    let refused = std::process::Command::new(reward_critic_e2e::server_bin())
+    let mut refused = std::process::Command::new(reward_critic_e2e::server_bin())
         .args(["--train-threads", "0", "--listen", "127.0.0.1:0", "--data-dir"])
         .arg(one_dir.path())
-        .output()
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .unwrap();
-    assert!(!refused.status.success() && String::from_utf8_lossy(&refused.stderr).contains("--train-threads"));
+    let started = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = refused.try_wait().unwrap() {
+            break status;
+        }
+        if started.elapsed() > Duration::from_secs(10) {
+            let _ = refused.kill();
+            panic!("--train-threads 0 started a server");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut stderr = String::new();
+    refused.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+    assert!(!status.success() && stderr.contains("--train-threads"), "{status}: {stderr}");
 }
 
 #[tokio::test(flavor = "multi_thread")]

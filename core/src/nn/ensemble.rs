@@ -26,7 +26,8 @@ use super::kernels::{add_bias, add_row, bias_tanh, col_sums, matmul, tanh_grad_s
 /// A lone member's batch splits in two halves once each half has this many rows:
 /// below it the halves' matmuls are too small to gain from a core each. The split
 /// depends on the batch and the ensemble alone, never on the cores, so a round's
-/// numbers are the same on every machine.
+/// numbers do not depend on how many threads train it (gemm's kernels, picked per
+/// CPU, may still differ between machines).
 const SPLIT_ROWS: usize = 1024;
 
 /// Shapes of an ensemble.

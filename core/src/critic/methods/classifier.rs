@@ -583,6 +583,32 @@ mod tests {
     }
 
     #[test]
+    fn a_batch_trained_in_two_halves_gets_the_whole_batch_cross_entropy_gradient() {
+        use rand::{RngExt, SeedableRng};
+        // One member trains its batch in two halves; the same member beside a copy of
+        // itself trains it whole. Each half's loss gradient must be scaled by the batch.
+        let spec = |outputs| EnsembleSpec { input: 3, hidden: vec![8], outputs };
+        let one = Ensemble::new(spec(vec![5]), 1);
+        let mut pair = Ensemble::new(spec(vec![5, 5]), 2);
+        pair.set_params([one.params(), one.params()].concat()).unwrap();
+        let rows = 2 * 1024 + 3;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let x: Vec<f32> = (0..rows * 3).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let targets: Vec<u32> = (0..rows).map(|_| rng.random_range(0..5)).collect();
+        let gradient = |net: &Ensemble| {
+            let (mut ws, mut grads) = (Workspace::default(), vec![0.0f32; net.params().len()]);
+            net.forward_backward(&x, rows, &mut ws, &mut grads, |_, block, out, d_out| {
+                cross_entropy_grad(out, &targets[block], rows, false, d_out)
+            });
+            grads
+        };
+        let (halves, whole) = (gradient(&one), gradient(&pair));
+        for (i, (a, b)) in halves.iter().zip(&whole).enumerate() {
+            assert!((a - b).abs() <= 1e-6 + 1e-4 * b.abs(), "parameter {i}: halves {a}, whole {b}");
+        }
+    }
+
+    #[test]
     fn added_bins_keep_what_the_critic_learned_of_the_old_ones() {
         let settings = ClassifierSettings {
             lr: 1e-2,

@@ -153,7 +153,10 @@ fn standardised(x: &[f32], width: usize) -> Vec<f32> {
 /// row-by-row loop spent a sixth of a default GDRC round here) and add the same
 /// terms in the same order as that loop: the neighbours are the same.
 fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
-    let rows = z.len() / width.max(1);
+    if width == 0 {
+        return Vec::new();
+    }
+    let rows = z.len() / width;
     let mut columns = vec![0.0f32; rows * width];
     for (r, row) in z.chunks_exact(width).enumerate() {
         for (c, &v) in row.iter().enumerate() {
