@@ -164,7 +164,7 @@ dispatch! {
     /// `dist[j] += (a - col[j])^2`: one feature's term of the squared distances from
     /// a point to every row, with the columns of the rows stored contiguously so the
     /// loop runs across rows in vector lanes.
-    pub fn add_squared_differences(dist: &mut [f32], a: f32, col: &[f32]) {
+    pub(crate) fn add_squared_differences(dist: &mut [f32], a: f32, col: &[f32]) {
         for (d, &c) in dist.iter_mut().zip(col) {
             let diff = a - c;
             *d += diff * diff;

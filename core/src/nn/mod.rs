@@ -17,7 +17,8 @@ mod kernels;
 
 pub use adam::Adam;
 pub use ensemble::{Ensemble, EnsembleSpec, ParamCountMismatch, Workspace};
-pub use kernels::{add_squared_differences, tanh_inplace};
+pub(crate) use kernels::add_squared_differences;
+pub use kernels::tanh_inplace;
 pub use rayon::ThreadPoolBuildError;
 
 use std::cell::Cell;
