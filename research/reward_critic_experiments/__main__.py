@@ -49,7 +49,6 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import torch
 
-    from . import results, runner
     from .methods import METHODS
     from .presets import runs_of
 
@@ -64,15 +63,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.torch_threads)
     specs = runs_of(args.presets, seeds=args.seeds, steps=args.steps, methods=args.methods, eval_episodes=args.eval_episodes, omegas=args.omegas,
                     kinds=args.kinds)
+    return _run_specs(specs, args, lambda _: args.out)
+
+
+def _run_specs(specs: list[RunSpec], args: argparse.Namespace, out_of: Callable[[RunSpec], str]) -> int:
+    """Runs the specs not yet in their results file ``out_of(spec)``, appending each record as
+    it finishes (one file per process: lanes writing one file could interleave long lines)."""
+    from . import results, runner
+
     keys: dict[str, RunSpec] = {}
     for s in specs:
         try:
             keys.setdefault(runner.run_key(s), s)  # the same run named twice runs once
         except ValueError as e:  # e.g. drc asked of a perturbation without known bins
             print(f"skipped {s.env} {s.perturbation.label} {s.method}: {e}", file=sys.stderr)
-    done = results.done_keys(args.out)
+    outs = {out_of(s) for s in keys.values()}
+    done = set().union(*(results.done_keys(o) for o in outs)) if outs else set()
     todo = [(k, s) for k, s in keys.items() if k not in done]
-    print(f"{len(keys)} runs, {len(keys) - len(todo)} already in {args.out}, {len(todo)} to run", flush=True)
+    print(f"{len(keys)} runs, {len(keys) - len(todo)} already in {', '.join(sorted(outs))}, {len(todo)} to run", flush=True)
     if args.dry_run:
         for _, s in todo:
             print(json.dumps(s.to_dict()))
@@ -83,7 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             client.list_sessions()  # fail fast, once, when the server is not there
         for key, spec in todo:
             bar.set_postfix_str(f"{spec.env} {spec.perturbation.label} {spec.method} seed {spec.seed}")
-            if key in results.done_keys(args.out):  # finished meanwhile by another process on the same file
+            if key in results.done_keys(out_of(spec)):  # finished meanwhile by another process on the same file
                 tqdm.write(f"{spec.env} {spec.algo} {spec.perturbation.label} {spec.method} seed {spec.seed}: already done")
                 bar.update(1)
                 continue
@@ -94,7 +102,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 tqdm.write(f"run failed: {json.dumps(spec.to_dict())}\n{traceback.format_exc()}", file=sys.stderr)
                 bar.update(1)
                 continue
-            results.append(args.out, record)
+            results.append(out_of(spec), record)
             tqdm.write(
                 f"{spec.env} {spec.algo} {spec.perturbation.label} {spec.method} seed {spec.seed}: "
                 f"true return {record['eval_mean']:.1f} ({record['train_seconds']:.0f} s)"
@@ -103,6 +111,71 @@ def cmd_run(args: argparse.Namespace) -> int:
     if failed:
         print(f"{failed} run(s) failed; rerun the same command to retry them", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _bench_out(args: argparse.Namespace, spec: RunSpec) -> str:
+    """``DIR/ARM-TASK.jsonl``: one results file per arm and task, so that lanes never share one."""
+    from . import benchmark
+
+    grid = benchmark.load(args.grid)
+    task = benchmark.task_of(grid, spec.to_dict())
+    assert task is not None, "the grid's own runs belong to its tasks"
+    return os.path.join(args.out, f"{args.arm}-{task.id}.jsonl")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """The pre-registered agent benchmark (benchmarks/agent-benchmark)."""
+    import pathlib
+
+    from . import benchmark, results
+
+    grid = benchmark.load(args.grid)
+    if args.bench_command == "plan":
+        for arm in grid.arms:
+            if arm == "trusted":
+                print(f"{arm:10} (needs the trusted-anchor capability)")
+                continue
+            specs = benchmark.runs(grid, arm, args.tasks)
+            print(f"{arm:10} {len(specs):4} runs")
+        return 0
+    if args.bench_command == "run":
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
+        specs = [s for s in benchmark.runs(grid, args.arm, args.tasks, args.seeds) if not args.methods or s.method in args.methods]
+        return _run_specs(specs, args, lambda spec: _bench_out(args, spec))
+    if args.bench_command == "screen":
+        from . import benchmark_report
+
+        files = sorted(pathlib.Path(args.results).glob("*.jsonl"))
+        records = [r for f in files if f.name != "baselines.jsonl" for r in results.load(f)]
+        baselines = results.load(pathlib.Path(args.results) / "baselines.jsonl")
+        failed = 0
+        for task_id in args.tasks or grid.screen_tasks:
+            verdict = benchmark_report.competence(grid, grid.task(task_id), records, baselines)
+            print(f"{task_id}: {verdict}")
+            failed += not verdict.startswith("kept")
+        return 1 if failed else 0
+    if args.bench_command == "baselines":
+        path = os.path.join(args.out, "baselines.jsonl")
+        done = results.done_keys(path)
+        for task in grid.tasks:
+            if args.tasks and task.id not in args.tasks:
+                continue
+            for policy in benchmark.BASELINE_POLICIES:
+                for seed in grid.seeds:
+                    record = benchmark.baseline(task, policy, seed, grid.eval_episodes)
+                    if record["key"] not in done:
+                        results.append(path, record)
+                print(f"{task.id} {policy}: done", flush=True)
+        return 0
+    from . import benchmark_report
+
+    files = sorted(pathlib.Path(args.results).glob("*.jsonl"))
+    records = list({r["key"]: r for f in files if f.name != "baselines.jsonl" for r in results.load(f)}.values())
+    baselines = results.load(pathlib.Path(args.results) / "baselines.jsonl")
+    print(benchmark_report.write(grid, records, baselines, pathlib.Path(args.out)))
+    return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -188,6 +261,12 @@ def cmd_replay_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _default_grid() -> str:
+    from .benchmark import GRID
+
+    return str(GRID)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m reward_critic_experiments", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -212,6 +291,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--dry-run", action="store_true", help="print the runs still to do and stop")
     p.set_defaults(func=cmd_run)
+
+    bench = sub.add_parser("bench", help="the pre-registered agent benchmark (benchmarks/agent-benchmark)")
+    bench_sub = bench.add_subparsers(dest="bench_command", required=True)
+    for name, text in (("plan", "the runs each arm lists"), ("run", "run (or resume) an arm's runs"),
+                       ("screen", "is each screened task's clean agent above both baselines? (exit 1 if not)"),
+                       ("baselines", "evaluate the zero-action and random policies"), ("report", "the report from the results")):
+        p = bench_sub.add_parser(name, help=text)
+        p.add_argument("--grid", default=str(_default_grid()), help="the grid file (default: the registered one)")
+        p.add_argument("--tasks", nargs="+", help="only these task ids")
+        if name == "run":
+            server_args(p)
+            p.add_argument("--arm", required=True, help="base, headline, told_more")
+            p.add_argument("--out", required=True, help="results directory: one ARM-TASK.jsonl a task")
+            p.add_argument("--seeds", type=int, nargs="+", help="only these of the grid's seeds")
+            p.add_argument("--methods", nargs="+", help="only these of the arm's methods")
+            p.add_argument("--torch-threads", type=int, default=1)
+            p.add_argument("--no-progress", action="store_true")
+            p.add_argument("--dry-run", action="store_true")
+        if name == "baselines":
+            p.add_argument("--out", required=True, help="results directory (baselines.jsonl)")
+        if name == "screen":
+            p.add_argument("--results", required=True, help="results directory")
+        if name == "report":
+            p.add_argument("--results", required=True, help="results directory")
+            p.add_argument("--out", required=True, help="directory for report.md and its plot")
+        p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("report", help="markdown tables, CSV and PNG plots from results files")
     p.add_argument("results", nargs="+", help="results files (JSON lines)")
