@@ -31,7 +31,7 @@ lane() {  # lane PENDULUM_TASK MUJOCO_TASK
     if bench screen --results "$results" --tasks "$2"; then tasks+=("$2"); fi
     bench run --arm "$arm" --tasks "${tasks[@]}" --server "$addr" --out "$results" --no-progress
 }
-lane pendulum-td3 reacher-sac > "$results/lane-a.log" 2>&1 &
-lane pendulum-sac halfcheetah-td3 > "$results/lane-b.log" 2>&1 &
+lane pendulum-td3 reacher-ppo > "$results/lane-a.log" 2>&1 &
+lane pendulum-sac halfcheetah-ppo > "$results/lane-b.log" 2>&1 &
 wait
 bench report --results "$results" --out benchmarks/agent-benchmark

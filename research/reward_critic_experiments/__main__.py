@@ -164,9 +164,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 continue
             for policy in benchmark.BASELINE_POLICIES:
                 for seed in grid.seeds:
-                    record = benchmark.baseline(task, policy, seed, grid.eval_episodes)
-                    if record["key"] not in done:
-                        results.append(path, record)
+                    if benchmark.baseline_key(task, policy, seed, grid.eval_episodes) not in done:
+                        results.append(path, benchmark.baseline(task, policy, seed, grid.eval_episodes))
                 print(f"{task.id} {policy}: done", flush=True)
         return 0
     from . import benchmark_report

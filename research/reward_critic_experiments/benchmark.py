@@ -195,6 +195,10 @@ def cell_of(grid: Grid, task: Task, spec: dict[str, Any]) -> Cell | None:
     return None
 
 
+def baseline_key(task: Task, policy: str, seed: int, episodes: int) -> str:
+    return f"{task.id}/{policy}/{seed}/{episodes}"
+
+
 def baseline(task: Task, policy: str, seed: int, episodes: int) -> dict[str, Any]:
     """True returns of a zero-action or a uniform random policy on the evaluation starts of
     ``seed`` (those ``runner.evaluate`` uses), as a record of the baselines file."""
@@ -215,5 +219,5 @@ def baseline(task: Task, policy: str, seed: int, episodes: int) -> dict[str, Any
             done = terminated or truncated
         returns.append(round(total, 4))
     env.close()  # type: ignore[no-untyped-call, unused-ignore]  # untyped in gymnasium 1.2
-    return {"key": f"{task.id}/{policy}/{seed}/{episodes}", "task": task.id, "policy": policy, "seed": seed,
+    return {"key": baseline_key(task, policy, seed, episodes), "task": task.id, "policy": policy, "seed": seed,
             "eval_returns": returns, "eval_mean": float(np.mean(returns))}
