@@ -188,6 +188,46 @@ fn same_seed_same_results_other_seed_differs() {
     assert_ne!(run(1).1, run(2).1);
 }
 
+#[test]
+fn messages_name_the_method_as_the_api_does() {
+    let mut drc = config(Method::Drc);
+    drc.n_bins = None;
+    let e = critic(drc).expect_err("drc needs n_bins");
+    assert_eq!(e.field, "n_bins");
+    assert!(e.reason.contains("method \"drc\""), "{}", e.reason);
+    assert!(!e.reason.contains("Drc"), "a Rust enum name in a user's message: {}", e.reason);
+}
+
+#[test]
+fn the_memory_bound_counts_every_buffer_a_config_lets_a_session_grow() {
+    let bound = |f: &dyn Fn(&mut FlatConfig)| {
+        let mut c = config(Method::Gdrc);
+        f(&mut c);
+        CriticConfig::try_from(c).unwrap().memory_bound()
+    };
+    let base = bound(&|_| {});
+    // The range window: 4 bytes a reward (kept, and copied by a round).
+    let wide = bound(&|c| c.range_window = 1_000_000);
+    assert!(wide >= base + 4 * (1_000_000 - 80_000), "{wide} vs {base}");
+    // The replay window: every kept sample's features and reward.
+    let streaming = bound(&|c| c.round_size = Some(1000));
+    let replaying = bound(&|c| {
+        c.round_size = Some(1000);
+        c.replay = Some(90_000)
+    });
+    assert!(replaying >= streaming + 89_000 * 4 * (3 + 1 + 1), "{replaying} vs {streaming}");
+    // Parameters with Adam's two moments.
+    let big = bound(&|c| c.hidden = Some(vec![1024, 1024]));
+    let params = CriticConfig::try_from({
+        let mut c = config(Method::Gdrc);
+        c.hidden = Some(vec![1024, 1024]);
+        c
+    })
+    .unwrap()
+    .param_count();
+    assert!(big >= 12 * params, "{big} vs {params} parameters");
+}
+
 fn field_of(c: FlatConfig) -> String {
     critic(c).expect_err("config should be rejected").field
 }
@@ -235,6 +275,8 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.vote_decay = 0.0)), "vote_decay");
     assert_eq!(field_of(with(&|c| c.range_percentiles = (99.0, 1.0))), "range_percentiles");
     assert_eq!(field_of(with(&|c| c.range_window = 0)), "range_window");
+    assert_eq!(field_of(with(&|c| c.range_window = reward_critic::critic::MAX_RANGE_WINDOW + 1)), "range_window");
+    assert!(critic(with(&|c| c.range_window = reward_critic::critic::MAX_RANGE_WINDOW)).is_ok());
     assert_eq!(field_of(with(&|c| c.margin = -0.1)), "margin");
     assert_eq!(field_of(with(&|c| c.margin = f32::NAN)), "margin");
     let mut re_margin = config(Method::Re);

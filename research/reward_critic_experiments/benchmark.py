@@ -102,11 +102,15 @@ class Grid:
         return Perturbation(cell.kind, cell.omega, reward_range=task.reward_range if cell.kind == "range_uniform" else None)
 
 
+def _pair(v: Sequence[float] | None) -> tuple[float, float] | None:
+    return None if v is None else (float(v[0]), float(v[1]))
+
+
 def load(path: str | pathlib.Path = GRID) -> Grid:
     d = json.loads(pathlib.Path(path).read_text())
     tasks = tuple(
         Task(t["id"], t["env"], t["algo"], int(t["steps"]), dict(t["algo_kwargs"]), int(t["n_r"]),
-             tuple(t["reward_range"]) if t["reward_range"] is not None else None, float(t["gaussian_sigma"]))  # type: ignore[arg-type]
+             _pair(t["reward_range"]), float(t["gaussian_sigma"]))
         for t in d["tasks"]
     )
     draws = d["matrix_draws"]

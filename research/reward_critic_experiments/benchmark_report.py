@@ -141,7 +141,8 @@ class Aggregate:
 
 def normalised(v: CellVerdict, method: str) -> np.ndarray:
     assert v.cost, "only cells with a cost are normalised"
-    return (v.runs.values(method) - v.estimates["none"][0]) / v.cost
+    out: np.ndarray = (v.runs.values(method) - v.estimates["none"][0]) / v.cost
+    return out
 
 
 def _poi(x: np.ndarray, y: np.ndarray) -> float:

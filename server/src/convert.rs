@@ -317,7 +317,7 @@ pub fn record_to_pb(r: &RoundRecord) -> pb::RoundRecord {
     }
 }
 
-pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize) -> pb::SessionStats {
+pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize, memory_bound: u64) -> pb::SessionStats {
     pb::SessionStats {
         samples_seen: s.samples_seen,
         rounds: s.rounds,
@@ -334,6 +334,7 @@ pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize) -> pb::Sessio
         lattice_spacing: s.lattice.map(|l| l.spacing),
         lattice_confidence: s.lattice.map(|l| l.confidence),
         self_check: s.self_check.map(|c| self_check_to_pb(&c, s.chosen_bins)),
+        memory_bound_bytes: memory_bound,
     }
 }
 

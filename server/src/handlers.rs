@@ -138,7 +138,7 @@ fn session_pb(s: &Resident, loaded: bool) -> pb::Session {
     pb::Session {
         id: s.meta.id.clone(),
         config: Some(config_to_pb(&s.config)),
-        stats: Some(stats_to_pb(&snap.stats, snap.pending, snap.buffer_bytes)),
+        stats: Some(stats_to_pb(&snap.stats, snap.pending, snap.buffer_bytes, s.memory_bound)),
         created_unix: s.meta.created_unix,
         ttl_seconds: s.meta.ttl_seconds.unwrap_or(0),
         last_active_unix: s.last_active_unix(),

@@ -65,6 +65,10 @@ struct Args {
     /// Parameters of all sessions together, checked at create.
     #[arg(long, env = "REWARD_CRITIC_MAX_TOTAL_PARAMS", default_value_t = Limits::default().max_total_params)]
     max_total_params: u64,
+    /// Bytes all sessions may keep together, each charged the most it can keep
+    /// (parameters, optimiser moments, windows, pending samples), checked at create.
+    #[arg(long, env = "REWARD_CRITIC_MAX_TOTAL_MEMORY", default_value_t = Limits::default().max_total_memory)]
+    max_total_memory: u64,
     /// Training rounds running at once, server-wide (further ones wait).
     #[arg(long, env = "REWARD_CRITIC_MAX_CONCURRENT_ROUNDS", default_value_t = Limits::default().max_concurrent_rounds)]
     max_concurrent_rounds: usize,
@@ -75,6 +79,10 @@ struct Args {
     /// Parameters of one tenant's sessions together, checked at create. Unset: none.
     #[arg(long, env = "REWARD_CRITIC_MAX_PARAMS_PER_TENANT")]
     max_params_per_tenant: Option<u64>,
+    /// Bytes one tenant's sessions may keep together, each charged the most it can keep;
+    /// checked at create. Unset: none.
+    #[arg(long, env = "REWARD_CRITIC_MAX_MEMORY_PER_TENANT")]
+    max_memory_per_tenant: Option<u64>,
     /// Training rounds of one tenant running at once (further ones wait for the tenant's
     /// turn without holding a server-wide one). Unset: none.
     #[arg(long, env = "REWARD_CRITIC_MAX_ROUNDS_PER_TENANT")]
@@ -317,9 +325,11 @@ async fn main() -> ExitCode {
             max_round_work: args.max_round_work,
             max_concurrent_rounds: args.max_concurrent_rounds,
             max_total_params: args.max_total_params,
+            max_total_memory: args.max_total_memory,
             tenant: TenantLimits {
                 max_sessions: args.max_sessions_per_tenant,
                 max_params: args.max_params_per_tenant,
+                max_memory: args.max_memory_per_tenant,
                 max_concurrent_rounds: args.max_rounds_per_tenant,
             },
         },

@@ -62,6 +62,8 @@ struct Summary {
     samples_seen: u64,
     chosen_bins: Option<u32>,
     memory_bytes: u64,
+    /// The most it can hold: what the memory limits charge it.
+    memory_bound_bytes: u64,
     created_unix: u64,
     last_active_unix: u64,
     /// In memory (false: idled out, read back on its next call).
@@ -81,6 +83,8 @@ struct Detail {
     id: String,
     stats: Stats,
     pending_samples: usize,
+    /// The most it can hold: what the memory limits charge it.
+    memory_bound_bytes: u64,
     records: Vec<RoundRecord>,
     more: bool,
 }
@@ -94,6 +98,7 @@ fn summary(s: &Resident, loaded: bool) -> Summary {
         samples_seen: snap.stats.samples_seen,
         chosen_bins: snap.stats.chosen_bins,
         memory_bytes: (snap.stats.memory_bytes + snap.buffer_bytes) as u64,
+        memory_bound_bytes: s.memory_bound,
         created_unix: s.meta.created_unix,
         last_active_unix: s.last_active_unix(),
         loaded,
@@ -152,8 +157,15 @@ async fn session(State(web): State<Web>, headers: HeaderMap, Path(id): Path<Stri
         Ok(s) => {
             let snap = s.resident.snapshot();
             let (records, more) = s.history_page(after_round, RECORDS_PER_RESPONSE);
-            Json(Detail { id: s.meta().id.clone(), stats: snap.stats, pending_samples: snap.pending, records, more })
-                .into_response()
+            Json(Detail {
+                id: s.meta().id.clone(),
+                stats: snap.stats,
+                pending_samples: snap.pending,
+                memory_bound_bytes: s.resident.memory_bound,
+                records,
+                more,
+            })
+            .into_response()
         }
         Err(e) => refused(&e),
     }

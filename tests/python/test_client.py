@@ -140,6 +140,10 @@ def test_errors_carry_the_servers_message(client):
     with pytest.raises(rc.InvalidArgument, match="reward_range") as bad:
         client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=4, reward_range=(1, 0))
     assert bad.value.field == "reward_range"
+    # Messages name the method as the API does, not as the server's code spells it.
+    with pytest.raises(rc.InvalidArgument) as bad:
+        client.create_session(obs_dim=3, act_dim=1, method="drc", reward_range=(0, 1))
+    assert bad.value.field == "n_bins" and 'method "drc"' in str(bad.value) and "Drc" not in str(bad.value)
     with pytest.raises(rc.InvalidArgument, match="singular"):
         client.create_session(obs_dim=3, act_dim=1, method="sr_w", n_bins=2, reward_range=(0, 1), confusion_matrix=[[0.5, 0.5], [0.5, 0.5]])
     s = client.create_session(obs_dim=3, act_dim=1, hidden=(8,), train_steps=1)

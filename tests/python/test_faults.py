@@ -330,6 +330,9 @@ def test_delete_stops_a_running_round_and_the_round_never_writes_the_file_back(t
             assert time.monotonic() - started < 10, "delete stopped the round instead of waiting it out"
             t.join(timeout=30)
             assert errors and not results, "the stopped round's call did not answer OK"
+            # The call is told its session went away, not that it was cancelled: it cancelled nothing.
+            assert isinstance(errors[0], rc.NotFound), repr(errors[0])
+            assert "was deleted while its round ran" in str(errors[0]), str(errors[0])
             assert client.list_sessions() == []
         assert not list((tmp_path / "data" / "sessions").iterdir()), "no file came back"
     finally:

@@ -81,3 +81,73 @@ def test_a_tenants_rounds_over_its_limit_leave_the_others_turn_free(tmp_path, to
             assert finished["b"] < min(finished["a1"], finished["a2"]), f"beta's round waited for alpha's: {finished}"
     finally:
         server.stop()
+
+
+def rss_bytes(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    raise AssertionError("no VmRSS")
+
+
+# The largest windows a session may ask for: the range window at its cap, the replay
+# window and the round at the server's batch limit.
+BATCH = 20_000
+WIDEST = dict(method="gdrc", range_window=1_000_000, round_size=BATCH, replay=BATCH)
+# Headroom for the working memory of calls in progress, which no session is charged.
+WORKING = 48 << 20
+
+
+def test_memory_quotas_charge_every_window_and_hold_the_servers_memory(tmp_path, tokens):
+    obs_dim = 8
+    # What one widest session is charged, read from a server without memory limits.
+    probe = Server(tmp_path / "probe", "--max-batch-samples", str(BATCH))
+    try:
+        with rc.Client(probe.address) as client:
+            bound = client.create_session(obs_dim, 1, **WIDEST).stats().memory_bound_bytes
+            plain = client.create_session(obs_dim, 1, method="gdrc").stats().memory_bound_bytes
+            # The windows are in it: 4 bytes a reward of the range window, and the replay rows.
+            assert bound >= plain + 4 * (1_000_000 - 80_000) + 4 * (obs_dim + 2) * BATCH
+            with pytest.raises(rc.InvalidArgument) as e:
+                client.create_session(obs_dim, 1, method="gdrc", range_window=1_000_001)
+            assert e.value.field == "range_window"
+    finally:
+        probe.stop()
+
+    # Room for two such sessions per tenant, and three in all.
+    total = 3 * bound + bound // 2
+    server = Server(tmp_path / "data", "--auth-token-file", str(tokens), "--max-batch-samples", str(BATCH),
+                    "--max-memory-per-tenant", str(2 * bound + bound // 2), "--max-total-memory", str(total))
+    try:
+        assert server.proc is not None
+        before = rss_bytes(server.proc.pid)
+        with rc.Client(server.address, token="alpha-token") as alpha, rc.Client(server.address, token="beta-token") as beta:
+            kept = [alpha.create_session(obs_dim, 1, **WIDEST) for _ in range(2)]
+            with pytest.raises(rc.ResourceExhausted) as e:
+                alpha.create_session(obs_dim, 1, **WIDEST)
+            assert "above its max memory" in str(e.value) and e.value.subject is not None
+            beta.create_session(obs_dim, 1, **WIDEST)
+            # The server-wide total refuses the fourth, whoever asks.
+            with pytest.raises(rc.ResourceExhausted) as e:
+                beta.create_session(obs_dim, 1, **WIDEST)
+            assert "above the server's max total memory" in str(e.value) and e.value.subject is None
+            # Fill the tenant's windows: enough rounds for the range window's million rewards.
+            rng = np.random.default_rng(0)
+            obs = rng.normal(size=(BATCH, obs_dim)).astype(np.float32)
+            act = rng.normal(size=(BATCH, 1)).astype(np.float32)
+            for _ in range(1_000_000 // BATCH):
+                for s in kept:
+                    s.correct(obs, act, rng.normal(size=BATCH).astype(np.float32))
+            for s in kept:
+                stats = s.stats()
+                assert stats.memory_bound_bytes == bound
+                # Full windows: most of what the bound allows is held, and never more.
+                assert 0.5 * bound <= stats.memory_bytes <= bound, (stats.memory_bytes, bound)
+            # What the sessions keep is under the total; the process also holds the working
+            # memory of its calls (batches, a round's copy and search, allocator arenas), which
+            # the bound leaves out: measured here at about 22 MB over rounds of this size.
+            grown = rss_bytes(server.proc.pid) - before
+            assert grown <= total + WORKING, f"the server grew by {grown} bytes, above {total} + {WORKING} working"
+    finally:
+        server.stop()

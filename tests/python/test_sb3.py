@@ -29,7 +29,8 @@ class SnapshotCallback(RewardCorrectionCallback):
         super()._on_rollout_end()
         self.after = {k: getattr(buf, k).copy() for k in ("rewards", "advantages", "returns", "values", "episode_starts")}
         self.answer = self.last_answer.rewards.reshape(self.before.shape)
-        self.last_values = self.locals["values"].cpu().numpy().reshape(-1)
+        values = self.locals["values"]  # a torch tensor under SB3, a numpy array under SBX
+        self.last_values = (values.cpu().numpy() if torch.is_tensor(values) else np.asarray(values)).reshape(-1)
         self.dones = self.locals["dones"].astype(np.float32)
 
 

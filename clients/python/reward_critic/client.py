@@ -197,6 +197,9 @@ class SessionStats:
     lattice_confidence: float | None = None
     #: drc, gdrc: the latest round's self-check (``None`` before a round).
     self_check: SelfCheck | None = None
+    #: The most memory the session can hold, from its config: what the server's
+    #: ``--max-total-memory`` and ``--max-memory-per-tenant`` charge it at create.
+    memory_bound_bytes: int = 0
 
     def __getitem__(self, key: str) -> Any:
         return getattr(self, key)
@@ -219,6 +222,7 @@ class SessionStats:
             lattice_spacing=s.lattice_spacing if s.HasField("lattice_spacing") else None,
             lattice_confidence=s.lattice_confidence if s.HasField("lattice_confidence") else None,
             self_check=SelfCheck.from_pb(s.self_check) if s.HasField("self_check") else None,
+            memory_bound_bytes=s.memory_bound_bytes,
         )
 
 

@@ -20,6 +20,7 @@ from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
+import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -150,7 +151,10 @@ class RewardCorrectionCallback(BaseCallback):
         corrected = answer.rewards.reshape(observed.shape)
         buffer = self.model.rollout_buffer
         buffer.rewards += corrected - observed
-        buffer.compute_returns_and_advantage(last_values=self.locals["values"], dones=self.locals["dones"])
+        last_values = self.locals["values"]
+        if not isinstance(last_values, th.Tensor):  # SBX keeps them as a numpy array; the buffer takes a tensor
+            last_values = th.as_tensor(np.asarray(last_values))
+        buffer.compute_returns_and_advantage(last_values=last_values, dones=self.locals["dones"])
         self.last_observed, self.last_corrected = observed, corrected
         _record(self.logger, answer, observed, corrected)
         _record_stats(self.logger, self.session)

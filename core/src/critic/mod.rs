@@ -14,7 +14,7 @@ pub use methods::{lattice, select};
 
 pub use config::{
     BinValue, Bins, BinsKind, CandidateBins, CriticConfig, Decoding, DecodingKind, DrcConfig, DrcDecoding, Feature, FlatConfig,
-    GdrcConfig, Loss, MatrixDecoder, Method, MethodConfig, RangeEstimate, Selector, DEFAULT_LATTICE_HOLD,
+    GdrcConfig, Loss, MatrixDecoder, Method, MethodConfig, RangeEstimate, Selector, DEFAULT_LATTICE_HOLD, MAX_RANGE_WINDOW,
 };
 pub use error::{InvalidArgument, StateError};
 pub use methods::gdrc::{Grid, Regime};

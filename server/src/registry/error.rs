@@ -36,6 +36,8 @@ pub enum Limit {
     FeatureDim,
     TenantSessions,
     TenantParams,
+    TotalMemory,
+    TenantMemory,
 }
 
 impl Limit {
@@ -50,6 +52,8 @@ impl Limit {
             Limit::FeatureDim => "--max-feature-dim",
             Limit::TenantSessions => "--max-sessions-per-tenant",
             Limit::TenantParams => "--max-params-per-tenant",
+            Limit::TotalMemory => "--max-total-memory",
+            Limit::TenantMemory => "--max-memory-per-tenant",
         }
     }
 }

@@ -44,6 +44,10 @@ pub struct Limits {
     pub max_concurrent_rounds: usize,
     /// Parameters of all sessions together.
     pub max_total_params: u64,
+    /// Bytes all sessions together may keep, each charged its
+    /// [`CriticConfig::memory_bound`] (parameters, optimiser moments, windows, pending
+    /// samples), checked at create. The working memory of calls in progress is on top.
+    pub max_total_memory: u64,
     /// Per tenant (a bearer token; without auth every caller is one tenant), beside the
     /// server-wide limits, so that one tenant cannot take every slot: sessions,
     /// parameters of its sessions together, and its rounds running at once (a round
@@ -57,6 +61,8 @@ pub struct Limits {
 pub struct TenantLimits {
     pub max_sessions: Option<usize>,
     pub max_params: Option<u64>,
+    /// Bytes of one tenant's sessions together, each charged its memory bound.
+    pub max_memory: Option<u64>,
     pub max_concurrent_rounds: Option<usize>,
 }
 
@@ -73,6 +79,8 @@ impl Default for Limits {
             max_concurrent_rounds: 4,
             // 2.4 GB with Adam's moments.
             max_total_params: 200_000_000,
+            // 16 GiB: a default GDRC session keeps at most about 4 MB.
+            max_total_memory: 16 << 30,
             tenant: TenantLimits::default(),
         }
     }
@@ -105,6 +113,11 @@ pub struct Registry {
     tenant_rounds: Mutex<HashMap<String, Arc<Semaphore>>>,
     /// Set at shutdown before the final stores: rounds stop, train calls are refused.
     closing: AtomicBool,
+}
+
+/// Bytes for a message: exact, with the MiB beside them.
+fn bytes(n: u64) -> String {
+    format!("{n} bytes ({:.1} MiB)", n as f64 / (1u64 << 20) as f64)
 }
 
 fn now_unix() -> u64 {
@@ -248,6 +261,7 @@ impl Registry {
             });
         }
         let params = self.check_cost(&config)?;
+        let memory = config.memory_bound();
         // Checked before the store, and again under the map's write lock.
         let refusal = |map: &HashMap<String, Slot>| {
             if map.len() >= self.limits.max_sessions {
@@ -256,8 +270,20 @@ impl Registry {
                     message: format!("session limit reached ({})", self.limits.max_sessions),
                 });
             }
-            if let Some(e) = self.tenant_refusal(owner, map, params) {
+            if let Some(e) = self.tenant_refusal(owner, map, params, memory) {
                 return Some(e);
+            }
+            let held = map.values().map(|s| s.resident.memory_bound).fold(0u64, u64::saturating_add).saturating_add(memory);
+            if held > self.limits.max_total_memory {
+                return Some(ServiceError::Exhausted {
+                    limit: Limit::TotalMemory,
+                    message: format!(
+                        "a session that can hold {} would bring all sessions to {} above the server's max total memory ({})",
+                        bytes(memory),
+                        bytes(held),
+                        bytes(self.limits.max_total_memory)
+                    ),
+                });
             }
             let total = map.values().map(|s| s.resident.config.param_count()).sum::<u64>().saturating_add(params);
             (total > self.limits.max_total_params).then(|| ServiceError::Exhausted {
@@ -295,9 +321,9 @@ impl Registry {
     }
 
     /// The tenant's own limits on a new session of `params` parameters.
-    fn tenant_refusal(&self, owner: &str, map: &HashMap<String, Slot>, params: u64) -> Option<ServiceError> {
+    fn tenant_refusal(&self, owner: &str, map: &HashMap<String, Slot>, params: u64, memory: u64) -> Option<ServiceError> {
         let limits = &self.limits.tenant;
-        if limits.max_sessions.is_none() && limits.max_params.is_none() {
+        if limits.max_sessions.is_none() && limits.max_params.is_none() && limits.max_memory.is_none() {
             return None;
         }
         let mine = || map.values().map(|s| &s.resident).filter(|s| s.meta.owner == owner);
@@ -308,6 +334,19 @@ impl Registry {
                 limit: Limit::TenantSessions,
                 subject,
                 message: format!("this tenant's session limit reached ({max})"),
+            });
+        }
+        let held = mine().map(|s| s.memory_bound).fold(0u64, u64::saturating_add).saturating_add(memory);
+        if let Some(max) = limits.max_memory.filter(|&max| held > max) {
+            return Some(ServiceError::Quota {
+                limit: Limit::TenantMemory,
+                subject,
+                message: format!(
+                    "a session that can hold {} would bring this tenant's sessions to {} above its max memory ({})",
+                    bytes(memory),
+                    bytes(held),
+                    bytes(max)
+                ),
             });
         }
         let total = mine().map(|s| s.config.param_count()).sum::<u64>().saturating_add(params);

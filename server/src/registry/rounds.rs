@@ -4,14 +4,21 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::{read, write, Limit, Registry, ServiceError, Session};
 use crate::metric;
-use reward_critic::critic::{Checked, CriticConfig, InvalidArgument, Outcome, Rounds, Samples};
+use reward_critic::critic::{Checked, CheckedSamples, CriticConfig, InvalidArgument, Outcome, Rounds, Samples};
 use reward_critic::nn;
+
+/// What a training call's blocking part did: its answer, or that it must run a
+/// round and holds no permit (the async caller then waits for one on the runtime).
+enum Work {
+    Done(Outcome),
+    NeedsPermit,
+}
 
 /// The permits one training round holds: its tenant's (with a tenant limit) and the server's.
 struct RoundPermit {
@@ -45,26 +52,6 @@ impl Registry {
         RoundPermit { _tenant: tenant, _server: server }
     }
 
-    /// [`Registry::round_permit`] for a caller outside the runtime (the async path
-    /// brings its own): polls, since a blocking thread has no waker; `None` once
-    /// `stop()` says so.
-    fn round_permit_blocking(&self, owner: &str, stop: &dyn Fn() -> bool) -> Option<RoundPermit> {
-        let poll = |s: &Arc<Semaphore>| loop {
-            if let Ok(permit) = s.clone().try_acquire_owned() {
-                return Some(permit);
-            }
-            if stop() {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        };
-        let tenant = match self.tenant_round_permits(owner) {
-            Some(s) => Some(poll(&s)?),
-            None => None,
-        };
-        Some(RoundPermit { _tenant: tenant, _server: poll(&self.round_permits)? })
-    }
-
     /// Corrects a batch: the one entry of Correct and CorrectStream, which owns
     /// where the work runs. The limit on `rows` comes first; `decode` (wire to
     /// samples) then runs where the work runs, and its samples are checked once.
@@ -96,17 +83,38 @@ impl Registry {
             return self.off_runtime(move |r| r.correct_blocking(&session, &samples.batch(), false, &stop)).await;
         }
         // A call that will run a round waits for its permit here, on the runtime, and
-        // holds a blocking thread only while it trains.
-        let permit = if train && read(&session.state).trains_on(rows) {
+        // holds a blocking thread only while it trains. Streamed calls of one session
+        // may race between this look and the training lock: a call that finds it must
+        // train after all comes back for its permit (never waiting on a blocking thread).
+        let mut permit = if train && read(&session.state).trains_on(rows) {
             Some(self.round_permit(&session.meta().owner).await)
         } else {
             None
         };
-        self.off_runtime(move |r| {
-            let samples = decode(session.config())?.check(session.config())?;
-            r.train_or_correct(&session, &samples.batch(), train, &stop, permit)
-        })
-        .await
+        // Decoded and checked once, on the first pass; a second pass reuses them.
+        let samples = Arc::new(std::sync::Mutex::new(None::<CheckedSamples>));
+        let mut decode = Some(decode);
+        loop {
+            let decode = decode.take();
+            let (this, stop, samples) = (session.clone(), stop.clone(), samples.clone());
+            let holds_permit = permit.is_some();
+            let work = self
+                .off_runtime(move |r| {
+                    let mut slot = samples.lock().unwrap_or_else(|p| p.into_inner());
+                    if slot.is_none() {
+                        *slot = Some(decode.expect("decoded on the first pass")(this.config())?.check(this.config())?);
+                    }
+                    r.train_or_correct(&this, &slot.as_ref().expect("set above").batch(), train, &stop, permit)
+                })
+                .await?;
+            match work {
+                Work::Done(outcome) => return Ok(outcome),
+                Work::NeedsPermit => {
+                    debug_assert!(!holds_permit, "a call holding a permit never asks for one");
+                    permit = Some(self.round_permit(&session.meta().owner).await);
+                }
+            }
+        }
     }
 
     /// Runs registry work on a blocking thread.
@@ -131,6 +139,10 @@ impl Registry {
     /// # Errors
     /// UNAVAILABLE when the trained state cannot be stored or the server is
     /// closing, CANCELLED on `stop`, NOT_FOUND once the session was deleted.
+    ///
+    /// For callers in process, outside any runtime: a round's permit is waited for
+    /// on this thread (a private runtime's `block_on`, no polling), and `stop` is
+    /// seen once the permit is held.
     pub fn correct_blocking(
         &self,
         session: &Session,
@@ -138,11 +150,24 @@ impl Registry {
         train: bool,
         stop: &AtomicBool,
     ) -> Result<Outcome, ServiceError> {
-        self.train_or_correct(session, batch, train, stop, None)
+        match self.train_or_correct(session, batch, train, stop, None)? {
+            Work::Done(outcome) => Ok(outcome),
+            Work::NeedsPermit => {
+                let waiter = tokio::runtime::Builder::new_current_thread()
+                    .build()
+                    .map_err(|e| ServiceError::Internal(format!("cannot wait for a round permit: {e}")))?;
+                let permit = waiter.block_on(self.round_permit(&session.meta().owner));
+                match self.train_or_correct(session, batch, train, stop, Some(permit))? {
+                    Work::Done(outcome) => Ok(outcome),
+                    Work::NeedsPermit => unreachable!("a call holding a permit never asks for one"),
+                }
+            }
+        }
     }
 
     /// [`Registry::correct_blocking`] with the round permit the caller may hold
-    /// already; without one, a round waits for its permit on this thread.
+    /// already; a call that must run a round without one asks for it
+    /// ([`Work::NeedsPermit`]) instead of waiting on this thread.
     fn train_or_correct(
         &self,
         session: &Session,
@@ -150,9 +175,11 @@ impl Registry {
         train: bool,
         stop: &AtomicBool,
         permit: Option<RoundPermit>,
-    ) -> Result<Outcome, ServiceError> {
+    ) -> Result<Work, ServiceError> {
         if !train {
-            return Ok(read(&session.state).submit_readonly(batch));
+            // On this thread alone: a rayon call would queue behind the rounds that keep
+            // the training pool busy, and a large inference call would wait them out.
+            return Ok(Work::Done(nn::on_calling_thread(|| read(&session.state).submit_readonly(batch))));
         }
         let closing = || ServiceError::Unavailable("the server is shutting down; train again after it restarts".into());
         if self.closing.load(Ordering::SeqCst) {
@@ -168,6 +195,11 @@ impl Registry {
         let cancelled = || {
             if self.closing.load(Ordering::SeqCst) {
                 closing()
+            } else if session.deleting.load(Ordering::SeqCst) {
+                ServiceError::NotFound(format!(
+                    "{} was deleted while its round ran, so the call's samples were not taken",
+                    session.meta().id
+                ))
             } else {
                 ServiceError::Cancelled("the call was cancelled, so its samples were not taken".into())
             }
@@ -176,11 +208,10 @@ impl Registry {
             return Err(cancelled());
         }
         if !read(&session.state).trains_on(batch.len()) {
-            return self.append(session, batch);
+            return self.append(session, batch).map(Work::Done);
         }
-        let _permit = match permit {
-            Some(p) => p,
-            None => self.round_permit_blocking(&session.meta().owner, &halt).ok_or_else(cancelled)?,
+        let Some(_permit) = permit else {
+            return Ok(Work::NeedsPermit);
         };
         let mut next = read(&session.state).clone();
         let started = Instant::now();
@@ -198,12 +229,13 @@ impl Registry {
         let previous = std::mem::replace(&mut *write(&session.state), next);
         drop(previous); // outside the lock
         crate::heap::trim_at_most_every_second();
-        Ok(outcome)
+        Ok(Work::Done(outcome))
     }
 
-    /// Streamed samples short of a round: logged (fsynced) under the read lock,
-    /// so inference goes on meanwhile, then appended in place. The caller holds
-    /// the session's training lock, so nothing else changes the state between.
+    /// Streamed samples short of a round: corrected and logged (fsynced) under the
+    /// read lock, so inference goes on meanwhile, then appended in place under the
+    /// write lock, which is held for the copy alone. The caller holds the session's
+    /// training lock, so nothing else changes the state between.
     fn append(&self, session: &Session, batch: &Checked) -> Result<Outcome, ServiceError> {
         let refused =
             |e: std::io::Error| ServiceError::Unavailable(format!("cannot log the samples, so they were not taken: {e}"));
@@ -219,8 +251,10 @@ impl Registry {
             metrics::counter!(metric::PERSIST_FAILURES).increment(1);
             refused(e)
         })?;
+        // No round runs, so the critic that corrects is the one before the append.
+        let outcome = nn::on_calling_thread(|| read(&session.state).submit_readonly(batch));
         let mut state = write(&session.state);
-        let outcome = state.submit_until(batch, true, &|| false).expect("short of a round: nothing to stop");
+        state.append_pending(batch);
         session.resident.set_snapshot(&state);
         Ok(outcome)
     }

@@ -31,6 +31,9 @@ pub struct Resident {
     pub meta: SessionMeta,
     /// The session's config (immutable; also inside the state).
     pub config: CriticConfig,
+    /// The most memory the session keeps ([`CriticConfig::memory_bound`]): what the
+    /// memory limits charge it.
+    pub memory_bound: u64,
     snapshot: Mutex<Snapshot>,
     /// Seconds since the Unix epoch of the latest call on the session.
     last_active_unix: AtomicU64,
@@ -44,6 +47,7 @@ impl Resident {
         Resident {
             meta,
             config: rounds.critic().config().clone(),
+            memory_bound: rounds.critic().config().memory_bound(),
             snapshot: Mutex::new(Snapshot::of(rounds)),
             last_active_unix: AtomicU64::new(last_active_unix),
             loading: Mutex::new(()),

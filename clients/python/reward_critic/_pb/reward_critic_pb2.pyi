@@ -101,7 +101,7 @@ class SelfCheck(_message.Message):
     def __init__(self, agreement: _Optional[float] = ..., base_rate: _Optional[float] = ..., samples: _Optional[int] = ..., held_out: _Optional[bool] = ..., noise: _Optional[float] = ..., temperature: _Optional[float] = ..., confident_agreement: _Optional[float] = ..., floor_noise: _Optional[float] = ...) -> None: ...
 
 class SessionStats(_message.Message):
-    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence", "self_check")
+    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence", "self_check", "memory_bound_bytes")
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
     ROUNDS_FIELD_NUMBER: _ClassVar[int]
     REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
@@ -117,6 +117,7 @@ class SessionStats(_message.Message):
     LATTICE_SPACING_FIELD_NUMBER: _ClassVar[int]
     LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     SELF_CHECK_FIELD_NUMBER: _ClassVar[int]
+    MEMORY_BOUND_BYTES_FIELD_NUMBER: _ClassVar[int]
     samples_seen: int
     rounds: int
     reward_range: Range
@@ -132,7 +133,8 @@ class SessionStats(_message.Message):
     lattice_spacing: float
     lattice_confidence: float
     self_check: SelfCheck
-    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ...) -> None: ...
+    memory_bound_bytes: int
+    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., memory_bound_bytes: _Optional[int] = ...) -> None: ...
 
 class Session(_message.Message):
     __slots__ = ("id", "config", "stats", "created_unix", "ttl_seconds", "last_active_unix", "loaded")

@@ -158,6 +158,9 @@ fn default_sr_key_step() -> f32 {
 /// Upper bound on any width or bin count, to keep a config from asking for
 /// absurd allocations.
 const MAX_WIDTH: usize = 1 << 16;
+/// The most rewards a GDRC range window may hold (12.5 times the default): the window is
+/// kept and sorted every round, so it must be bounded like every other buffer.
+pub const MAX_RANGE_WINDOW: usize = 1_000_000;
 
 impl FlatConfig {
     /// A config with every default of a new session for `method` on `obs_dim` /
@@ -258,13 +261,18 @@ impl FlatConfig {
         let needs_discretization = matches!(self.method, Method::Drc | Method::SrW | Method::Sr);
         if needs_discretization {
             match self.n_bins {
-                None => return Err(invalid("n_bins", format!("required for {:?}", self.method))),
+                None => {
+                    return Err(invalid(
+                        "n_bins",
+                        format!("required for method \"{}\" (its number of reward bins)", self.method.name()),
+                    ))
+                }
                 Some(n) if n < 2 => return Err(invalid("n_bins", format!("must be at least 2, got {n}"))),
                 Some(n) if n as usize > MAX_WIDTH => return Err(invalid("n_bins", format!("at most {MAX_WIDTH}"))),
                 _ => {}
             }
             if self.reward_range.is_none() {
-                return Err(invalid("reward_range", format!("required for {:?}", self.method)));
+                return Err(invalid("reward_range", format!("required for method \"{}\" (lo, hi)", self.method.name())));
             }
         }
         if let Some((lo, hi)) = self.reward_range {
@@ -301,6 +309,9 @@ impl FlatConfig {
             }
             if self.range_window == 0 {
                 return Err(invalid("range_window", "must be at least 1"));
+            }
+            if self.range_window > MAX_RANGE_WINDOW {
+                return Err(invalid("range_window", format!("at most {MAX_RANGE_WINDOW} rewards")));
             }
         }
         if self.method == Method::Sr && !(self.sr_key_step.is_finite() && self.sr_key_step > 0.0) {

@@ -12,7 +12,7 @@ mod flat;
 
 use serde::{Deserialize, Serialize};
 
-pub use flat::{BinsKind, DecodingKind, FlatConfig, DEFAULT_LATTICE_HOLD};
+pub use flat::{BinsKind, DecodingKind, FlatConfig, DEFAULT_LATTICE_HOLD, MAX_RANGE_WINDOW};
 
 use super::error::InvalidArgument;
 use super::methods::labels::Discretization;
@@ -33,6 +33,20 @@ pub enum Method {
     Drc,
     /// General DRC: unknown discretization and range.
     Gdrc,
+}
+
+impl Method {
+    /// The method's name in the API (`"drc"`), for messages a user reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::None => "none",
+            Method::Re => "re",
+            Method::SrW => "sr_w",
+            Method::Sr => "sr",
+            Method::Drc => "drc",
+            Method::Gdrc => "gdrc",
+        }
+    }
 }
 
 impl std::str::FromStr for Method {
@@ -397,6 +411,31 @@ impl CriticConfig {
                 c.counts.iter().fold(0u64, |acc, &n| acc.saturating_add(mlp(n as u64)))
             }
         }
+    }
+
+    /// The most memory, in bytes, a session of this config keeps between calls, from
+    /// its config alone: what the memory limits charge it at create, so that sessions
+    /// admitted under a total cannot grow past it however they are fed.
+    ///
+    /// Counted: parameters with Adam's two moments; the streaming buffer at its largest
+    /// (the replay window, or a round's pending samples); GDRC's reward and pair windows;
+    /// the round history. Not counted: the working memory of a call in progress (its
+    /// batch, and for a round the copy it trains and its activations), which lasts only
+    /// while it runs and is bounded by `--max-concurrent-rounds` and `--max-batch-samples`.
+    pub fn memory_bound(&self) -> u64 {
+        const F32: u64 = 4;
+        let params = self.param_count().saturating_mul(3 * F32);
+        let next = if self.features.contains(&Feature::NextObs) { self.obs_dim as u64 } else { 0 };
+        let row = F32 * (self.obs_dim as u64 + next + self.act_dim as u64 + 1);
+        let kept = self.replay.unwrap_or(0).max(self.round_size.unwrap_or(0)) as u64;
+        let buffer = kept.saturating_mul(row);
+        let windows = match &self.method {
+            MethodConfig::Gdrc(g) => F32 * (g.range_window as u64 + super::methods::gdrc::PAIR_WINDOW_VALUES as u64),
+            _ => 0,
+        };
+        // A round record with every per-candidate list (9 candidates) is under 1 KiB.
+        let history = (crate::critic::HISTORY_LIMIT as u64) * 1024;
+        params.saturating_add(buffer).saturating_add(windows).saturating_add(history)
     }
 
     /// Whether decoding costs more than the forward pass: the mixture decoder runs

@@ -43,6 +43,8 @@ pub(crate) const MAX_BINS: i64 = 256;
 const DISCRETE_PHASE: f64 = 0.9;
 /// Pair differences kept per source (20 rounds of 4000).
 const PAIR_WINDOW: usize = 80_000;
+/// Values the pair windows hold at most, over every source (for the memory bound).
+pub(crate) const PAIR_WINDOW_VALUES: usize = PAIR_WINDOW * super::lattice::PAIR_SOURCES.len();
 
 /// The critic's bins: `n` of width `spacing` from `lo`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -216,6 +216,26 @@ impl Rounds {
     }
 }
 
+impl Rounds {
+    /// Streaming: takes `train = true` samples short of a round into the buffer,
+    /// correcting nothing (the caller corrects them with [`Rounds::submit_readonly`]
+    /// first, under a read lock: no round runs, so the critic is the same).
+    ///
+    /// # Panics
+    /// When the samples would run a round ([`Rounds::trains_on`]): those go through
+    /// [`Rounds::submit_until`].
+    pub fn append_pending(&mut self, batch: &Checked) {
+        assert!(
+            self.critic.config().round_size.is_some() && !self.trains_on(batch.len()),
+            "append_pending takes samples short of a streaming round"
+        );
+        self.buffer.push(batch.batch());
+        self.pending += batch.len();
+        self.received += batch.len() as u64;
+        self.buffer.keep_last(self.critic.config().replay.unwrap_or(0).max(self.pending));
+    }
+}
+
 /// One training round on `batch` (its last `fresh` samples new), recorded in
 /// `history` when it completes.
 fn recorded_round(
