@@ -58,6 +58,13 @@ pub fn batch_rows(rewards: Option<&pb::Tensor>) -> Result<usize, InvalidArgument
 /// # Errors
 /// A tensor of the wrong shape or size, or flags of the wrong length.
 pub fn samples_from_pb(req: &pb::CorrectRequest, rows: usize, c: &CriticConfig) -> Result<Samples, InvalidArgument> {
+    // Observations of the right width but another count of rows: the rewards are what
+    // does not match (a batch has one reward per row), not the observations.
+    if let Some(obs) = req.obs.as_ref() {
+        if obs.shape.len() == 2 && obs.shape[1] == c.obs_dim as u64 && obs.shape[0] != rows as u64 {
+            return Err(invalid("rewards", format!("{rows} rewards for {} rows of obs (one reward per row)", obs.shape[0])));
+        }
+    }
     let samples = Samples {
         rewards: tensor("rewards", req.rewards.as_ref(), rows, None)?,
         obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,

@@ -140,6 +140,19 @@ def test_errors_carry_the_servers_message(client):
     with pytest.raises(rc.InvalidArgument, match="reward_range") as bad:
         client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=4, reward_range=(1, 0))
     assert bad.value.field == "reward_range"
+    # One reward short of the observations: the rewards are named, not the observations.
+    s = client.create_session(obs_dim=3, act_dim=1, method="none")
+    with pytest.raises(rc.InvalidArgument) as bad:
+        s.correct(np.zeros((100, 3), np.float32), np.zeros((100, 1), np.float32), np.zeros(99, np.float32))
+    assert bad.value.field == "rewards" and "99 rewards for 100 rows of obs" in str(bad.value)
+    # A closed client raises the package's error, not grpc's ValueError.
+    closed = rc.Client(client.address)
+    kept = closed.get_session(s.id)
+    closed.close()
+    with pytest.raises(rc.RewardCriticError, match="is closed"):
+        kept.correct(np.zeros((1, 3), np.float32), np.zeros((1, 1), np.float32), np.zeros(1, np.float32))
+    with pytest.raises(rc.RewardCriticError, match="is closed"):
+        closed.list_sessions()
     # Messages name the method as the API does, not as the server's code spells it.
     with pytest.raises(rc.InvalidArgument) as bad:
         client.create_session(obs_dim=3, act_dim=1, method="drc", reward_range=(0, 1))

@@ -163,3 +163,21 @@ def test_the_docs_example_runs_as_written(tmp_path):
     m = re.search(r"rewards right: (\d+)% corrected, (\d+) transitions sent", run.stdout)
     assert m, run.stdout
     assert int(m.group(1)) >= 95 and 7000 < int(m.group(2)) <= 8000, run.stdout
+
+
+def test_a_session_of_other_dims_is_refused_at_construction(client):
+    import gymnasium as gym
+
+    from reward_critic.sb3 import VecRewardCorrection
+    from reward_critic.vector import VectorRewardCorrection
+    from stable_baselines3.common.env_util import make_vec_env
+
+    wrong = client.create_session(obs_dim=5, act_dim=2, method="none", round_size=100)
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * 2)
+    with pytest.raises(ValueError, match="obs_dim=5"):
+        VectorRewardCorrection(envs, wrong)
+    with pytest.raises(ValueError, match="obs_dim=5"):
+        VecRewardCorrection(make_vec_env("CartPole-v1", n_envs=1), wrong)
+    wrong_actions = client.create_session(obs_dim=4, act_dim=1, method="none", round_size=100)
+    with pytest.raises(ValueError, match="act_dim=2"):
+        VectorRewardCorrection(envs, wrong_actions)

@@ -69,5 +69,8 @@ def test_quickstart_runs_from_a_fresh_venv_without_cargo(tmp_path):
     assert m, run.stdout
     observed, corrected = map(int, m.groups())
     assert observed < 80 and corrected >= 95, run.stdout
+    # The README shows what it prints.
+    shown = re.search(r"It prints [^\n]*:\n\n```text\n(.*?)\n```", (REPO / "README.md").read_text(), re.S)
+    assert shown and shown.group(1) == run.stdout.strip(), (shown and shown.group(1), run.stdout)
     # rc.serve stopped its server on exit.
     assert subprocess.run(["pgrep", "-f", binary], capture_output=True).returncode == 1

@@ -481,6 +481,7 @@ class Session:
             )
             for b in batches
         )
+        self._client._check_open()
         call = self._client._stub.CorrectStream(requests, metadata=self._client._metadata)
         try:
             for resp in call:
@@ -511,6 +512,7 @@ class CorrectStream:
                 yield item
 
         client = session._client
+        client._check_open()
         self._responses = client._stub.CorrectStream(requests(), metadata=client._metadata)
 
     def correct(
@@ -605,8 +607,14 @@ class Client:
         self._metadata: tuple[tuple[str, str], ...] = (("authorization", f"Bearer {token}"),) if token else ()
         self.timeout = timeout
         self.retries = max(1, retries)
+        self._closed = False
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RewardCriticError(f"the client of {self.address} is closed (rc.serve() or a with block ended): make a new one")
 
     def _call(self, method: Callable[..., T], request: Any, retry: bool = False) -> T:
+        self._check_open()
         attempts = self.retries if retry else 1
         for attempt in range(attempts):
             try:
@@ -769,6 +777,7 @@ class Client:
         self._call(self._stub.DeleteSession, pb.DeleteSessionRequest(session_id=session_id))
 
     def close(self) -> None:
+        self._closed = True
         self._channel.close()
 
     def __enter__(self) -> Client:

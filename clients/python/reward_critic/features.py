@@ -33,6 +33,18 @@ def action_dim(space: spaces.Space[Any]) -> int:
     return int(action_features(space.sample()[None] if not isinstance(space, spaces.Discrete) else np.array([space.start]), space).shape[1])
 
 
+def check_dims(session_config: Any, observation_space: spaces.Space[Any], action_space: spaces.Space[Any], hook: str) -> None:
+    """Raises ``ValueError`` at construction when an env's spaces do not fit the session
+    (instead of an INVALID_ARGUMENT at the first step)."""
+    shape = observation_space.shape
+    if shape is not None and int(np.prod(shape)) != session_config.obs_dim:
+        raise ValueError(f"{hook}: the env's observations have {int(np.prod(shape))} values (shape {shape}) "
+                         f"but the session was created with obs_dim={session_config.obs_dim}")
+    if action_dim(action_space) != session_config.act_dim:
+        raise ValueError(f"{hook}: the env's actions need act_dim={action_dim(action_space)} (action_dim(env.action_space)) "
+                         f"but the session was created with act_dim={session_config.act_dim}")
+
+
 def flat_obs(obs: Any, n: int) -> npt.NDArray[np.float32]:
     if isinstance(obs, dict):
         raise TypeError("reward_critic: Dict observation spaces are not supported; flatten them first")

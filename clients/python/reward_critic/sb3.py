@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from tqdm.auto import tqdm
 
 from .client import Correction, Session
-from .features import action_dim, action_features, changed, flat_obs
+from .features import action_dim, action_features, changed, check_dims, flat_obs
 from .pipeline import BackgroundRounds
 
 
@@ -176,6 +176,7 @@ class VecRewardCorrection(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, session: Session, training: bool = True) -> None:
         super().__init__(venv)
+        check_dims(session.config, venv.observation_space, venv.action_space, "VecRewardCorrection")
         if training and session.round_size is None:
             raise ValueError("VecRewardCorrection trains per step: create the session with round_size=...")
         self.session = session

@@ -33,7 +33,7 @@ import numpy.typing as npt
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from .client import Session
-from .features import action_features, changed, flat_obs
+from .features import action_features, changed, check_dims, flat_obs
 from .pipeline import BackgroundRounds
 
 
@@ -62,6 +62,7 @@ class VectorRewardCorrection(VectorWrapper):
         merge_rounds: bool = False,
     ) -> None:
         super().__init__(env)
+        check_dims(session.config, env.single_observation_space, env.single_action_space, "VectorRewardCorrection")
         self.session = session
         self.training = training
         self.pipelined = pipelined
