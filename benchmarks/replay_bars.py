@@ -12,7 +12,10 @@ files. Printed:
 1. every setting: the default's recovered share against the observed one (``none``),
    and the settings where it is more than 1 point below;
 2. the GCM settings: the default against the old default (at most 1 point below);
-3. the GCM settings of the four suite envs: the default within 5 points of DRC.
+3. the GCM settings of the four suite envs: the default within 5 points of DRC;
+4. every round, the first included (bars 1-3 score the last third of the rounds): per
+   setting, the default's share in each round against the observed share of that round;
+   the settings with a round more than 1 point below, and which round is worst.
 """
 
 from __future__ import annotations
@@ -95,6 +98,29 @@ def main() -> None:
             misses.append(f"{label(d)}: {d['recovered']:.3f} against DRC {c['recovered']:.3f}")
     print(f"3. default within 5 points of DRC: {within} of {total}, above DRC in {above}; per env {dict(per_env)}",
           *misses, sep="\n     ")
+
+    every_round(settings, current, observed)
+
+
+def every_round(settings: list[str], current: dict[tuple[str, str], dict], observed: dict[str, dict]) -> None:
+    """Bar 4: the default's share in every round, against the observed share of that round."""
+    scored, low, first_low, worst_first = 0, [], 0, []
+    for s in settings:
+        d, n = current.get((s, "gdrc")), observed.get(s)
+        if d is None or n is None or not d.get("per_round") or d["per_round"][0].get("recovered") is None:
+            continue
+        gaps = [r["recovered"] - o["recovered"] for r, o in zip(d["per_round"], n["per_round"])]
+        scored += 1
+        first_low += gaps[0] < -0.01
+        worst = min(range(len(gaps)), key=lambda i: gaps[i])
+        if gaps[worst] < -0.01:
+            low.append(f"{label(d)}: round {worst + 1} {gaps[worst]:+.3f} (round 1 {gaps[0]:+.3f})")
+        worst_first.append(gaps[0])
+    print(f"4. every round: {scored} settings scored; a round more than 1 point below the observed share in {len(low)}, "
+          f"round 1 among them in {first_low}")
+    if worst_first:
+        print(f"   round 1, default minus observed: median {statistics.median(worst_first):+.4f}, min {min(worst_first):+.4f}")
+    print(*low, sep="\n     ")
 
 
 if __name__ == "__main__":
