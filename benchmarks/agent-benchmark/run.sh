@@ -25,13 +25,15 @@ addr=$(sed -n 's/^listening on //p' "$log")
 until "$server" --health-check --listen "$addr" >/dev/null; do sleep 0.1; done
 
 bench baselines --out "$results"
-lane() {  # lane PENDULUM_TASK MUJOCO_TASK
+lane() {  # lane PENDULUM_TASK MUJOCO_TASK...: each MuJoCo task is screened first
     local tasks=("$1")
-    bench run --arm base --tasks "$2" --methods clean --seeds 0 1 2 3 4 --server "$addr" --out "$results" --no-progress
-    if bench screen --results "$results" --tasks "$2"; then tasks+=("$2"); fi
+    for mujoco in "${@:2}"; do
+        bench run --arm base --tasks "$mujoco" --methods clean --seeds 0 1 2 3 4 --server "$addr" --out "$results" --no-progress
+        if bench screen --results "$results" --tasks "$mujoco"; then tasks+=("$mujoco"); fi
+    done
     bench run --arm "$arm" --tasks "${tasks[@]}" --server "$addr" --out "$results" --no-progress
 }
 lane pendulum-td3 reacher-ppo > "$results/lane-a.log" 2>&1 &
-lane pendulum-sac halfcheetah-ppo > "$results/lane-b.log" 2>&1 &
+lane pendulum-sac halfcheetah-ppo walker2d-ppo > "$results/lane-b.log" 2>&1 &
 wait
 bench report --results "$results" --out benchmarks/agent-benchmark
