@@ -87,6 +87,7 @@ def test_the_report_lists_every_arm_and_the_competence_table(tmp_path: pathlib.P
     clean = [record(grid, task, grid.cells(task)[0], "clean", s, -150.0 - s) for s in (0, 1)]
     path = benchmark_report.write(grid, clean, baselines, tmp_path)
     text = path.read_text()
-    assert "| base | 200 |" in text and "| headline | 200 |" in text
+    for arm in ("base", "headline"):
+        assert f"| {arm} | {len(benchmark.runs(grid, arm))} |" in text
     assert f"| {task.id} | -150" in text
     assert benchmark_report.competence(grid, task, clean, baselines).startswith("kept")
