@@ -100,17 +100,6 @@ fn feature_name(f: Feature) -> &'static str {
     }
 }
 
-fn method_name(m: Method) -> &'static str {
-    match m {
-        Method::None => "none",
-        Method::Re => "re",
-        Method::SrW => "sr_w",
-        Method::Sr => "sr",
-        Method::Drc => "drc",
-        Method::Gdrc => "gdrc",
-    }
-}
-
 /// A wire config to a core config, checked as a whole.
 pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgument> {
     flat_config_from_pb(c)?.try_into()
@@ -216,7 +205,7 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
 pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
     let c = &FlatConfig::from(config);
     pb::SessionConfig {
-        method: method_name(c.method).into(),
+        method: c.method.name().into(),
         obs_dim: c.obs_dim as u32,
         act_dim: c.act_dim as u32,
         features: c.features.iter().map(|&f| feature_name(f).into()).collect(),
