@@ -32,7 +32,7 @@ fn main() {
     for _ in 0..rounds {
         let gcm = gcm.clone();
         let s = draw(rows, obs_dim, act_dim, None, &reward, &move |r, rng| gcm.perturb(r, rng), &mut rng);
-        let batch = Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None };
+        let batch = Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None, trusted: None };
         let t = Instant::now();
         critic.train_round(&batch).unwrap();
         let train = t.elapsed().as_secs_f64();

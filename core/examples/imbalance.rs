@@ -41,10 +41,18 @@ fn main() {
             c.hidden = Some(vec![96, 96]);
             let mut critic = Critic::new(c).unwrap();
             for s in &train {
-                critic.train_round(&Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }).unwrap();
+                critic
+                    .train_round(&Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None, trusted: None })
+                    .unwrap();
             }
             let out = critic
-                .correct(&Batch { obs: &eval.obs, actions: &eval.actions, rewards: &eval.observed, next_obs: None })
+                .correct(&Batch {
+                    obs: &eval.obs,
+                    actions: &eval.actions,
+                    rewards: &eval.observed,
+                    next_obs: None,
+                    trusted: None,
+                })
                 .unwrap()
                 .rewards;
             let label = |r: f32| gcm.disc.target(r);

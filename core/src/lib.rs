@@ -18,7 +18,7 @@
 //! config.hidden = Some(vec![16, 16]);
 //! let mut critic = Critic::new(config).unwrap();
 //! let (obs, actions, rewards) = (vec![0.1f32; 8], vec![1.0f32; 4], vec![0.3f32; 4]);
-//! let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None };
+//! let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None };
 //! let out = critic.train_round(&batch).unwrap();
 //! assert_eq!(out.rewards.len(), 4);
 //! let bytes = critic.to_bytes();

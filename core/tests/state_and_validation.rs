@@ -16,7 +16,7 @@ fn samples(rows: usize, seed: u64) -> Samples {
 }
 
 fn batch(s: &Samples) -> Batch<'_> {
-    Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
+    Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None, trusted: None }
 }
 
 /// A small config of `method`, in the flat form every test here varies a field of.
@@ -384,7 +384,7 @@ fn bad_batches_are_rejected_and_change_nothing() {
         let mut critic = critic(c).unwrap();
         let good = samples(20, 1);
         let next = good.obs.clone();
-        let ok = Batch { obs: &good.obs, actions: &good.actions, rewards: &good.observed, next_obs: Some(&next) };
+        let ok = Batch { obs: &good.obs, actions: &good.actions, rewards: &good.observed, next_obs: Some(&next), trusted: None };
         critic.train_round(&ok).unwrap();
         let before = critic.to_bytes();
 
@@ -394,7 +394,7 @@ fn bad_batches_are_rejected_and_change_nothing() {
         inf_r[3] = f32::INFINITY;
         let short = &good.actions[..19];
         let cases: Vec<(Batch, &str, &str)> = vec![
-            (Batch { obs: &[], actions: &[], rewards: &[], next_obs: Some(&[]) }, "rewards", "empty"),
+            (Batch { obs: &[], actions: &[], rewards: &[], next_obs: Some(&[]), trusted: None }, "rewards", "empty"),
             (Batch { obs: &nan_obs, ..ok }, "obs", "NaN at sample 2, element 1"),
             (Batch { rewards: &inf_r, ..ok }, "rewards", "Inf at sample 3"),
             (Batch { actions: short, ..ok }, "actions", "expected 20 x 1"),

@@ -128,7 +128,7 @@ def load(path: str | pathlib.Path = GRID) -> Grid:
     )
 
 
-def _spec(grid: Grid, task: Task, cell: Cell, method: str, seed: int) -> RunSpec:
+def _spec(grid: Grid, task: Task, cell: Cell, method: str, seed: int, trusted_share: float = 0.0) -> RunSpec:
     return RunSpec(
         env=task.env,
         algo=task.algo,
@@ -138,6 +138,7 @@ def _spec(grid: Grid, task: Task, cell: Cell, method: str, seed: int) -> RunSpec
         steps=task.steps,
         eval_episodes=grid.eval_episodes,
         algo_kwargs=dict(task.algo_kwargs),
+        trusted_share=trusted_share,
     )
 
 
@@ -162,19 +163,20 @@ def runs(grid: Grid, arm: str, tasks: Sequence[str] | None = None, seeds: Sequen
     """
     if arm not in grid.arms:
         raise ValueError(f"no arm {arm!r} in grid {grid.name}; one of {sorted(grid.arms)}")
-    if arm == "trusted":
-        raise ValueError("the trusted arm needs the trusted-anchor capability; it has no runs yet")
     if tasks is not None:
         for t in tasks:
             grid.task(t)  # unknown ids fail loudly
     chosen = [(m, t, c) for m, t, c in _arm_cells(grid, arm) if tasks is None or t.id in tasks]
+    # The trusted arm runs each of its cells once per registered share of trusted steps.
+    shares = [float(x) for x in grid.arms[arm].get("trusted_share", [0.0])]
     out: dict[str, RunSpec] = {}
     for seed in seeds if seeds is not None else grid.seeds:
         for method, task, cell in chosen:
             if method == "none" and cell.kind == CLEAN_REWARD:
                 continue
-            spec = _spec(grid, task, cell, method, seed)
-            out.setdefault(json.dumps(spec.to_dict(), sort_keys=True), spec)
+            for share in shares:
+                spec = _spec(grid, task, cell, method, seed, share)
+                out.setdefault(json.dumps(spec.to_dict(), sort_keys=True), spec)
     return list(out.values())
 
 

@@ -6,6 +6,8 @@ and ``drc_w`` also get the true confusion matrix: ``drc_w`` is a ``drc`` session
 decodes each reward's bin under that matrix (the server's default decoder, the
 likelihood) instead of taking the mode.
 ``gdrc``, ``re`` and ``none`` get nothing: they know nothing of the perturbation.
+``gdrc_trusted`` is the default GDRC with a share of steps (``RunSpec.trusted_share``) whose
+true reward is sent as trusted (``perturb.TrustedRewards``, read by ``VecRewardCorrection``).
 ``clean`` is the agent on the true reward (what a perfect correction gives): it runs through
 the same hook with a ``none`` session, so its wall time is comparable, and it is what each
 method's gap closure ``(method - none) / (clean - none)`` is measured against.
@@ -21,9 +23,9 @@ from reward_critic import perturb
 
 from .spec import RunSpec
 
-METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc", "gdrc_relabel", "gdrc_hold")
+METHODS = ("clean", "none", "re", "sr_w", "sr", "drc", "drc_w", "gdrc", "gdrc_relabel", "gdrc_hold", "gdrc_trusted")
 #: Experiment methods that are a server method with more knowledge (or, for clean, a better reward).
-SERVER_METHOD = {"drc_w": "drc", "clean": "none", "gdrc_relabel": "gdrc", "gdrc_hold": "gdrc"}
+SERVER_METHOD = {"drc_w": "drc", "clean": "none", "gdrc_relabel": "gdrc", "gdrc_hold": "gdrc", "gdrc_trusted": "gdrc"}
 #: Methods told the perturbation's bins, and those also told its confusion matrix.
 KNOWN_BINS = ("drc", "drc_w", "sr_w", "sr")
 KNOWN_MATRIX = ("sr_w", "drc_w")
@@ -72,6 +74,10 @@ def session_kwargs(spec: RunSpec, off_policy: bool) -> dict[str, Any]:
         kw["n_bins"], kw["reward_range"] = known
         if spec.method in KNOWN_MATRIX:
             kw["confusion_matrix"] = confusion_matrix(spec)
+    if (spec.method == "gdrc_trusted") != (spec.trusted_share > 0):
+        raise ValueError("gdrc_trusted, and only it, runs with a trusted_share > 0")
+    if spec.method == "gdrc_trusted" and not off_policy:
+        raise ValueError("gdrc_trusted reads info['trusted_reward'] in VecRewardCorrection: an off-policy algorithm only")
     if spec.method in RELABEL and not off_policy:
         raise ValueError(f"{spec.method} relabels a replay buffer: an off-policy algorithm only")
     if SERVER_METHOD.get(spec.method, spec.method) == "gdrc":

@@ -27,6 +27,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from reward_critic import perturb
 from reward_critic.client import Client, Correction, Session
 from reward_critic.sb3 import ReplayRelabelCallback, RewardCorrectionCallback, VecRewardCorrection, action_dim
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -157,7 +158,10 @@ class TrueReward(gym.Wrapper[Any, Any, Any, Any]):
 
 def _wrapper(spec: RunSpec) -> Any:
     def wrap(env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
-        perturbed = spec.perturbation.wrap(env, spec.seed)
+        perturbed: gym.Env[Any, Any] = spec.perturbation.wrap(env, spec.seed)
+        if spec.trusted_share > 0:
+            # Its own stream, so that the checked steps do not change the perturbation's draws.
+            perturbed = perturb.TrustedRewards(perturbed, spec.trusted_share, seed=10_000 + spec.seed)
         return TrueReward(perturbed) if spec.method == "clean" else perturbed
 
     return wrap

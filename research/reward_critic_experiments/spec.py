@@ -128,9 +128,14 @@ class RunSpec:
     eval_episodes: int = 20
     algo_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     session_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: Share of steps whose true reward is sent as trusted (``perturb.TrustedRewards``).
+    trusted_share: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
-        return {**dataclasses.asdict(self), "perturbation": self.perturbation.to_dict()}
+        d = {**dataclasses.asdict(self), "perturbation": self.perturbation.to_dict()}
+        if not self.trusted_share:
+            del d["trusted_share"]  # so that runs recorded before the field keep their keys
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RunSpec:

@@ -70,7 +70,12 @@ pub fn samples_from_pb(req: &pb::CorrectRequest, rows: usize, c: &CriticConfig) 
         obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,
         actions: tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?,
         next_obs: req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?,
+        // Empty while no row is trusted (the length is checked with the samples).
+        trusted: if req.trusted.iter().any(|&t| t) { req.trusted.clone() } else { Vec::new() },
     };
+    if !req.trusted.is_empty() && req.trusted.len() != rows {
+        return Err(invalid("trusted", format!("{} flags for {rows} rewards (one per reward)", req.trusted.len())));
+    }
     for (field, v) in [("terminated", &req.terminated), ("truncated", &req.truncated)] {
         if !v.is_empty() && v.len() != rows {
             return Err(invalid(field, format!("{} flags for {rows} samples", v.len())));
@@ -310,6 +315,7 @@ pub fn record_to_pb(r: &RoundRecord) -> pb::RoundRecord {
         lattice_spacing: r.lattice.map(|l| l.spacing),
         lattice_confidence: r.lattice.map(|l| l.confidence),
         self_check: r.self_check.map(|c| self_check_to_pb(&c, r.chosen_bins)),
+        anchors: r.anchors,
     }
 }
 
@@ -331,6 +337,9 @@ pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize, memory_bound:
         lattice_confidence: s.lattice.map(|l| l.confidence),
         self_check: s.self_check.map(|c| self_check_to_pb(&c, s.chosen_bins)),
         memory_bound_bytes: memory_bound,
+        anchors: s.anchors,
+        anchors_per_bin: s.anchor_rows.as_ref().map_or_else(Vec::new, |r| r.counts.clone()),
+        anchor_matrix: s.anchor_rows.as_ref().map_or_else(Vec::new, |r| r.matrix.iter().flatten().copied().collect()),
     }
 }
 

@@ -180,6 +180,7 @@ fn respond(rows: usize, outcome: Outcome) -> pb::CorrectResponse {
         chosen_bins: outcome.chosen_bins,
         held: outcome.correction.held,
         unsure: outcome.correction.unsure,
+        trusted: outcome.correction.trusted,
     }
 }
 

@@ -56,9 +56,13 @@ const META_KEY: &str = "reward_critic.session";
 const CHECKSUM_KEY: &str = "reward_critic.sha256";
 /// The sample log's record marker.
 const LOG_MAGIC: &[u8; 4] = b"RCW1";
+/// The magic of a record with trusted rows: a fifth float count and section, the
+/// trusted flags as 0.0 / 1.0.
+const LOG_MAGIC_TRUSTED: &[u8; 4] = b"RCW2";
 /// A sample-log record's header: the magic (4 bytes), the sequence (u64) and the four
-/// float counts (u64 each: obs, actions, rewards, next_obs). The floats follow, then
-/// the first [`LOG_SUM`] bytes of the SHA-256 of header and floats.
+/// float counts (u64 each: obs, actions, rewards, next_obs; [`LOG_MAGIC_TRUSTED`]: a
+/// fifth, trusted). The floats follow, then the first [`LOG_SUM`] bytes of the
+/// SHA-256 of header and floats.
 const LOG_HEADER: usize = 4 + 8 + 4 * 8;
 /// Bytes of the record's checksum.
 const LOG_SUM: usize = 8;
@@ -204,6 +208,11 @@ impl Store {
         if let Some(next) = &buffer.next_obs {
             tensors.push(("buffer.next_obs".to_string(), next.as_slice()));
         }
+        // Flags as 0.0 / 1.0, so that every tensor of the file is float32.
+        let trusted: Vec<f32> = buffer.trusted.iter().map(|&t| f32::from(u8::from(t))).collect();
+        if !trusted.is_empty() {
+            tensors.push(("buffer.trusted".to_string(), trusted.as_slice()));
+        }
         let file_meta = FileMeta {
             version: VERSION,
             session: meta.clone(),
@@ -257,6 +266,13 @@ impl Store {
             actions: floats("actions")?,
             next_obs: tensors.get("next_obs").map_err(|e| e.to_string())?,
             rewards: floats("rewards")?,
+            trusted: tensors
+                .get("trusted")
+                .map_err(|e| e.to_string())?
+                .unwrap_or_default()
+                .into_iter()
+                .map(|t| t != 0.0)
+                .collect(),
         };
         let c = critic.config();
         let rows = buffer.rewards.len();
@@ -264,6 +280,7 @@ impl Store {
         if buffer.obs.len() != rows * c.obs_dim
             || buffer.actions.len() != rows * c.act_dim
             || buffer.next_obs.as_ref().map(Vec::len) != needs_next.then_some(rows * c.obs_dim)
+            || !(buffer.trusted.is_empty() || buffer.trusted.len() == rows)
             || meta.pending > rows
         {
             return Err("streaming buffer does not match the config".into());
@@ -339,15 +356,22 @@ impl Store {
         if !self.sample_log {
             return Ok(());
         }
-        let floats = [batch.obs, batch.actions, batch.rewards, batch.next_obs.unwrap_or(&[])];
-        let mut rec = Vec::with_capacity(LOG_HEADER + LOG_SUM + 4 * floats.iter().map(|f| f.len()).sum::<usize>());
-        rec.extend_from_slice(LOG_MAGIC);
+        let trusted: Vec<f32> = match batch.trusted.filter(|_| batch.any_trusted()) {
+            Some(t) => t.iter().map(|&b| f32::from(u8::from(b))).collect(),
+            None => Vec::new(),
+        };
+        let floats = [batch.obs, batch.actions, batch.rewards, batch.next_obs.unwrap_or(&[]), &trusted];
+        let mut rec = Vec::with_capacity(LOG_HEADER + 8 + LOG_SUM + 4 * floats.iter().map(|f| f.len()).sum::<usize>());
+        rec.extend_from_slice(if trusted.is_empty() { LOG_MAGIC } else { LOG_MAGIC_TRUSTED });
         rec.extend_from_slice(&seq.to_le_bytes());
         for f in &floats[..3] {
             rec.extend_from_slice(&(f.len() as u64).to_le_bytes());
         }
         // An absent next_obs is not an empty one (obs_dim 0).
         rec.extend_from_slice(&batch.next_obs.map_or(NO_NEXT_OBS, |n| n.len() as u64).to_le_bytes());
+        if !trusted.is_empty() {
+            rec.extend_from_slice(&(trusted.len() as u64).to_le_bytes());
+        }
         for f in floats {
             rec.extend_from_slice(f32_bytes(f));
         }
@@ -376,28 +400,31 @@ impl Store {
         let mut out = Vec::new();
         let mut at = 0;
         let u64_at = |b: &[u8], i: usize| b.get(i..i + 8).map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes")));
-        while at + LOG_HEADER <= bytes.len() && &bytes[at..at + 4] == LOG_MAGIC {
+        while at + LOG_HEADER <= bytes.len() && (&bytes[at..at + 4] == LOG_MAGIC || &bytes[at..at + 4] == LOG_MAGIC_TRUSTED) {
             let seq = u64_at(&bytes, at + 4).expect("in bounds");
-            let raw: Vec<u64> = (0..4).map(|k| u64_at(&bytes, at + 12 + 8 * k).expect("in bounds")).collect();
+            let counts = if &bytes[at..at + 4] == LOG_MAGIC_TRUSTED { 5 } else { 4 };
+            let header = LOG_HEADER + 8 * (counts - 4);
+            let Some(raw) = (0..counts).map(|k| u64_at(&bytes, at + 12 + 8 * k)).collect::<Option<Vec<u64>>>() else { break };
             let has_next = raw[3] != NO_NEXT_OBS;
-            let lens: Vec<usize> = raw.iter().map(|&l| if l == NO_NEXT_OBS { 0 } else { l as usize }).collect();
+            let mut lens: Vec<usize> = raw.iter().map(|&l| if l == NO_NEXT_OBS { 0 } else { l as usize }).collect();
+            lens.resize(5, 0);
             let Some(body) = lens.iter().try_fold(0usize, |acc, &l| acc.checked_add(l.checked_mul(4)?)) else { break };
-            let Some(end) =
-                (at + LOG_HEADER).checked_add(body).filter(|e| e.checked_add(LOG_SUM).is_some_and(|t| t <= bytes.len()))
+            let Some(end) = (at + header).checked_add(body).filter(|e| e.checked_add(LOG_SUM).is_some_and(|t| t <= bytes.len()))
             else {
                 break;
             };
             if Sha256::digest(&bytes[at..end])[..LOG_SUM] != bytes[end..end + LOG_SUM] {
                 break;
             }
-            let mut cursor = at + LOG_HEADER;
+            let mut cursor = at + header;
             let mut take = |n: usize| {
                 let v: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[cursor..cursor + 4 * n]);
                 cursor += 4 * n;
                 v
             };
             let (obs, actions, rewards, next) = (take(lens[0]), take(lens[1]), take(lens[2]), take(lens[3]));
-            out.push((seq, Samples { obs, actions, rewards, next_obs: has_next.then_some(next) }));
+            let trusted = take(lens[4]).into_iter().map(|t| t != 0.0).collect();
+            out.push((seq, Samples { obs, actions, rewards, next_obs: has_next.then_some(next), trusted }));
             at = end + LOG_SUM;
         }
         out

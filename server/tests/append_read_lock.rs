@@ -50,7 +50,7 @@ fn inference_goes_on_while_streamed_samples_are_appended() {
     let (obs, actions, rewards) = rows(ROUND);
     let session = registry.create("", slow_decoding(), None).unwrap();
     let never = AtomicBool::new(false);
-    let first = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None };
+    let first = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None };
     assert!(registry.correct_blocking(&session, &first.check(session.config()).unwrap(), true, &never).unwrap().trained);
 
     // A round's worth but one, each decoded slowly: the append is long (~0.1 s).
@@ -59,7 +59,7 @@ fn inference_goes_on_while_streamed_samples_are_appended() {
     let started = Instant::now();
     let append = std::thread::spawn(move || {
         let never = AtomicBool::new(false);
-        let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None };
+        let batch = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None };
         let out = appender.correct_blocking(&appended, &batch.check(appended.config()).unwrap(), true, &never).unwrap();
         assert!(!out.trained && out.correction.corrected);
         started.elapsed()
@@ -67,7 +67,7 @@ fn inference_goes_on_while_streamed_samples_are_appended() {
     // While it appends, one sample's inference.
     std::thread::sleep(std::time::Duration::from_millis(20));
     let (obs, actions, rewards) = rows(1);
-    let one = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None };
+    let one = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None };
     let asked = started.elapsed();
     registry.correct_blocking(&session, &one.check(session.config()).unwrap(), false, &never).unwrap();
     let answered = started.elapsed();

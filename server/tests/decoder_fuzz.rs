@@ -27,7 +27,7 @@ fn streaming_session() -> (SessionMeta, Rounds) {
     };
     for n in [60, 20] {
         let (obs, actions, rewards) = rows(n);
-        rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None }, true).unwrap();
+        rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None }, true).unwrap();
     }
     (SessionMeta { id: "s".into(), owner: String::new(), created_unix: 1, ttl_seconds: None }, rounds)
 }
@@ -93,10 +93,19 @@ fn a_damaged_sample_log_yields_a_prefix_of_its_records() {
         let obs: Vec<f32> = (0..3 * n).map(|_| rng.random()).collect();
         let (actions, rewards): (Vec<f32>, Vec<f32>) =
             ((0..n).map(|_| rng.random()).collect(), (0..n).map(|_| rng.random()).collect());
-        store.append_log("s", seq * 10, &Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None }).unwrap();
+        // Every other record has trusted rows (the record kind with a fifth section).
+        let flags: Vec<bool> = (0..n).map(|i| i == 0).collect();
+        let trusted = (seq % 2 == 1).then_some(&flags[..]);
+        store
+            .append_log("s", seq * 10, &Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted })
+            .unwrap();
     }
     let written = store.read_log("s");
     assert_eq!(written.iter().map(|r| r.0).collect::<Vec<_>>(), vec![0, 10, 20, 30, 40, 50]);
+    for (seq, samples) in &written {
+        let want: Vec<bool> = if seq % 20 == 10 { (0..samples.len()).map(|i| i == 0).collect() } else { Vec::new() };
+        assert_eq!(samples.trusted, want, "record {seq} keeps its trusted flags");
+    }
     let log = dir.join("sessions").join("s.wal");
     let bytes = std::fs::read(&log).unwrap();
     for _ in 0..2000 {

@@ -23,7 +23,7 @@ fn a_round_that_panics_changes_nothing_and_the_session_keeps_serving() {
     registry.load().unwrap();
     let session = registry.create("", config(3), None).unwrap();
     let (obs, actions, rewards) = (vec![0.25f32; 3 * 64], vec![1.0f32; 64], vec![0.5f32; 64]);
-    let good = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None };
+    let good = Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None };
     let never = AtomicBool::new(false);
     let first = registry.correct_blocking(&session, &good.check(session.config()).unwrap(), true, &never).unwrap();
     assert!(first.trained);
@@ -32,7 +32,7 @@ fn a_round_that_panics_changes_nothing_and_the_session_keeps_serving() {
     // A batch checked against another config: the round's first step panics, mid-call,
     // with the session's training lock held.
     let wide = vec![0.25f32; 5 * 64];
-    let other = Batch { obs: &wide, actions: &actions, rewards: &rewards, next_obs: None };
+    let other = Batch { obs: &wide, actions: &actions, rewards: &rewards, next_obs: None, trusted: None };
     let mismatched = other.check(&config(5)).unwrap();
     let panicked = catch_unwind(AssertUnwindSafe(|| registry.correct_blocking(&session, &mismatched, true, &never)));
     assert!(panicked.is_err(), "the round panicked");

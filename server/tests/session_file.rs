@@ -23,7 +23,7 @@ fn fixture_session() -> (SessionMeta, Rounds) {
         let obs: Vec<f32> = (0..3 * n).map(|_| rng.random()).collect();
         let actions: Vec<f32> = (0..n).map(|_| rng.random()).collect();
         let rewards: Vec<f32> = (0..n).map(|_| (4.0 * rng.random::<f32>()).floor() * 0.5).collect();
-        rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None }, true).unwrap();
+        rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None }, true).unwrap();
     }
     (SessionMeta { id: "v2".into(), owner: "abc".into(), created_unix: 1_765_000_000, ttl_seconds: None }, rounds)
 }
@@ -105,7 +105,7 @@ fn version_1_with(damage: impl Fn(&mut Vec<(String, Vec<f32>)>)) -> Vec<u8> {
     c.round_size = Some(50);
     let mut rounds = Rounds::new(c).unwrap();
     let (obs, actions, rewards) = (vec![0.5f32; 30], vec![0.1f32; 10], vec![1.0f32; 10]);
-    rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: Some(&obs) }, true).unwrap();
+    rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: Some(&obs), trusted: None }, true).unwrap();
     let meta = SessionMeta { id: "old".into(), owner: String::new(), created_unix: 1, ttl_seconds: None };
     let bytes = Store::encode(&meta, &rounds);
     let st = SafeTensors::deserialize(&bytes).unwrap();
@@ -147,4 +147,28 @@ fn a_file_whose_buffer_does_not_fit_is_refused_not_trusted() {
         let err = Store::decode(&bytes).err().unwrap_or_else(|| panic!("{case}: loaded"));
         assert!(err.to_string().contains("streaming buffer"), "{case}: {err}");
     }
+}
+
+#[test]
+fn trusted_flags_in_the_streaming_buffer_survive_a_save() {
+    let mut c = CriticConfig::new(MethodConfig::gdrc(), 3, 1);
+    c.hidden = Some(vec![8]);
+    c.train_steps = Some(2);
+    c.round_size = Some(100);
+    let mut rounds = Rounds::new(c).unwrap();
+    let n = 40;
+    let obs: Vec<f32> = (0..3 * n).map(|i| i as f32 / 100.0).collect();
+    let actions = vec![0.5; n];
+    let rewards: Vec<f32> = (0..n).map(|i| (i % 4) as f32).collect();
+    let flags: Vec<bool> = (0..n).map(|i| i % 7 == 0).collect();
+    rounds.submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: None }, true).unwrap();
+    rounds
+        .submit(&Batch { obs: &obs, actions: &actions, rewards: &rewards, next_obs: None, trusted: Some(&flags) }, true)
+        .unwrap();
+    let buffer = rounds.parts().1;
+    assert_eq!(buffer.trusted.len(), 2 * n, "the earlier rows are untrusted, the later ones as flagged");
+    assert_eq!(&buffer.trusted[n..], &flags[..]);
+    let meta = SessionMeta { id: "t".into(), owner: "abc".into(), created_unix: 1_765_000_000, ttl_seconds: None };
+    let back = Store::decode(&Store::encode(&meta, &rounds)).unwrap();
+    assert_eq!(loaded(&back), meaning(&meta, &rounds));
 }

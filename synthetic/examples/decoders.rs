@@ -62,10 +62,12 @@ fn run(s: &Setting) -> String {
     };
     for _ in 0..ROUNDS {
         let s = round(ROWS);
-        critic.train_round(&Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }).unwrap();
+        critic
+            .train_round(&Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None, trusted: None })
+            .unwrap();
     }
     let eval = round(4000);
-    let batch = Batch { obs: &eval.obs, actions: &eval.actions, rewards: &eval.observed, next_obs: None };
+    let batch = Batch { obs: &eval.obs, actions: &eval.actions, rewards: &eval.observed, next_obs: None, trusted: None };
     let timed = |rule| {
         let t = Instant::now();
         let out = critic.correct_decoded(&batch, rule).unwrap().unwrap();

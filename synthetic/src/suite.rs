@@ -119,7 +119,7 @@ fn sample(
 }
 
 fn batch(s: &Samples) -> Batch<'_> {
-    Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
+    Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None, trusted: None }
 }
 
 /// One setting's data: its training rounds, held-out samples and the GCM (if any).

@@ -10,7 +10,7 @@ const OBS: usize = 5;
 const ACT: usize = 2;
 
 fn batch(s: &Samples) -> Batch<'_> {
-    Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
+    Batch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None, trusted: None }
 }
 
 /// The critic of a flat config, checked as a wire config is.
@@ -162,7 +162,9 @@ fn sr_w_with_known_confusion_is_unbiased_on_discrete_rewards() {
     for value in [0.0f32, 1.0, 2.0, 3.0] {
         let observed: Vec<f32> = (0..draws).map(|_| gcm.perturb(value, &mut rng)).collect();
         let zeros = vec![0.0f32; draws];
-        let out = critic.train_round(&Batch { obs: &zeros, actions: &zeros, rewards: &observed, next_obs: None }).unwrap();
+        let out = critic
+            .train_round(&Batch { obs: &zeros, actions: &zeros, rewards: &observed, next_obs: None, trusted: None })
+            .unwrap();
         let mean = out.rewards.iter().map(|&r| r as f64).sum::<f64>() / draws as f64;
         let raw_mean = observed.iter().map(|&r| r as f64).sum::<f64>() / draws as f64;
         assert!((mean - value as f64).abs() < 0.05, "value {value}: corrected mean {mean:.4} (observed mean {raw_mean:.4})");
@@ -184,7 +186,8 @@ fn sr_estimates_the_confusion_from_repeated_keys() {
     let truth: Vec<f32> = obs.iter().map(|o| (*o as usize % 3) as f32).collect();
     let observed: Vec<f32> = truth.iter().map(|&r| gcm.perturb(r, &mut rng)).collect();
     let zeros = vec![0.0f32; rows];
-    let out = critic.train_round(&Batch { obs: &obs, actions: &zeros, rewards: &observed, next_obs: None }).unwrap();
+    let out =
+        critic.train_round(&Batch { obs: &obs, actions: &zeros, rewards: &observed, next_obs: None, trusted: None }).unwrap();
     for value in 0..3 {
         let (sum, n) = truth
             .iter()

@@ -23,11 +23,11 @@ impl Task {
 }
 
 fn batch(s: &Samples) -> Batch<'_> {
-    Batch { obs: &s.obs, obs_dim: OBS, actions: &s.actions, act_dim: ACT, rewards: &s.observed, next_obs: None }
+    Batch { obs: &s.obs, obs_dim: OBS, actions: &s.actions, act_dim: ACT, rewards: &s.observed, next_obs: None, trusted: None }
 }
 
 fn core_batch(s: &Samples) -> CoreBatch<'_> {
-    CoreBatch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None }
+    CoreBatch { obs: &s.obs, actions: &s.actions, rewards: &s.observed, next_obs: None, trusted: None }
 }
 
 fn drc_config(seed: u64) -> SessionConfig {

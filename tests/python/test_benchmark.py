@@ -36,10 +36,16 @@ def test_the_registered_grid_has_the_promised_cells_draws_and_seeds():
     pairs = {(s.env, s.algo, s.perturbation, s.seed) for s in base if s.method == "none"}
     assert all((s.env, s.algo, s.perturbation, s.seed) in pairs for s in headline if s.perturbation.kind != "gaussian" or s.perturbation.omega)
     # Every run has a key the results files can hold, and no run is listed twice.
-    keys = [runner.run_key(s) for s in base + headline]
+    trusted = benchmark.runs(grid, "trusted")
+    keys = [runner.run_key(s) for s in base + headline + trusted]
     assert len(keys) == len(set(keys))
-    with pytest.raises(ValueError, match="trusted"):
-        benchmark.runs(grid, "trusted")
+    # The trusted arm: its cells once per registered share, each paired with a base run.
+    shares = sorted({s.trusted_share for s in trusted})
+    assert shares == [0.0025, 0.01, 0.04] and all(s.method == "gdrc_trusted" for s in trusted)
+    assert len(trusted) == 2 * len(shares) * len(grid.seeds)
+    assert all((s.env, s.algo, s.perturbation, s.seed) in pairs for s in trusted)
+    # A run without trusted steps keeps the key it had before the field existed.
+    assert "trusted_share" not in base[0].to_dict() and trusted[0].to_dict()["trusted_share"] > 0
 
 
 def record(grid, task, cell, method, seed, value):

@@ -200,6 +200,12 @@ class SessionStats:
     #: The most memory the session can hold, from its config: what the server's
     #: ``--max-total-memory`` and ``--max-memory-per-tenant`` charge it at create.
     memory_bound_bytes: int = 0
+    #: Trusted anchors the session keeps (``trusted=`` rows of training calls).
+    anchors: int = 0
+    #: drc, gdrc with anchors: anchors per true bin of the critic's bins, and the confusion
+    #: matrix they give (``[n, n]``, rows: true bin); ``None`` without anchors.
+    anchors_per_bin: tuple[int, ...] = ()
+    anchor_matrix: npt.NDArray[np.float64] | None = None
 
     def __getitem__(self, key: str) -> Any:
         return getattr(self, key)
@@ -223,6 +229,11 @@ class SessionStats:
             lattice_confidence=s.lattice_confidence if s.HasField("lattice_confidence") else None,
             self_check=SelfCheck.from_pb(s.self_check) if s.HasField("self_check") else None,
             memory_bound_bytes=s.memory_bound_bytes,
+            anchors=s.anchors,
+            anchors_per_bin=tuple(s.anchors_per_bin),
+            anchor_matrix=(
+                np.array(s.anchor_matrix, dtype=np.float64).reshape(len(s.anchors_per_bin), -1) if s.anchors_per_bin else None
+            ),
         )
 
 
@@ -252,6 +263,8 @@ class RoundRecord:
     lattice_confidence: float | None
     #: drc, gdrc: the self-check after the round.
     self_check: SelfCheck | None = None
+    #: Trusted anchors the session kept after the round.
+    anchors: int = 0
 
     @classmethod
     def from_pb(cls, r: pb.RoundRecord) -> RoundRecord:
@@ -274,6 +287,7 @@ class RoundRecord:
             lattice_spacing=r.lattice_spacing if r.HasField("lattice_spacing") else None,
             lattice_confidence=r.lattice_confidence if r.HasField("lattice_confidence") else None,
             self_check=SelfCheck.from_pb(r.self_check) if r.HasField("self_check") else None,
+            anchors=r.anchors,
         )
 
 
@@ -337,6 +351,8 @@ class Correction:
     held: int = 0
     #: Rewards moved although the critic found the new bin less than twice as likely as the observed one.
     unsure: int = 0
+    #: Trusted rows (``trusted=``), returned as given.
+    trusted: int = 0
 
 
 def _request(
@@ -348,6 +364,7 @@ def _request(
     train: bool,
     terminated: ArrayLike | None,
     truncated: ArrayLike | None,
+    trusted: ArrayLike | None = None,
 ) -> pb.CorrectRequest:
     r = np.asarray(rewards, dtype="<f4").reshape(-1)
     rows = r.shape[0]
@@ -364,6 +381,8 @@ def _request(
         req.terminated.extend(np.asarray(terminated, dtype=bool).reshape(-1).tolist())
     if truncated is not None:
         req.truncated.extend(np.asarray(truncated, dtype=bool).reshape(-1).tolist())
+    if trusted is not None:
+        req.trusted.extend(np.asarray(trusted, dtype=bool).reshape(-1).tolist())
     return req
 
 
@@ -376,6 +395,7 @@ def _correction(resp: pb.CorrectResponse) -> Correction:
         chosen_bins=resp.chosen_bins if resp.HasField("chosen_bins") else None,
         held=resp.held,
         unsure=resp.unsure,
+        trusted=resp.trusted,
     )
 
 
@@ -421,6 +441,7 @@ class Session:
         *,
         terminated: ArrayLike | None = None,
         truncated: ArrayLike | None = None,
+        trusted: ArrayLike | None = None,
     ) -> npt.NDArray[np.float32]:
         """Corrected rewards, float32 ``[B]``.
 
@@ -430,9 +451,16 @@ class Session:
         :param next_obs: ``[B, obs_dim]``, needed when the session's features include next_obs.
         :param train: train on these samples (one round, or toward the next streaming round);
             False for inference only (nothing is stored; retried when the server is unavailable).
+        :param trusted: ``[B]`` bools, rows whose reward is known to be right (a verifier, a
+            human check, a calibrated sensor), given in ``rewards`` as the true value. They come
+            back as given, never train the critic as noisy labels, and (``train=True``) are kept
+            as anchors, from which drc and gdrc estimate the confusion rows of the bins they
+            visit and decode by likelihood: this corrects rows whose mode is wrong.
         :raises InvalidArgument: shapes, NaN/Inf, empty batch (the message names the field).
         """
-        self.last = self.correction(obs, actions, rewards, next_obs, train, terminated=terminated, truncated=truncated)
+        self.last = self.correction(
+            obs, actions, rewards, next_obs, train, terminated=terminated, truncated=truncated, trusted=trusted
+        )
         return self.last.rewards
 
     def correction(
@@ -445,10 +473,11 @@ class Session:
         *,
         terminated: ArrayLike | None = None,
         truncated: ArrayLike | None = None,
+        trusted: ArrayLike | None = None,
     ) -> Correction:
         """As :meth:`correct`, returning the whole answer (rewards, rounds, held, unsure, ...)
         and leaving :attr:`last` alone, so calls from several threads do not race on it."""
-        req = _request(self.id, obs, actions, rewards, next_obs, train, terminated, truncated)
+        req = _request(self.id, obs, actions, rewards, next_obs, train, terminated, truncated, trusted)
         return _correction(self._client._call(self._client._stub.Correct, req, retry=not train))
 
     def stats(self) -> SessionStats:
@@ -473,11 +502,19 @@ class Session:
         """Corrects many batches over one stream (for remote jobs), pipelined; yields in order.
 
         Each batch is a dict with ``obs``, ``actions``, ``rewards`` and optionally
-        ``next_obs``, ``terminated``, ``truncated``, ``train``.
+        ``next_obs``, ``terminated``, ``truncated``, ``train``, ``trusted``.
         """
         requests = (
             _request(
-                self.id, b["obs"], b["actions"], b["rewards"], b.get("next_obs"), b.get("train", train), b.get("terminated"), b.get("truncated")
+                self.id,
+                b["obs"],
+                b["actions"],
+                b["rewards"],
+                b.get("next_obs"),
+                b.get("train", train),
+                b.get("terminated"),
+                b.get("truncated"),
+                b.get("trusted"),
             )
             for b in batches
         )
@@ -525,9 +562,10 @@ class CorrectStream:
         *,
         terminated: ArrayLike | None = None,
         truncated: ArrayLike | None = None,
+        trusted: ArrayLike | None = None,
     ) -> npt.NDArray[np.float32]:
         with self._lock:
-            self._queue.put(_request(self._session.id, obs, actions, rewards, next_obs, train, terminated, truncated))
+            self._queue.put(_request(self._session.id, obs, actions, rewards, next_obs, train, terminated, truncated, trusted))
             try:
                 resp = next(self._responses)
             except grpc.RpcError as e:

@@ -59,3 +59,22 @@ CHANGED_TOLERANCE = 1e-6
 def changed(corrected: npt.ArrayLike, observed: npt.ArrayLike) -> npt.NDArray[np.bool_]:
     """Which rewards the correction changed (element-wise)."""
     return np.asarray(np.abs(np.asarray(corrected, np.float64) - np.asarray(observed, np.float64)) > CHANGED_TOLERANCE)
+
+
+def trusted_rewards(infos: Any, observed: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.bool_] | None, npt.NDArray[np.float32]]:
+    """The trusted mask and the rewards to send: each row's ``trusted_reward`` where its
+    info carries one, its observed reward elsewhere. ``infos`` is gymnasium's vector form
+    (a dict of arrays, ``_trusted_reward`` the mask) or SB3's (a list of dicts). The mask
+    is ``None`` when no row is trusted."""
+    n = len(observed)
+    if isinstance(infos, dict):
+        if "trusted_reward" not in infos:
+            return None, observed
+        mask = np.asarray(infos.get("_trusted_reward", np.ones(n, dtype=bool)), dtype=bool).reshape(n)
+        values = np.asarray(infos["trusted_reward"], dtype=np.float32).reshape(n)
+    else:
+        mask = np.array([i is not None and "trusted_reward" in i for i in infos], dtype=bool)
+        values = np.array([float(i["trusted_reward"]) if m else 0.0 for i, m in zip(infos, mask)], dtype=np.float32)
+    if not mask.any():
+        return None, observed
+    return mask, np.where(mask, values, observed).astype(np.float32)

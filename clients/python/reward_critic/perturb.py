@@ -210,11 +210,40 @@ class FlipPerturbation(RewardPerturbation):
         return -reward if reward > 0 and self.rng.random() < self.omega else reward
 
 
+
+
+class TrustedRewards(gym.Wrapper[Any, Any, Any, Any]):
+    """Marks a share of steps as checked: their info carries ``trusted_reward``, the true
+    reward (``info["true_reward"]`` of a perturbation wrapper inside), as a verifier run on
+    a sample, a human check or a calibrated sensor read now and then would give it. The
+    hooks (``VecRewardCorrection``, ``VectorRewardCorrection``) send those steps as
+    trusted anchors. Wrap it around a perturbation wrapper.
+
+    :param share: the probability that a step is checked.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any], share: float, seed: int | None = None) -> None:
+        super().__init__(env)
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"share must be in [0, 1], got {share}")
+        self.share = share
+        self.rng = np.random.default_rng(seed)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if "true_reward" not in info:
+            raise KeyError("TrustedRewards reads info['true_reward']: wrap it around a perturbation wrapper")
+        if self.rng.random() < self.share:
+            info = {**info, "trusted_reward": info["true_reward"]}
+        return obs, float(reward), terminated, truncated, info
+
+
 __all__ = [
     "PAPER_REWARD_RANGES",
     "FlipPerturbation",
     "GCMPerturbation",
     "GaussianPerturbation",
+    "TrustedRewards",
     "RangeUniformPerturbation",
     "RewardPerturbation",
     "UniformPerturbation",

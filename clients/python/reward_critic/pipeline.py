@@ -58,9 +58,14 @@ class BackgroundRounds:
 
     def submit(self, **arrays: npt.NDArray[Any] | None) -> None:
         """Queues one batch: ``obs``, ``actions``, ``rewards`` and optionally ``next_obs``,
-        ``terminated``, ``truncated`` (arrays with one row per sample)."""
+        ``terminated``, ``truncated``, ``trusted`` (arrays with one row per sample)."""
         self._raise_if_failed()
         part = {k: np.asarray(v) for k, v in arrays.items() if v is not None}
+        if "trusted" not in part and self._parts and "trusted" in self._parts[0]:
+            part["trusted"] = np.zeros(len(part["rewards"]), dtype=bool)
+        elif "trusted" in part and self._parts and "trusted" not in self._parts[0]:
+            for queued in self._parts:  # the first trusted rows: the queued ones were not
+                queued["trusted"] = np.zeros(len(queued["rewards"]), dtype=bool)
         if len(part["rewards"]) == 0:
             return
         self._parts.append(part)
@@ -130,6 +135,7 @@ class BackgroundRounds:
             True,
             terminated=batch.get("terminated"),
             truncated=batch.get("truncated"),
+            trusted=batch.get("trusted"),
         )
 
     def _raise_if_failed(self) -> None:

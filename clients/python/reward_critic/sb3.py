@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from tqdm.auto import tqdm
 
 from .client import Correction, Session
-from .features import action_dim, action_features, changed, check_dims, flat_obs
+from .features import action_dim, action_features, changed, check_dims, flat_obs, trusted_rewards
 from .pipeline import BackgroundRounds
 
 
@@ -171,6 +171,10 @@ class VecRewardCorrection(VecEnvWrapper):
 
     Wrap it inside ``VecNormalize`` (``VecNormalize(VecRewardCorrection(venv, s))``).
 
+    Trusted anchors: a step whose ``infos[i]["trusted_reward"]`` holds env ``i``'s true
+    reward sends it as trusted (``Session.correct(..., trusted=)``): it comes back as
+    given, and the session keeps it as an anchor.
+
     :param session: a session with ``round_size`` while ``training``.
     """
 
@@ -205,8 +209,14 @@ class VecRewardCorrection(VecEnvWrapper):
         nxt = flat_obs(_next_obs(new_obs, dones, infos), n) if _uses_next_obs(self.session) else None
         observed = np.asarray(rewards, dtype=np.float32)
         assert self._actions is not None, "step_async sets the actions before step_wait"
+        trusted, given = trusted_rewards(infos, observed)
         answer = self.session.correction(
-            flat_obs(self._obs, n), action_features(self._actions, self.action_space), observed, next_obs=nxt, train=self.training
+            flat_obs(self._obs, n),
+            action_features(self._actions, self.action_space),
+            given,
+            next_obs=nxt,
+            train=self.training,
+            trusted=trusted,
         )
         corrected = answer.rewards
         for i in range(n):

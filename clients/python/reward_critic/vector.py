@@ -33,7 +33,7 @@ import numpy.typing as npt
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from .client import Session
-from .features import action_features, changed, check_dims, flat_obs
+from .features import action_features, changed, check_dims, flat_obs, trusted_rewards
 from .pipeline import BackgroundRounds
 
 
@@ -49,6 +49,11 @@ class VectorRewardCorrection(VectorWrapper):
     :param chunk: samples per background training call; default the session's ``round_size``.
     :param merge_rounds: pipelined: never wait for a round; chunks that come while one
         trains go with the next call (:class:`~reward_critic.pipeline.BackgroundRounds`).
+
+    Trusted anchors: a step whose ``infos["trusted_reward"]`` (with its mask
+    ``infos["_trusted_reward"]``, gymnasium's vector form) holds a sub-env's true reward
+    sends that reward as trusted (``Session.correct(..., trusted=)``); it comes back as
+    given, and the session keeps it as an anchor.
     """
 
     def __init__(
@@ -109,17 +114,34 @@ class VectorRewardCorrection(VectorWrapper):
         observed = np.asarray(rewards, dtype=np.float32).reshape(n)
         real = ~self._resets_next  # rows that are transitions
         corrected = observed.copy()
+        trusted, given = trusted_rewards(infos, observed)
         if real.any():
             nxt = self._next_obs(new_obs, terminations, truncations, infos) if self._uses_next_obs else None
             rows = np.flatnonzero(real)
             step_obs, step_actions = self._obs[rows], action_features(np.asarray(actions), self.single_action_space)[rows]
             step_next = nxt[rows] if nxt is not None else None
             terminated, truncated = np.asarray(terminations, dtype=bool)[rows], np.asarray(truncations, dtype=bool)[rows]
+            step_trusted = trusted[rows] if trusted is not None else None
             answer = self.session.correction(
-                step_obs, step_actions, observed[rows], step_next, self.training and not self.pipelined, terminated=terminated, truncated=truncated
+                step_obs,
+                step_actions,
+                given[rows],
+                step_next,
+                self.training and not self.pipelined,
+                terminated=terminated,
+                truncated=truncated,
+                trusted=step_trusted,
             )
             if self._rounds is not None:
-                self._rounds.submit(obs=step_obs, actions=step_actions, rewards=observed[rows], next_obs=step_next, terminated=terminated, truncated=truncated)
+                self._rounds.submit(
+                    obs=step_obs,
+                    actions=step_actions,
+                    rewards=given[rows],
+                    next_obs=step_next,
+                    terminated=terminated,
+                    truncated=truncated,
+                    trusted=step_trusted,
+                )
             corrected[rows] = answer.rewards
             self.seen += len(rows)
             self.changed += int(np.count_nonzero(changed(answer.rewards, observed[rows])))

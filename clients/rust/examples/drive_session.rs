@@ -41,7 +41,8 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         let obs: Vec<f32> = (0..rows * 4).map(|_| rng.uniform() * 2.0 - 1.0).collect();
         let actions: Vec<f32> = (0..rows).flat_map(|_| if rng.uniform() < 0.5 { [1.0, 0.0] } else { [0.0, 1.0] }).collect();
         let rewards: Vec<f32> = (0..rows).map(|_| if rng.uniform() < 0.3 { -1.0 } else { 1.0 }).collect();
-        let batch = Batch { obs: &obs, obs_dim: 4, actions: &actions, act_dim: 2, rewards: &rewards, next_obs: None };
+        let batch =
+            Batch { obs: &obs, obs_dim: 4, actions: &actions, act_dim: 2, rewards: &rewards, next_obs: None, trusted: None };
         let out = stream.correct(&session.id, &batch, true).await?;
         let observed_true = rewards.iter().filter(|&&r| r == 1.0).count() as f64 / rows as f64;
         let corrected_true = out.rewards.iter().filter(|&&r| r == 1.0).count() as f64 / rows as f64;

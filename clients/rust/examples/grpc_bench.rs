@@ -27,7 +27,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         let obs = vec![0.1f32; 100 * obs_dim];
         let actions = vec![0.2f32; 100 * act_dim];
         let rewards: Vec<f32> = (0..100).map(|i| i as f32 / 20.0).collect();
-        let batch = Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None };
+        let batch = Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None, trusted: None };
         let mut reported = 0u64;
         for _ in 0..n {
             let cfg =
@@ -46,7 +46,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let obs: Vec<f32> = (0..rows * obs_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
     let actions: Vec<f32> = (0..rows * act_dim).map(|i| ((i * 104729) % 1000) as f32 / 500.0 - 1.0).collect();
     let rewards: Vec<f32> = (0..rows).map(|i| ((i * 31) % 60) as f32 / 10.0).collect();
-    let batch = Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None };
+    let batch = Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None, trusted: None };
     let t = Instant::now();
     client.correct(&session.id, &batch, true).await?;
     println!("one GDRC training round through gRPC: {:.2} s", t.elapsed().as_secs_f64());
@@ -97,7 +97,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut trainer = Client::connect(&addr, ConnectOptions::default()).await?;
     let (id, owned) = (session.id.clone(), (obs.clone(), actions.clone(), rewards.clone()));
     let round = tokio::spawn(async move {
-        let b = Batch { obs: &owned.0, obs_dim, actions: &owned.1, act_dim, rewards: &owned.2, next_obs: None };
+        let b = Batch { obs: &owned.0, obs_dim, actions: &owned.1, act_dim, rewards: &owned.2, next_obs: None, trusted: None };
         let t = Instant::now();
         trainer.correct(&id, &b, true).await.map(|_| t.elapsed().as_secs_f64())
     });
@@ -134,7 +134,11 @@ async fn concurrent(addr: &str, clients: usize, obs_dim: usize, act_dim: usize) 
     let actions: Vec<f32> = (0..100 * act_dim).map(|i| (i % 5) as f32 / 5.0).collect();
     let rewards: Vec<f32> = (0..100).map(|i| (i % 60) as f32 / 10.0).collect();
     client
-        .correct(&session.id, &Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None }, true)
+        .correct(
+            &session.id,
+            &Batch { obs: &obs, obs_dim, actions: &actions, act_dim, rewards: &rewards, next_obs: None, trusted: None },
+            true,
+        )
         .await?;
     let mut tasks = Vec::new();
     for _ in 0..clients {
@@ -142,7 +146,7 @@ async fn concurrent(addr: &str, clients: usize, obs_dim: usize, act_dim: usize) 
         let (o, a) = (obs[..obs_dim].to_vec(), actions[..act_dim].to_vec());
         tasks.push(tokio::spawn(async move {
             let mut c = Client::connect(&addr, ConnectOptions::default()).await.expect("connect");
-            let one = Batch { obs: &o, obs_dim, actions: &a, act_dim, rewards: &[1.0], next_obs: None };
+            let one = Batch { obs: &o, obs_dim, actions: &a, act_dim, rewards: &[1.0], next_obs: None, trusted: None };
             let (mut lat, mut errors) = (Vec::new(), 0usize);
             for _ in 0..2000 {
                 let t = Instant::now();

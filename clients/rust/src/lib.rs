@@ -7,7 +7,7 @@
 //! let mut client = Client::connect("http://127.0.0.1:50051", ConnectOptions::default()).await?;
 //! let session = client.create_session(config("gdrc", 11, 3)).await?;
 //! let (obs, actions, rewards) = (vec![0.0f32; 2 * 11], vec![0.0f32; 2 * 3], vec![1.0f32, 0.5]);
-//! let batch = Batch { obs: &obs, obs_dim: 11, actions: &actions, act_dim: 3, rewards: &rewards, next_obs: None };
+//! let batch = Batch { obs: &obs, obs_dim: 11, actions: &actions, act_dim: 3, rewards: &rewards, next_obs: None, trusted: None };
 //! let out = client.correct(&session.id, &batch, true).await?;
 //! println!("{:?} (corrected: {})", out.rewards, out.corrected);
 //! # Ok(()) }
@@ -147,6 +147,9 @@ pub struct Batch<'a> {
     pub act_dim: usize,
     pub rewards: &'a [f32],
     pub next_obs: Option<&'a [f32]>,
+    /// Rows whose reward is known to be right (given as its true value): returned as
+    /// given and kept by the session as anchors (`CorrectRequest.trusted`).
+    pub trusted: Option<&'a [bool]>,
 }
 
 /// Corrected rewards of one batch.
@@ -164,6 +167,8 @@ pub struct Corrected {
     pub held: u64,
     /// Rewards moved although the new bin is less than twice as likely as the observed one.
     pub unsure: u64,
+    /// Trusted rows, returned as given.
+    pub trusted: u64,
 }
 
 /// The request for `batch` on `session_id`.
@@ -178,6 +183,7 @@ pub fn request(session_id: &str, batch: &Batch, train: bool) -> pb::CorrectReque
         terminated: Vec::new(),
         truncated: Vec::new(),
         train,
+        trusted: batch.trusted.map_or_else(Vec::new, <[bool]>::to_vec),
     }
 }
 
@@ -195,6 +201,7 @@ fn corrected(r: pb::CorrectResponse) -> Result<Corrected, Error> {
         chosen_bins: r.chosen_bins,
         held: r.held,
         unsure: r.unsure,
+        trusted: r.trusted,
     })
 }
 

@@ -17,6 +17,7 @@ pub use config::{
     GdrcConfig, Loss, MatrixDecoder, Method, MethodConfig, RangeEstimate, Selector, DEFAULT_LATTICE_HOLD, MAX_RANGE_WINDOW,
 };
 pub use error::{InvalidArgument, StateError};
+pub use methods::anchors::{AnchorRows, MAX_ANCHORS};
 pub use methods::gdrc::{Grid, Regime};
 pub use methods::labels::Discretization;
 pub use methods::lattice::{Lattice, PairSource};
@@ -29,6 +30,7 @@ pub use session::history::{History, RoundRecord, HISTORY_LIMIT};
 pub use session::rounds::{Outcome, Rounds, Samples};
 pub use state::{f32_bytes, StateParts, TensorSource};
 
+use methods::anchors::Anchors;
 use methods::classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
 use methods::confusion::ConfusionCorrector;
 use methods::gdrc::LatticeGdrc;
@@ -47,6 +49,8 @@ pub struct Correction {
     /// Rewards moved although the critic found the new bin less than twice as
     /// likely as the observed one (DRC/GDRC; 0 otherwise).
     pub unsure: u64,
+    /// Trusted rows, returned as given.
+    pub trusted: u64,
 }
 
 /// Live statistics of a critic.
@@ -77,6 +81,11 @@ pub struct Stats {
     /// DRC/GDRC: how the latest round's fresh samples agreed with the critic
     /// before it trained on them (`None` before a round, and for other methods).
     pub self_check: Option<SelfCheck>,
+    /// Trusted anchors the session keeps.
+    pub anchors: u64,
+    /// DRC/GDRC with anchors: the confusion rows they give the critic's bins
+    /// (anchors per true bin, and the estimated matrix); `None` otherwise.
+    pub anchor_rows: Option<AnchorRows>,
 }
 
 #[derive(Clone, Debug)]
@@ -93,6 +102,8 @@ pub(crate) enum Model {
 pub struct Critic {
     pub(crate) config: CriticConfig,
     pub(crate) model: Model,
+    /// The trusted rows seen so far (the most recent [`MAX_ANCHORS`]).
+    pub(crate) anchors: Anchors,
     pub(crate) samples_seen: u64,
     pub(crate) rounds: u64,
 }
@@ -185,7 +196,7 @@ impl Critic {
                 }
             },
         };
-        Ok(Critic { config, model, samples_seen: 0, rounds: 0 })
+        Ok(Critic { config, model, anchors: Anchors::default(), samples_seen: 0, rounds: 0 })
     }
 
     pub fn config(&self) -> &CriticConfig {
@@ -224,23 +235,56 @@ impl Critic {
         assert!(checked.fits(&self.config), "a batch checked against another config");
         let batch = checked.batch();
         let fresh = fresh.min(batch.len());
+        let new_samples = fresh as u64;
         let x = batch.features(&self.config);
+        // Trusted rows are anchors (the fresh ones), not noisy labels: the model trains
+        // and corrects on the others only.
+        let noisy = Noisy::split(batch, &x, self.config.feature_dim(), Some(fresh));
+        if let Some(split) = &noisy {
+            self.anchors.push(&split.anchor_x, &split.anchor_rewards);
+        }
+        let (x, rewards, fresh) = match &noisy {
+            Some(split) => (&split.x[..], &split.rewards[..], split.fresh),
+            None => (&x[..], batch.rewards, fresh),
+        };
+        if rewards.is_empty() {
+            // Only trusted rows: nothing to train on; the anchors still refine the rows.
+            self.refresh_anchors();
+            self.samples_seen += new_samples;
+            let trusted = batch.len() as u64;
+            return Some(Correction { rewards: batch.rewards.to_vec(), corrected: self.rounds > 0, held: 0, unsure: 0, trusted });
+        }
+        let anchors = &self.anchors;
         let corrected = match &mut self.model {
-            Model::None => Some(Corrected::unheld(batch.rewards.to_vec())),
-            Model::Re(re) => re.fit_round(&x, batch.rewards, stop).map(Corrected::unheld),
+            Model::None => Some(Corrected::unheld(rewards.to_vec())),
+            Model::Re(re) => re.fit_round(x, rewards, stop).map(Corrected::unheld),
             Model::Confusion(c) => {
-                let old = batch.len() - fresh;
-                let width = x.len() / batch.len();
-                c.fit(&x[old * width..], &batch.rewards[old..]);
-                Some(Corrected::unheld(c.correct(batch.rewards)))
+                let old = rewards.len() - fresh;
+                let width = x.len() / rewards.len();
+                c.fit(&x[old * width..], &rewards[old..]);
+                Some(Corrected::unheld(c.correct(rewards)))
             }
-            Model::Classifier(c) => c.fit_round(&x, batch.rewards, fresh, stop),
-            Model::Lattice(g) => g.fit_round(&x, batch.rewards, fresh, stop),
+            Model::Classifier(c) => c.fit_round(x, rewards, fresh, anchors, stop),
+            Model::Lattice(g) => g.fit_round(x, rewards, fresh, anchors, stop),
         };
         let Corrected { rewards, held, unsure } = corrected?;
-        self.samples_seen += fresh as u64;
+        self.samples_seen += new_samples;
         self.rounds += 1;
-        Some(Correction { rewards, corrected: true, held, unsure })
+        let (rewards, trusted) = Noisy::merge(batch, rewards);
+        Some(Correction { rewards, corrected: true, held, unsure, trusted })
+    }
+
+    /// Re-estimates the anchors' confusion rows with the current critic (DRC/GDRC).
+    pub(crate) fn refresh_anchors(&mut self) {
+        match &mut self.model {
+            Model::Classifier(c) if self.rounds > 0 => c.refresh_anchors(&self.anchors),
+            Model::Lattice(g) => {
+                if let Some(c) = g.critic.as_mut() {
+                    c.refresh_anchors(&self.anchors);
+                }
+            }
+            _ => {}
+        }
     }
 
     /// Inference only with the current critic; nothing is stored. Before the
@@ -259,18 +303,28 @@ impl Critic {
     pub fn correct_checked(&self, checked: &Checked) -> Correction {
         assert!(checked.fits(&self.config), "a batch checked against another config");
         let batch = checked.batch();
+        let trusted = batch.trusted.map_or(0, |t| t.iter().filter(|&&b| b).count() as u64);
         if self.rounds == 0 {
-            return Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0, unsure: 0 };
+            return Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0, unsure: 0, trusted };
         }
         let x = batch.features(&self.config);
-        let Corrected { rewards, held, unsure } = match &self.model {
-            Model::None => Corrected::unheld(batch.rewards.to_vec()),
-            Model::Re(re) => Corrected::unheld(re.predict(&x, batch.len())),
-            Model::Confusion(c) => Corrected::unheld(c.correct(batch.rewards)),
-            Model::Classifier(c) => c.correct(&x, batch.rewards).expect("a round has run"),
-            Model::Lattice(g) => g.correct(&x, batch.rewards),
+        let noisy = Noisy::split(batch, &x, self.config.feature_dim(), None);
+        let (x, rewards) = match &noisy {
+            Some(split) => (&split.x[..], &split.rewards[..]),
+            None => (&x[..], batch.rewards),
         };
-        Correction { rewards, corrected: true, held, unsure }
+        if rewards.is_empty() {
+            return Correction { rewards: batch.rewards.to_vec(), corrected: true, held: 0, unsure: 0, trusted };
+        }
+        let Corrected { rewards, held, unsure } = match &self.model {
+            Model::None => Corrected::unheld(rewards.to_vec()),
+            Model::Re(re) => Corrected::unheld(re.predict(x, rewards.len())),
+            Model::Confusion(c) => Corrected::unheld(c.correct(rewards)),
+            Model::Classifier(c) => c.correct(x, rewards).expect("a round has run"),
+            Model::Lattice(g) => g.correct(x, rewards),
+        };
+        let (rewards, trusted) = Noisy::merge(batch, rewards);
+        Correction { rewards, corrected: true, held, unsure, trusted }
     }
 
     /// DRC with a known confusion matrix, diagnostics: the batch corrected as
@@ -336,6 +390,8 @@ impl Critic {
             lattice: None,
             regime: None,
             self_check: None,
+            anchors: self.anchors.len() as u64,
+            anchor_rows: None,
         };
         match &self.model {
             Model::None => {}
@@ -363,6 +419,7 @@ impl Critic {
                     RangeSource::Known(..) => 0,
                 };
                 s.memory_bytes = 3 * 4 * c.ensemble.params().len() + window;
+                s.anchor_rows = c.anchor_rows.as_ref().map(|(rows, _)| rows.clone());
             }
             Model::Lattice(g) => {
                 s.lattice = g.lattice;
@@ -374,9 +431,61 @@ impl Critic {
                     s.chosen_bins = self.chosen_bins();
                     s.cross_entropy = c.cross_entropy.clone();
                     s.self_check = c.check;
+                    s.anchor_rows = c.anchor_rows.as_ref().map(|(rows, _)| rows.clone());
                 }
             }
         }
+        s.memory_bytes += self.anchors.memory_bytes();
         s
+    }
+}
+
+/// A batch's untrusted rows (features and rewards), split from its trusted ones.
+struct Noisy {
+    x: Vec<f32>,
+    rewards: Vec<f32>,
+    /// Untrusted rows among the batch's fresh ones.
+    fresh: usize,
+    /// The fresh trusted rows: the anchors this batch adds.
+    anchor_x: Vec<f32>,
+    anchor_rewards: Vec<f32>,
+}
+
+impl Noisy {
+    /// `None` when no row is trusted. `fresh`: the last rows that are new (anchors
+    /// are taken from those; `None`: inference, which takes none).
+    fn split(batch: &Batch, x: &[f32], width: usize, fresh: Option<usize>) -> Option<Noisy> {
+        if !batch.any_trusted() {
+            return None;
+        }
+        let first_fresh = fresh.map_or(usize::MAX, |f| batch.len() - f);
+        let mut n = Noisy { x: Vec::new(), rewards: Vec::new(), fresh: 0, anchor_x: Vec::new(), anchor_rewards: Vec::new() };
+        for (i, (row, &r)) in x.chunks_exact(width).zip(batch.rewards).enumerate() {
+            if batch.is_trusted(i) {
+                if i >= first_fresh {
+                    n.anchor_x.extend_from_slice(row);
+                    n.anchor_rewards.push(r);
+                }
+            } else {
+                n.x.extend_from_slice(row);
+                n.rewards.push(r);
+                n.fresh += usize::from(i >= first_fresh);
+            }
+        }
+        Some(n)
+    }
+
+    /// The batch's rewards with the untrusted ones replaced by their corrections, in
+    /// order, and the count of trusted rows (returned as given).
+    fn merge(batch: &Batch, corrected: Vec<f32>) -> (Vec<f32>, u64) {
+        let Some(mask) = batch.trusted.filter(|_| batch.any_trusted()) else { return (corrected, 0) };
+        let mut corrected = corrected.into_iter();
+        let out = batch
+            .rewards
+            .iter()
+            .zip(mask)
+            .map(|(&given, &trusted)| if trusted { given } else { corrected.next().expect("one correction per untrusted row") })
+            .collect();
+        (out, mask.iter().filter(|&&t| t).count() as u64)
     }
 }

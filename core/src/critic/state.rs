@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 compile_error!("states are stored as little-endian float32 by a plain cast: little-endian targets only");
 
 use super::error::StateError;
+use super::methods::anchors::Anchors;
 use super::methods::classifier::RangeSource;
 use super::{Critic, FlatConfig, Grid, Lattice, MethodConfig, Model, RangeWindow, Regime, SelfCheck};
 use crate::nn::{Adam, Ensemble};
@@ -186,6 +187,10 @@ impl Critic {
             self_check: None,
         };
         let mut tensors: Vec<(&'static str, Cow<[f32]>)> = Vec::new();
+        if !self.anchors.is_empty() {
+            tensors.push(("anchors.x", Cow::Borrowed(&self.anchors.x)));
+            tensors.push(("anchors.rewards", Cow::Borrowed(&self.anchors.rewards)));
+        }
         match &self.model {
             Model::None => {}
             Model::Re(re) => {
@@ -314,6 +319,16 @@ impl Critic {
                     g.critic = Some(c);
                 }
             }
+        }
+        // Files without anchors (all before them) load with none. The rows they give are
+        // the critic's predictions at them: estimated again, as the round that saved did.
+        if let (Some(x), Some(rewards)) = (st.get("anchors.x")?, st.get("anchors.rewards")?) {
+            let width = critic.config.feature_dim();
+            if x.len() != rewards.len() * width || rewards.len() > super::MAX_ANCHORS {
+                return Err(StateError::Format("anchors do not match the config".into()));
+            }
+            critic.anchors = Anchors::from_parts(x, rewards);
+            critic.refresh_anchors();
         }
         Ok(critic)
     }

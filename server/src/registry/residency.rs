@@ -15,7 +15,7 @@ use std::sync::Arc;
 use super::{now_unix, read, write, Registry, Resident, ServiceError, Session, Slot};
 use crate::metric;
 use crate::store::{SessionMeta, Skipped};
-use reward_critic::critic::{Batch, Rounds};
+use reward_critic::critic::Rounds;
 
 impl Registry {
     /// Loads every stored session (blocking I/O): with idle unload on, only the
@@ -56,7 +56,7 @@ impl Registry {
             if seq < rounds.received() {
                 continue;
             }
-            let batch = Batch { obs: &s.obs, actions: &s.actions, rewards: &s.rewards, next_obs: s.next_obs.as_deref() };
+            let batch = s.as_batch();
             if seq > rounds.received() {
                 tracing::error!(session = %meta.id, seq, received = rounds.received(), "the sample log skips samples; replay stops there");
                 whole = false;

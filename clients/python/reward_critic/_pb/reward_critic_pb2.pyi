@@ -101,7 +101,7 @@ class SelfCheck(_message.Message):
     def __init__(self, agreement: _Optional[float] = ..., base_rate: _Optional[float] = ..., samples: _Optional[int] = ..., held_out: _Optional[bool] = ..., noise: _Optional[float] = ..., temperature: _Optional[float] = ..., confident_agreement: _Optional[float] = ..., floor_noise: _Optional[float] = ...) -> None: ...
 
 class SessionStats(_message.Message):
-    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence", "self_check", "memory_bound_bytes")
+    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence", "self_check", "memory_bound_bytes", "anchors", "anchors_per_bin", "anchor_matrix")
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
     ROUNDS_FIELD_NUMBER: _ClassVar[int]
     REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
@@ -118,6 +118,9 @@ class SessionStats(_message.Message):
     LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     SELF_CHECK_FIELD_NUMBER: _ClassVar[int]
     MEMORY_BOUND_BYTES_FIELD_NUMBER: _ClassVar[int]
+    ANCHORS_FIELD_NUMBER: _ClassVar[int]
+    ANCHORS_PER_BIN_FIELD_NUMBER: _ClassVar[int]
+    ANCHOR_MATRIX_FIELD_NUMBER: _ClassVar[int]
     samples_seen: int
     rounds: int
     reward_range: Range
@@ -134,7 +137,10 @@ class SessionStats(_message.Message):
     lattice_confidence: float
     self_check: SelfCheck
     memory_bound_bytes: int
-    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., memory_bound_bytes: _Optional[int] = ...) -> None: ...
+    anchors: int
+    anchors_per_bin: _containers.RepeatedScalarFieldContainer[int]
+    anchor_matrix: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., memory_bound_bytes: _Optional[int] = ..., anchors: _Optional[int] = ..., anchors_per_bin: _Optional[_Iterable[int]] = ..., anchor_matrix: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Session(_message.Message):
     __slots__ = ("id", "config", "stats", "created_unix", "ttl_seconds", "last_active_unix", "loaded")
@@ -175,7 +181,7 @@ class GetHistoryResponse(_message.Message):
     def __init__(self, records: _Optional[_Iterable[_Union[RoundRecord, _Mapping]]] = ..., more: _Optional[bool] = ..., next_after_round: _Optional[int] = ...) -> None: ...
 
 class RoundRecord(_message.Message):
-    __slots__ = ("round", "samples", "samples_seen", "seconds", "unix_time", "reward_range", "candidates", "cross_entropy", "votes", "chosen_bins", "round_choice", "changed", "mean_abs_change", "train_loss", "regime", "lattice_spacing", "lattice_confidence", "self_check")
+    __slots__ = ("round", "samples", "samples_seen", "seconds", "unix_time", "reward_range", "candidates", "cross_entropy", "votes", "chosen_bins", "round_choice", "changed", "mean_abs_change", "train_loss", "regime", "lattice_spacing", "lattice_confidence", "self_check", "anchors")
     ROUND_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
@@ -194,6 +200,7 @@ class RoundRecord(_message.Message):
     LATTICE_SPACING_FIELD_NUMBER: _ClassVar[int]
     LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     SELF_CHECK_FIELD_NUMBER: _ClassVar[int]
+    ANCHORS_FIELD_NUMBER: _ClassVar[int]
     round: int
     samples: int
     samples_seen: int
@@ -212,7 +219,8 @@ class RoundRecord(_message.Message):
     lattice_spacing: float
     lattice_confidence: float
     self_check: SelfCheck
-    def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ...) -> None: ...
+    anchors: int
+    def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., anchors: _Optional[int] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("config", "ttl_seconds")
@@ -249,7 +257,7 @@ class DeleteSessionResponse(_message.Message):
     def __init__(self) -> None: ...
 
 class CorrectRequest(_message.Message):
-    __slots__ = ("session_id", "obs", "actions", "rewards", "next_obs", "terminated", "truncated", "train")
+    __slots__ = ("session_id", "obs", "actions", "rewards", "next_obs", "terminated", "truncated", "train", "trusted")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     OBS_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
@@ -258,6 +266,7 @@ class CorrectRequest(_message.Message):
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
     TRUNCATED_FIELD_NUMBER: _ClassVar[int]
     TRAIN_FIELD_NUMBER: _ClassVar[int]
+    TRUSTED_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     obs: Tensor
     actions: Tensor
@@ -266,10 +275,11 @@ class CorrectRequest(_message.Message):
     terminated: _containers.RepeatedScalarFieldContainer[bool]
     truncated: _containers.RepeatedScalarFieldContainer[bool]
     train: bool
-    def __init__(self, session_id: _Optional[str] = ..., obs: _Optional[_Union[Tensor, _Mapping]] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., next_obs: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Iterable[bool]] = ..., truncated: _Optional[_Iterable[bool]] = ..., train: _Optional[bool] = ...) -> None: ...
+    trusted: _containers.RepeatedScalarFieldContainer[bool]
+    def __init__(self, session_id: _Optional[str] = ..., obs: _Optional[_Union[Tensor, _Mapping]] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., next_obs: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Iterable[bool]] = ..., truncated: _Optional[_Iterable[bool]] = ..., train: _Optional[bool] = ..., trusted: _Optional[_Iterable[bool]] = ...) -> None: ...
 
 class CorrectResponse(_message.Message):
-    __slots__ = ("rewards", "corrected", "trained", "rounds", "chosen_bins", "held", "unsure")
+    __slots__ = ("rewards", "corrected", "trained", "rounds", "chosen_bins", "held", "unsure", "trusted")
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     CORRECTED_FIELD_NUMBER: _ClassVar[int]
     TRAINED_FIELD_NUMBER: _ClassVar[int]
@@ -277,6 +287,7 @@ class CorrectResponse(_message.Message):
     CHOSEN_BINS_FIELD_NUMBER: _ClassVar[int]
     HELD_FIELD_NUMBER: _ClassVar[int]
     UNSURE_FIELD_NUMBER: _ClassVar[int]
+    TRUSTED_FIELD_NUMBER: _ClassVar[int]
     rewards: Tensor
     corrected: bool
     trained: bool
@@ -284,4 +295,5 @@ class CorrectResponse(_message.Message):
     chosen_bins: int
     held: int
     unsure: int
-    def __init__(self, rewards: _Optional[_Union[Tensor, _Mapping]] = ..., corrected: _Optional[bool] = ..., trained: _Optional[bool] = ..., rounds: _Optional[int] = ..., chosen_bins: _Optional[int] = ..., held: _Optional[int] = ..., unsure: _Optional[int] = ...) -> None: ...
+    trusted: int
+    def __init__(self, rewards: _Optional[_Union[Tensor, _Mapping]] = ..., corrected: _Optional[bool] = ..., trained: _Optional[bool] = ..., rounds: _Optional[int] = ..., chosen_bins: _Optional[int] = ..., held: _Optional[int] = ..., unsure: _Optional[int] = ..., trusted: _Optional[int] = ...) -> None: ...

@@ -426,7 +426,8 @@ impl CriticConfig {
         const F32: u64 = 4;
         let params = self.param_count().saturating_mul(3 * F32);
         let next = if self.features.contains(&Feature::NextObs) { self.obs_dim as u64 } else { 0 };
-        let row = F32 * (self.obs_dim as u64 + next + self.act_dim as u64 + 1);
+        // A buffered row: its floats and its trusted flag.
+        let row = F32 * (self.obs_dim as u64 + next + self.act_dim as u64 + 1) + 1;
         let kept = self.replay.unwrap_or(0).max(self.round_size.unwrap_or(0)) as u64;
         let buffer = kept.saturating_mul(row);
         let windows = match &self.method {
@@ -435,7 +436,8 @@ impl CriticConfig {
         };
         // A round record with every per-candidate list (9 candidates) is under 1 KiB.
         let history = (crate::critic::HISTORY_LIMIT as u64) * 1024;
-        params.saturating_add(buffer).saturating_add(windows).saturating_add(history)
+        let anchors = crate::critic::methods::anchors::Anchors::memory_bound(self.feature_dim());
+        params.saturating_add(buffer).saturating_add(windows).saturating_add(history).saturating_add(anchors)
     }
 
     /// Whether decoding costs more than the forward pass: the mixture decoder runs

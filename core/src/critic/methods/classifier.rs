@@ -11,6 +11,7 @@
 //! an invertible `C`, as for SR_W). The paper's own GCM breaks the first at
 //! omega 0.9 with 17 bins (most rows peak off the diagonal).
 
+use super::anchors::{AnchorRows, Anchors};
 use super::labels::Discretization;
 use super::posterior::{posterior_bin, SelfCheck};
 use super::range::RangeWindow;
@@ -57,6 +58,10 @@ pub struct Classifier {
     /// How the latest round's fresh samples agreed with the critic before it trained
     /// on them (`critic::posterior`); `None` before the first round.
     pub(crate) check: Option<SelfCheck>,
+    /// The confusion rows the session's trusted anchors give the leader's bins, and
+    /// the likelihood decoder on them, which then replaces the mode
+    /// (`critic::methods::anchors`); `None` without anchors or with another decoder.
+    pub(crate) anchor_rows: Option<(AnchorRows, Decode)>,
 }
 
 /// How a critic's predicted distribution over observed bins picks the true bin.
@@ -283,6 +288,7 @@ impl Classifier {
             },
             clip_outliers: settings.clip_outliers,
             check: None,
+            anchor_rows: None,
         }
     }
 
@@ -324,7 +330,14 @@ impl Classifier {
     /// `None` when `stop` was set between two steps (the classifier is then
     /// partly trained: the service trains a copy and drops it). Only the last
     /// `fresh` rewards are new: those alone enter the range window.
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], fresh: usize, stop: &dyn Fn() -> bool) -> Option<Corrected> {
+    pub fn fit_round(
+        &mut self,
+        x: &[f32],
+        rewards: &[f32],
+        fresh: usize,
+        anchors: &Anchors,
+        stop: &dyn Fn() -> bool,
+    ) -> Option<Corrected> {
         let rows = rewards.len();
         // The self-check: the committed critic predicts the fresh samples before it trains on them.
         let held_out = self.check_fresh(x, rewards, fresh.min(rows));
@@ -359,7 +372,39 @@ impl Classifier {
         let leader = self.leader();
         // A new critic has nothing held out yet: its first check is on what it just trained on.
         self.check = held_out.or(self.check).or_else(|| SelfCheck::measure(ws.output(leader), &targets[leader], false));
-        Some(correct_rows(ws.output(leader), &discs[leader], &self.decode, self.check, self.margin, self.clip_outliers, rewards))
+        self.refresh_anchors(anchors);
+        Some(correct_rows(
+            ws.output(leader),
+            &discs[leader],
+            self.decoder(),
+            self.check,
+            self.margin,
+            self.clip_outliers,
+            rewards,
+        ))
+    }
+
+    /// Estimates the leader's confusion rows from the critic's predictions at the
+    /// anchors (mode decoding only: a known matrix is the user's truth, and the
+    /// posterior decoder weighs the observation its own way).
+    pub(crate) fn refresh_anchors(&mut self, anchors: &Anchors) {
+        self.anchor_rows = None;
+        let leader = self.leader();
+        let Some(disc) = self.discretization(leader).filter(|_| !anchors.is_empty() && self.decode == Decode::Mode) else {
+            return;
+        };
+        let mut ws = Workspace::default();
+        self.ensemble.forward(&anchors.x, anchors.len(), leader..leader + 1, &mut ws);
+        let bins: Vec<u32> = anchors.rewards.iter().map(|&r| disc.target(r)).collect();
+        let n = self.candidates[leader] as usize;
+        let rows = AnchorRows::estimate(ws.output(leader), &bins, n, self.check.map(|c| c.noise(n)));
+        let decode = Decode::likelihood(&rows.matrix);
+        self.anchor_rows = Some((rows, decode));
+    }
+
+    /// The decoder corrections use: the anchors' likelihood where there are anchors.
+    fn decoder(&self) -> &Decode {
+        self.anchor_rows.as_ref().map_or(&self.decode, |(_, d)| d)
     }
 
     /// The committed critic's check on the last `fresh` samples, in its own bins;
@@ -401,7 +446,7 @@ impl Classifier {
 
     /// Corrects `rewards` with the most-voted critic; `None` before the first round.
     pub fn correct(&self, x: &[f32], rewards: &[f32]) -> Option<Corrected> {
-        self.correct_with(x, rewards, &self.decode)
+        self.correct_with(x, rewards, self.decoder())
     }
 
     /// [`Classifier::correct`] with another decoder (diagnostics).
@@ -446,7 +491,7 @@ fn ordinal_weight(logits: &[f32], y: usize) -> f32 {
     1.0 + (argmax(logits) as f32 - y as f32).abs() / (n as f32 - 1.0).max(1.0)
 }
 
-fn softmax(logits: &[f32], out: &mut [f32]) {
+pub(crate) fn softmax(logits: &[f32], out: &mut [f32]) {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut sum = 0.0;
     for (o, &l) in out.iter_mut().zip(logits) {
@@ -623,7 +668,7 @@ mod tests {
         let mut c = Classifier::new(2, vec![8], vec![4], settings, RangeSource::Known(0.0, 2.0), Decode::Mode);
         let x: Vec<f32> = (0..200).map(|i| (i as f32 * 0.37).sin()).collect();
         let rewards: Vec<f32> = x.chunks_exact(2).map(|p| (p[0] + 1.0).clamp(0.0, 1.99)).collect();
-        c.fit_round(&x, &rewards, rewards.len(), &|| false).unwrap();
+        c.fit_round(&x, &rewards, rewards.len(), &Anchors::default(), &|| false).unwrap();
         let logits = |c: &Classifier| {
             let mut ws = Workspace::default();
             c.ensemble.forward(&x, rewards.len(), 0..1, &mut ws);
@@ -648,7 +693,7 @@ mod tests {
         assert!(c.adam.m[hidden..hidden + 16].iter().all(|&m| m == 0.0), "units 0-1: fresh");
         assert_eq!(&c.adam.m[hidden + 16..hidden + 48], &moments[hidden..hidden + 32], "units 2-5 are the old 0-3");
         // And it trains on in its new bins.
-        assert!(c.fit_round(&x, &rewards, rewards.len(), &|| false).is_some());
+        assert!(c.fit_round(&x, &rewards, rewards.len(), &Anchors::default(), &|| false).is_some());
         assert_eq!(c.adam.step, 60);
     }
 

@@ -16,6 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::anchors::Anchors;
 use super::classifier::{Classifier, ClassifierSettings, Corrected, Decode, RangeSource};
 use super::lattice::{Lattice, PairWindows};
 use super::range::RangeWindow;
@@ -174,7 +175,14 @@ impl LatticeGdrc {
     /// or pass the rewards through where there is none. `None` when `stop` was
     /// set during training. Only the last `fresh` samples are new: those alone
     /// enter the reward window and the pair windows.
-    pub fn fit_round(&mut self, x: &[f32], rewards: &[f32], fresh: usize, stop: &dyn Fn() -> bool) -> Option<Corrected> {
+    pub fn fit_round(
+        &mut self,
+        x: &[f32],
+        rewards: &[f32],
+        fresh: usize,
+        anchors: &Anchors,
+        stop: &dyn Fn() -> bool,
+    ) -> Option<Corrected> {
         let old = rewards.len() - fresh.min(rewards.len());
         self.rewards.push(&rewards[old..]);
         self.pairs.push_round(&x[old * self.input..], self.input, &rewards[old..]);
@@ -219,7 +227,7 @@ impl LatticeGdrc {
         self.regime = Some(if held.is_some() { Regime::Held } else { Regime::Lattice });
         let critic = self.critic.as_mut().expect("set above");
         critic.range_source = range_of(&grid);
-        critic.fit_round(x, rewards, fresh, stop)
+        critic.fit_round(x, rewards, fresh, anchors, stop)
     }
 
     /// Corrects with the lattice critic, or passes through in the no-lattice regime.
@@ -271,14 +279,14 @@ mod tests {
         // Rewards on a lattice of 0.5 over [0, 2), then, with new states, over [0, 3).
         let mut gdrc = lattice_gdrc();
         let first = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9).round(600);
-        gdrc.fit_round(&features(&first), &first.observed, 600, &|| false).unwrap();
+        gdrc.fit_round(&features(&first), &first.observed, 600, &Anchors::default(), &|| false).unwrap();
         let before = gdrc.grid.expect("a lattice on repeated keys");
         assert!((before.spacing - 0.5).abs() < 1e-3, "{before:?}");
         let wider = KeyedGcmTask::new(3, 1, 40, 6, 0.3, 0.0, 3.0, 10).round(600);
         let mut x = features(&first);
         x.extend(features(&wider));
         let rewards: Vec<f32> = first.observed.iter().chain(&wider.observed).copied().collect();
-        gdrc.fit_round(&x, &rewards, 600, &|| false).unwrap();
+        gdrc.fit_round(&x, &rewards, 600, &Anchors::default(), &|| false).unwrap();
         let after = gdrc.grid.expect("the lattice holds");
         let added_below = ((before.lo - after.lo) / before.spacing).round();
         assert!(after.n > before.n && after.hi() >= 3.0, "{before:?} -> {after:?}");
@@ -308,10 +316,10 @@ mod tests {
         let regimes = |hold: u32| {
             let mut gdrc = lattice_gdrc();
             gdrc.hold = hold;
-            gdrc.fit_round(&features(&lattice), &lattice.observed, 600, &|| false).unwrap();
+            gdrc.fit_round(&features(&lattice), &lattice.observed, 600, &Anchors::default(), &|| false).unwrap();
             let mut seen = vec![(gdrc.regime, false)];
             for (x, r) in &continuous {
-                let out = gdrc.fit_round(x, r, r.len(), &|| false).unwrap();
+                let out = gdrc.fit_round(x, r, r.len(), &Anchors::default(), &|| false).unwrap();
                 assert_eq!(gdrc.correct(x, r), out, "correct() answers as the round did");
                 seen.push((gdrc.regime, out.rewards != *r));
             }

@@ -31,6 +31,10 @@ pub struct Batch<'a> {
     pub rewards: &'a [f32],
     /// `[B, obs_dim]`, required when the features include `next_obs`.
     pub next_obs: Option<&'a [f32]>,
+    /// `[B]`: rows whose reward is known to be right (trusted anchors). A trusted
+    /// row's reward is its true value: it is returned as given, never trains the
+    /// critic as a noisy label, and is kept as an anchor (`critic::methods::anchors`).
+    pub trusted: Option<&'a [bool]>,
 }
 
 impl<'a> Batch<'a> {
@@ -68,6 +72,11 @@ impl<'a> Batch<'a> {
             }
             None => {}
         }
+        if let Some(t) = self.trusted {
+            if t.len() != rows {
+                return Err(invalid("trusted", format!("{} flags for {rows} rewards (one per reward)", t.len())));
+            }
+        }
         check_finite("rewards", self.rewards, 1)?;
         check_finite("obs", self.obs, config.obs_dim)?;
         check_finite("actions", self.actions, config.act_dim)?;
@@ -75,6 +84,16 @@ impl<'a> Batch<'a> {
             check_finite("next_obs", next, config.obs_dim)?;
         }
         Ok(())
+    }
+
+    /// Whether row `i` is trusted.
+    pub fn is_trusted(&self, i: usize) -> bool {
+        self.trusted.is_some_and(|t| t[i])
+    }
+
+    /// Whether any row is trusted.
+    pub fn any_trusted(&self) -> bool {
+        self.trusted.is_some_and(|t| t.iter().any(|&b| b))
     }
 
     /// The critic input `[B, feature_dim]`: the config's features concatenated.
@@ -102,7 +121,7 @@ pub struct Checked<'a>(Batch<'a>);
 
 impl<'a> Checked<'a> {
     /// Samples that were checked when they arrived (the streaming buffer).
-    pub(crate) fn trusted(batch: Batch<'a>) -> Self {
+    pub(crate) fn prechecked(batch: Batch<'a>) -> Self {
         Checked(batch)
     }
 

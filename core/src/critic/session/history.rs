@@ -48,6 +48,9 @@ pub struct RoundRecord {
     /// DRC/GDRC: the self-check after the round (`Stats::self_check`).
     #[serde(default)]
     pub self_check: Option<SelfCheck>,
+    /// Trusted anchors the session kept after the round.
+    #[serde(default)]
+    pub anchors: u64,
 }
 
 /// A corrected reward further than this from the observed one counts as changed (the
@@ -80,6 +83,7 @@ impl RoundRecord {
             regime: stats.regime,
             lattice: stats.lattice,
             self_check: stats.self_check,
+            anchors: stats.anchors,
         }
     }
 }
@@ -152,6 +156,7 @@ mod tests {
             regime: None,
             lattice: None,
             self_check: None,
+            anchors: 0,
         }
     }
 
@@ -207,6 +212,8 @@ mod tests {
             lattice: None,
             regime: None,
             self_check: None,
+            anchors: 0,
+            anchor_rows: None,
         };
         let r = RoundRecord::new(&stats, &[0.5, 1.5, 0.5, 1.5], &[0.5, 0.5, 0.5, 0.5], 0.25);
         assert_eq!((r.changed, r.mean_abs_change, r.samples, r.round), (0.5, 0.5, 4, 1));

@@ -19,6 +19,8 @@ pub struct Samples {
     /// Kept only when the session's features use it.
     pub next_obs: Option<Vec<f32>>,
     pub rewards: Vec<f32>,
+    /// Trusted rows ([`Batch::trusted`]): empty while none is, else one flag per reward.
+    pub trusted: Vec<bool>,
 }
 
 impl Samples {
@@ -36,7 +38,13 @@ impl Samples {
 
     /// All the samples as a batch (unchecked: see [`Samples::check`]).
     pub fn as_batch(&self) -> Batch<'_> {
-        Batch { obs: &self.obs, actions: &self.actions, rewards: &self.rewards, next_obs: self.next_obs.as_deref() }
+        Batch {
+            obs: &self.obs,
+            actions: &self.actions,
+            rewards: &self.rewards,
+            next_obs: self.next_obs.as_deref(),
+            trusted: (!self.trusted.is_empty()).then_some(&self.trusted[..]),
+        }
     }
 
     fn push(&mut self, b: &Batch) {
@@ -44,6 +52,15 @@ impl Samples {
         self.actions.extend_from_slice(b.actions);
         if let (Some(mine), Some(theirs)) = (&mut self.next_obs, b.next_obs) {
             mine.extend_from_slice(theirs);
+        }
+        match b.trusted.filter(|t| t.iter().any(|&x| x)) {
+            Some(t) => {
+                // The first trusted rows: the rows before them were not.
+                self.trusted.resize(self.rewards.len(), false);
+                self.trusted.extend_from_slice(t);
+            }
+            None if !self.trusted.is_empty() => self.trusted.resize(self.rewards.len() + b.len(), false),
+            None => {}
         }
         self.rewards.extend_from_slice(b.rewards);
     }
@@ -65,6 +82,12 @@ impl Samples {
             cut(next);
         }
         self.rewards.drain(..drop);
+        if !self.trusted.is_empty() {
+            self.trusted.drain(..drop);
+            if !self.trusted.iter().any(|&t| t) {
+                self.trusted.clear();
+            }
+        }
     }
 
     /// The `n` most recent samples as a batch (each was checked when it arrived).
@@ -72,11 +95,12 @@ impl Samples {
         let (rows, from) = (self.len(), self.len() - n.min(self.len()));
         let rows_of = |v: &'_ [f32]| -> usize { v.len().checked_div(rows).unwrap_or(0) };
         let (ow, aw) = (rows_of(&self.obs), rows_of(&self.actions));
-        Checked::trusted(Batch {
+        Checked::prechecked(Batch {
             obs: &self.obs[from * ow..],
             actions: &self.actions[from * aw..],
             next_obs: self.next_obs.as_deref().map(|v| &v[from * rows_of(v)..]),
             rewards: &self.rewards[from..],
+            trusted: (!self.trusted.is_empty()).then(|| &self.trusted[from..]),
         })
     }
 }
@@ -159,6 +183,7 @@ impl Rounds {
             + self.buffer.actions.len()
             + self.buffer.rewards.len()
             + self.buffer.next_obs.as_ref().map_or(0, Vec::len))
+            + self.buffer.trusted.len()
             + self.history.memory_bytes()
     }
 
@@ -267,7 +292,7 @@ mod tests {
 
     fn submit(r: &mut Rounds, rows: usize, train: bool) -> Outcome {
         let v: Vec<f32> = (0..rows).map(|i| i as f32 / 10.0).collect();
-        r.submit(&Batch { obs: &v, actions: &v, rewards: &v, next_obs: None }, train).unwrap()
+        r.submit(&Batch { obs: &v, actions: &v, rewards: &v, next_obs: None, trusted: None }, train).unwrap()
     }
 
     #[test]
@@ -358,7 +383,7 @@ mod tests {
         let mut r = Rounds::new(config(Some(10), None)).unwrap();
         submit(&mut r, 3, true);
         let bad = [f32::NAN];
-        assert!(r.submit(&Batch { obs: &bad, actions: &[0.0], rewards: &[0.0], next_obs: None }, true).is_err());
+        assert!(r.submit(&Batch { obs: &bad, actions: &[0.0], rewards: &[0.0], next_obs: None, trusted: None }, true).is_err());
         assert_eq!((r.pending(), r.parts().1.len()), (3, 3));
     }
 }
