@@ -169,7 +169,6 @@ impl Critic {
             MethodConfig::Gdrc(g) => match &g.bins {
                 Bins::Lattice { hold } => Model::Lattice(Box::new(LatticeGdrc::new(
                     input,
-                    config.state_columns(),
                     config.hidden_widths(),
                     settings(g.loss, g.decoding, None, g.reward_range.is_some()),
                     g.range_window,

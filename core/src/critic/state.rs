@@ -66,10 +66,8 @@ struct Meta {
 }
 
 /// Tensor names of the lattice pair windows, by source.
-/// `pairs.fit_residual` and `pairs.state_neighbour` came later: files without them load
-/// with those windows empty.
-const PAIR_TENSORS: [&str; 5] =
-    ["pairs.consecutive", "pairs.neighbour", "pairs.fit_order", "pairs.fit_residual", "pairs.state_neighbour"];
+/// `pairs.fit_residual` came later: files without it load with that window empty.
+const PAIR_TENSORS: [&str; 4] = ["pairs.consecutive", "pairs.neighbour", "pairs.fit_order", "pairs.fit_residual"];
 
 /// A state's parts: the JSON document and the named float32 tensors (the
 /// networks' borrowed from the critic, so a store writes them without copying).
@@ -299,7 +297,7 @@ impl Critic {
                 for (i, name) in PAIR_TENSORS.iter().enumerate() {
                     let window = match st.get(name)? {
                         Some(w) => w,
-                        None if matches!(*name, "pairs.fit_residual" | "pairs.state_neighbour") => Vec::new(), // absent in older files
+                        None if *name == "pairs.fit_residual" => Vec::new(), // absent in older files
                         None => return Err(StateError::Format(format!("tensor {name} missing"))),
                     };
                     g.pairs.set(i, &window);

@@ -446,18 +446,6 @@ impl CriticConfig {
         matches!(self.matrix_decoding(), Some((_, MatrixDecoder::Mixture)))
     }
 
-    /// Per column of the critic's input: whether it describes the state (obs or
-    /// next_obs), not the action.
-    pub fn state_columns(&self) -> Vec<bool> {
-        self.features
-            .iter()
-            .flat_map(|f| match f {
-                Feature::Action => vec![false; self.act_dim],
-                Feature::Obs | Feature::NextObs => vec![true; self.obs_dim],
-            })
-            .collect()
-    }
-
     /// Width of the critic's input vector.
     pub fn feature_dim(&self) -> usize {
         feature_width(&self.features, self.obs_dim, self.act_dim)

@@ -116,9 +116,6 @@ enum Carry {
 #[derive(Clone, Debug)]
 pub struct LatticeGdrc {
     pub(crate) input: usize,
-    /// Per feature column: it describes the state, not the action (the lattice's
-    /// state-neighbour pairs leave the action out).
-    pub(crate) state_columns: Vec<bool>,
     pub(crate) hidden: Vec<usize>,
     pub(crate) settings: ClassifierSettings,
     /// Recent observed rewards: their min and max bound the grid.
@@ -142,7 +139,6 @@ pub struct LatticeGdrc {
 impl LatticeGdrc {
     pub fn new(
         input: usize,
-        state_columns: Vec<bool>,
         hidden: Vec<usize>,
         settings: ClassifierSettings,
         range_window: usize,
@@ -151,7 +147,6 @@ impl LatticeGdrc {
     ) -> Self {
         LatticeGdrc {
             input,
-            state_columns,
             hidden,
             settings,
             rewards: RangeWindow::new(range_window),
@@ -190,7 +185,7 @@ impl LatticeGdrc {
     ) -> Option<Corrected> {
         let old = rewards.len() - fresh.min(rewards.len());
         self.rewards.push(&rewards[old..]);
-        self.pairs.push_round(x, self.input, rewards, fresh, &self.state_columns);
+        self.pairs.push_round(&x[old * self.input..], self.input, &rewards[old..]);
         let (lo, hi) = self.range();
         self.lattice = self.pairs.lattice(hi - lo);
         self.missed = if self.lattice.is_some() { 0 } else { self.missed.saturating_add(1) };
@@ -276,7 +271,7 @@ mod tests {
             decoding: Decoding::Mode { margin: 0.0 },
             seed: 3,
         };
-        LatticeGdrc::new(4, vec![true, true, true, false], vec![16], settings, 100_000, None, 0)
+        LatticeGdrc::new(4, vec![16], settings, 100_000, None, 0)
     }
 
     #[test]

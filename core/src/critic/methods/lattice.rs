@@ -40,8 +40,7 @@ pub struct Lattice {
 pub enum PairSource {
     /// Consecutive samples (consecutive env steps of one trajectory).
     Consecutive,
-    /// Each sample and its nearest neighbour in standardised feature space, among
-    /// the round's whole batch (a streaming session's replay window included).
+    /// Each sample and its nearest neighbour in standardised feature space.
     Neighbour,
     /// Neighbours in the order of a robust (Tukey biweight) least-squares fit of
     /// the reward on the features and their squares: with the perturbation's
@@ -52,16 +51,10 @@ pub enum PairSource {
     /// noise of a fit-order pair (one fit error, not the difference of two), so
     /// it shows finer lattices; the fit order stays for where the fit is biased.
     FitResidual,
-    /// As [`PairSource::Neighbour`] over the state features only (the action left
-    /// out): where the reward hardly depends on the action, the action's distance
-    /// drowns the state's. On Pendulum under a random policy (reward `0.001 u^2` in
-    /// the action) the pairs' lattice score at the true spacing was 0.22 with the
-    /// action and 0.92 without (`benchmarks/README.md`, "GDRC on exploration data").
-    StateNeighbour,
 }
 
-pub const PAIR_SOURCES: [PairSource; 5] =
-    [PairSource::Consecutive, PairSource::Neighbour, PairSource::FitOrder, PairSource::FitResidual, PairSource::StateNeighbour];
+pub const PAIR_SOURCES: [PairSource; 4] =
+    [PairSource::Consecutive, PairSource::Neighbour, PairSource::FitOrder, PairSource::FitResidual];
 
 /// A lattice is accepted at this confidence or above.
 pub const MIN_CONFIDENCE: f64 = 0.15;
@@ -80,11 +73,8 @@ const GRID: usize = 320;
 const SCORED: usize = 8000;
 /// Fewest jumping pairs a spacing needs before its score counts.
 const MIN_JUMPS: usize = 40;
-/// Distances a round's neighbour search computes at most (queries x pool), and the
-/// most recent rows of the batch it searches among: a round queries its fresh rows
-/// (the most recent, as many as the budget allows) against the whole batch.
-const NEIGHBOUR_BUDGET: usize = 4096 * 4096;
-const NEIGHBOUR_POOL: usize = 16_384;
+/// Rows whose neighbours are searched per round (the most recent).
+const NEIGHBOUR_ROWS: usize = 4096;
 /// Points of the fine search around a coarse candidate ([`best_near`]): the coarse
 /// grid is geometric with ratio `r`, so its neighbours lie a factor `r` apart; 41
 /// points over `+-(r - 1)` put the fine step near 5% of that gap, well inside the
@@ -108,7 +98,7 @@ const MULTIPLE_WIDTH: f64 = 0.02;
 const MULTIPLE_KEEPS: f64 = 0.9;
 
 /// Differences of observed rewards over pairs from `source`, for a round of
-/// `rewards` with features `x` (`[rows, width]`), every row new and a state feature.
+/// `rewards` with features `x` (`[rows, width]`).
 pub fn pair_differences(source: PairSource, x: &[f32], width: usize, rewards: &[f32]) -> Vec<f32> {
     let fit = uses_fit(source).then(|| robust_fit(&standardised(x, width), width, rewards));
     differences(source, x, width, rewards, fit.as_deref())
@@ -123,7 +113,11 @@ fn differences(source: PairSource, x: &[f32], width: usize, rewards: &[f32], fit
     let rows = rewards.len();
     match source {
         PairSource::Consecutive => rewards.windows(2).map(|w| w[1] - w[0]).collect(),
-        PairSource::Neighbour | PairSource::StateNeighbour => neighbour_differences(x, width, rewards, rows, None),
+        PairSource::Neighbour => {
+            let from = rows.saturating_sub(NEIGHBOUR_ROWS);
+            let z = standardised(&x[from * width..], width);
+            nearest_neighbours(&z, width).into_iter().enumerate().map(|(i, j)| rewards[from + i] - rewards[from + j]).collect()
+        }
         PairSource::FitOrder => {
             let fit = fit.expect("fit sources get the fit");
             let mut order: Vec<usize> = (0..rows).collect();
@@ -135,28 +129,6 @@ fn differences(source: PairSource, x: &[f32], width: usize, rewards: &[f32], fit
             rewards.iter().zip(fit).map(|(&r, &f)| (r as f64 - f) as f32).collect()
         }
     }
-}
-
-/// Differences of the last `fresh` rows' rewards (as many as [`NEIGHBOUR_BUDGET`]
-/// allows) and their nearest neighbours' among the batch's most recent
-/// [`NEIGHBOUR_POOL`] rows, over the `columns` of the features that are true (all
-/// without them).
-fn neighbour_differences(x: &[f32], width: usize, rewards: &[f32], fresh: usize, columns: Option<&[bool]>) -> Vec<f32> {
-    let rows = rewards.len();
-    let pool = rows.min(NEIGHBOUR_POOL);
-    let start = rows - pool;
-    let queries = fresh.min(pool).min(NEIGHBOUR_BUDGET / pool.max(1));
-    if pool < 2 || queries == 0 {
-        return Vec::new();
-    }
-    let kept: Vec<usize> = (0..width).filter(|&c| columns.is_none_or(|m| m[c])).collect();
-    let selected: Vec<f32> = x[start * width..].chunks_exact(width).flat_map(|row| kept.iter().map(|&c| row[c])).collect();
-    let z = standardised(&selected, kept.len());
-    nearest_in(&z, kept.len(), pool - queries)
-        .into_iter()
-        .enumerate()
-        .map(|(i, j)| rewards[start + pool - queries + i] - rewards[start + j])
-        .collect()
 }
 
 /// Columns scaled to zero mean and unit variance (constant columns to zero).
@@ -180,13 +152,7 @@ fn standardised(x: &[f32], width: usize) -> Vec<f32> {
 /// over a column-major copy, so the sums run across rows in vector lanes (a
 /// row-by-row loop spent a sixth of a default GDRC round here) and add the same
 /// terms in the same order as that loop: the neighbours are the same.
-#[cfg(test)]
 fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
-    nearest_in(z, width, 0)
-}
-
-/// [`nearest_neighbours`] of the rows from `first` on, each among all rows.
-fn nearest_in(z: &[f32], width: usize, first: usize) -> Vec<usize> {
     if width == 0 {
         return Vec::new();
     }
@@ -198,7 +164,7 @@ fn nearest_in(z: &[f32], width: usize, first: usize) -> Vec<usize> {
         }
     }
     let mut dist = vec![0.0f32; rows];
-    (first..rows)
+    (0..rows)
         .map(|i| {
             dist.fill(0.0);
             for (&a, column) in z[i * width..(i + 1) * width].iter().zip(columns.chunks_exact(rows)) {
@@ -428,25 +394,12 @@ impl PairWindows {
         PairWindows { capacity, diffs: vec![VecDeque::new(); PAIR_SOURCES.len()] }
     }
 
-    /// Adds one round's pairs of every source: `x` (`[rows, width]`) and `rewards` are
-    /// the round's batch, of which the last `fresh` rows are new. Pairs are taken among
-    /// the new rows, except neighbours, which are searched for them among all rows.
-    /// `state[c]`: feature column `c` describes the state (not the action); the state
-    /// neighbours are searched over those columns (none where every column is one).
-    pub fn push_round(&mut self, x: &[f32], width: usize, rewards: &[f32], fresh: usize, state: &[bool]) {
-        let old = rewards.len() - fresh.min(rewards.len());
-        let (new_x, new_rewards) = (&x[old * width..], &rewards[old..]);
+    /// Adds one round's pairs of every source.
+    pub fn push_round(&mut self, x: &[f32], width: usize, rewards: &[f32]) {
         // One fit serves both fit sources.
-        let fit = robust_fit(&standardised(new_x, width), width, new_rewards);
-        let has_action = state.iter().any(|&s| !s) && state.iter().any(|&s| s);
+        let fit = robust_fit(&standardised(x, width), width, rewards);
         for (window, &source) in self.diffs.iter_mut().zip(&PAIR_SOURCES) {
-            let pairs = match source {
-                PairSource::Neighbour => neighbour_differences(x, width, rewards, fresh, None),
-                PairSource::StateNeighbour if has_action => neighbour_differences(x, width, rewards, fresh, Some(state)),
-                PairSource::StateNeighbour => Vec::new(),
-                _ => differences(source, new_x, width, new_rewards, uses_fit(source).then_some(&fit[..])),
-            };
-            window.extend(pairs);
+            window.extend(differences(source, x, width, rewards, uses_fit(source).then_some(&fit[..])));
             let overflow = window.len().saturating_sub(self.capacity);
             window.drain(..overflow);
         }
@@ -563,51 +516,6 @@ mod tests {
             let z: Vec<f32> = (0..rows * width).map(|_| rng.random_range(-3.0f32..3.0)).collect();
             assert_eq!(nearest_neighbours(&z, width), nearest_neighbours_by_rows(&z, width), "{rows}x{width}");
         }
-    }
-
-    #[test]
-    fn state_neighbours_find_a_lattice_the_action_hides() {
-        // The reward a smooth function of a 2-d state; three action columns it ignores.
-        let mut rng = ChaCha8Rng::seed_from_u64(8);
-        let (rows, width, l) = (4000, 5, 0.5f32);
-        let x: Vec<f32> = (0..rows * width).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        let r: Vec<f32> = x
-            .chunks_exact(width)
-            .map(|v| {
-                let truth = 2.0 * v[0] + v[1] * v[1];
-                truth + if rng.random::<f64>() < 0.6 { l * rng.random_range(-3i32..=3) as f32 } else { 0.0 }
-            })
-            .collect();
-        let state = [true, true, false, false, false];
-        let mut w = PairWindows::new(80_000);
-        w.push_round(&x, width, &r, rows, &state);
-        let at = |source: PairSource| {
-            let i = PAIR_SOURCES.iter().position(|&p| p == source).unwrap();
-            let diffs: Vec<f32> = w.diffs[i].iter().copied().collect();
-            score(&diffs, l as f64).0
-        };
-        let (with_action, state_only) = (at(PairSource::Neighbour), at(PairSource::StateNeighbour));
-        assert!(state_only > 0.5 && state_only > with_action + 0.2, "state {state_only:.3}, with the action {with_action:.3}");
-        let found = w.lattice(span(&r)).expect("a lattice");
-        assert!((found.spacing / l as f64 - 1.0).abs() < 0.01, "{found:?}");
-        // Without action columns the state source adds nothing (it would repeat Neighbour).
-        let mut all_state = PairWindows::new(80_000);
-        all_state.push_round(&x, width, &r, rows, &[true; 5]);
-        assert!(all_state.diffs[PAIR_SOURCES.iter().position(|&p| p == PairSource::StateNeighbour).unwrap()].is_empty());
-    }
-
-    #[test]
-    fn fresh_rows_find_their_neighbours_among_the_replayed_ones() {
-        // 3000 replayed rows and 1000 fresh: each fresh row's neighbour may be an old row.
-        let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let (rows, fresh) = (4000, 1000);
-        let x: Vec<f32> = (0..rows).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        let r: Vec<f32> = x.clone();
-        let d = neighbour_differences(&x, 1, &r, fresh, None);
-        assert_eq!(d.len(), fresh, "one pair per fresh row");
-        let mean_gap = d.iter().map(|v| v.abs() as f64).sum::<f64>() / d.len() as f64;
-        // Among 4000 uniform points the nearest is ~1/4000 * 2 / 2 away on average; among 1000, 4x that.
-        assert!(mean_gap < 1.0 / 1500.0, "mean gap {mean_gap}");
     }
 
     #[test]
