@@ -240,9 +240,6 @@ def _progress(grid: Grid, records: Sequence[dict[str, Any]], baselines: Sequence
     done = {r["key"] for r in records}
     lines = ["| arm | listed | done |", "|---|---|---|"]
     for arm in grid.arms:
-        if arm == "trusted":
-            lines.append("| trusted | (the capability does not exist yet) | 0 |")
-            continue
         keys = {runner.run_key(s) for s in runs(grid, arm, kept)}
         lines.append(f"| {arm} | {len(keys)} | {len(keys & done)} |")
     lines += ["", *(f"Screened out, as registered: {t}: {verdicts[t]}." for t in dropped)]

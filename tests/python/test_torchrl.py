@@ -91,6 +91,11 @@ def test_training_needs_rounds(client):
     with pytest.raises(ValueError, match="round_size"):
         RewardCorrection(no_rounds)
     RewardCorrection(no_rounds, training=False)  # correcting only needs no rounds
+    # chunk= sizes background calls; stepping synchronously would make every step a round.
+    env = TransformedEnv(flip_env(), RewardCorrection(no_rounds, pipelined=False, chunk=500))
+    with pytest.raises(ValueError, match="pipelined=False sends every step"):
+        env.rollout(5)
+    assert no_rounds.stats().rounds == 0
 
 
 def test_the_docs_example_runs_as_written(tmp_path):

@@ -84,6 +84,9 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         observed = _rows(reward, dims).reshape(-1)
         nxt = _rows(next_tensordict.get(self.observation_key), dims) if self._uses_next_obs else None
         train_now = self._rounds is not None and not self.pipelined
+        if train_now and self.session.round_size is None:
+            # chunk= sizes the background calls only: without round_size each step would be a round.
+            raise ValueError("pipelined=False sends every step for training: the session needs round_size=...")
         answer = self.session.correction(obs, actions, observed, nxt, train_now)
         self._trained_in_step += len(observed) if train_now else 0
         if self._rounds is not None and self.pipelined:
