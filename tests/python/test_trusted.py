@@ -153,3 +153,20 @@ def test_vector_wrapper_sends_trusted_rewards_as_anchors(client, pipelined):
     wrapped.close()
     assert checked > 20
     assert session.stats().anchors == checked
+
+
+@pytest.mark.parametrize("pipelined", [False, True])
+def test_ppo_callback_sends_trusted_rewards_as_anchors(client, pipelined):
+    from stable_baselines3 import PPO
+
+    from reward_critic.sb3 import RewardCorrectionCallback
+
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2.0, 2.0), hidden=[32], seed=1)
+    venv = DummyVecEnv([lambda i=i: TrustedVecEnvFactory.make(i) for i in range(2)])
+    callback = RewardCorrectionCallback(session, pipelined=pipelined)
+    PPO("MlpPolicy", venv, n_steps=256, n_epochs=1, seed=0).learn(1024, callback=callback)  # two rollouts of 512
+    given = np.stack([s[4] for s in callback._steps])
+    mask = np.stack([s[5] for s in callback._steps])
+    assert mask.sum() > 5
+    np.testing.assert_array_equal(callback.last_corrected[mask], given[mask], "a trusted step keeps its true reward in the buffer")
+    assert session.stats().anchors >= int(mask.sum()), "the last rollout's anchors were kept (and the first's)"

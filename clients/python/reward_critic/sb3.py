@@ -90,6 +90,9 @@ class RewardCorrectionCallback(BaseCallback):
     untrained critic (GDRC passes it through). With ``merge_rounds`` it never waits: a
     rollout that ends while a round trains goes with the next rollout's round.
 
+    Trusted anchors: a step whose ``infos[i]["trusted_reward"]`` holds env ``i``'s true
+    reward sends it as trusted; the buffer then holds that true reward for the step.
+
     :param session: a session without ``round_size`` (one round per rollout).
     :param pipelined: train each round in the background (see above).
     :param merge_rounds: pipelined: never wait for a round (rounds may hold several rollouts).
@@ -105,7 +108,9 @@ class RewardCorrectionCallback(BaseCallback):
         self.pipelined = pipelined
         self.merge_rounds = merge_rounds
         self._rounds: BackgroundRounds | None = None
-        self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = []
+        # Per step: obs, action features, the rewards SB3 stored, next_obs, the rewards to
+        # send (a trusted step's true one) and the trusted mask.
+        self._steps: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]] = []
         #: Observed and corrected rewards of the latest rollout, ``[n_steps, n_envs]``, and the
         #: server's whole answer for it.
         self.last_observed: np.ndarray | None = None
@@ -133,7 +138,8 @@ class RewardCorrectionCallback(BaseCallback):
         # Copy: SB3 adds the timeout bootstrap to this very array after this call.
         rewards = np.array(loc["rewards"], dtype=np.float32, copy=True)
         nxt = flat_obs(_next_obs(loc["new_obs"], loc["dones"], loc["infos"]), n) if _uses_next_obs(self.session) else None
-        self._steps.append((obs, acts, rewards, nxt))
+        trusted, given = trusted_rewards(loc["infos"], rewards)
+        self._steps.append((obs, acts, rewards, nxt, given, trusted if trusted is not None else np.zeros(n, dtype=bool)))
         return True
 
     def _on_rollout_end(self) -> None:
@@ -143,10 +149,13 @@ class RewardCorrectionCallback(BaseCallback):
         acts = np.concatenate([s[1] for s in self._steps])
         observed = np.stack([s[2] for s in self._steps])  # [n_steps, n_envs]
         nxt = np.concatenate([s[3] for s in self._steps]) if self._steps[0][3] is not None else None
-        flat = observed.reshape(-1)
-        answer = self.session.correction(obs, acts, flat, next_obs=nxt, train=self._rounds is None)
+        # What is sent: the observed rewards, a trusted step's true one in its place.
+        flat = np.stack([s[4] for s in self._steps]).reshape(-1)
+        mask = np.stack([s[5] for s in self._steps]).reshape(-1)
+        trusted = mask if mask.any() else None
+        answer = self.session.correction(obs, acts, flat, next_obs=nxt, train=self._rounds is None, trusted=trusted)
         if self._rounds is not None:
-            self._rounds.submit(obs=obs, actions=acts, rewards=flat, next_obs=nxt)
+            self._rounds.submit(obs=obs, actions=acts, rewards=flat, next_obs=nxt, trusted=trusted)
         self.last_answer = answer
         corrected = answer.rewards.reshape(observed.shape)
         buffer = self.model.rollout_buffer
