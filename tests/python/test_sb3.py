@@ -141,6 +141,27 @@ def test_dqn_cartpole_flip_through_the_vec_wrapper(client):
     assert st.rounds == rounds and st.pending_samples == session.stats().pending_samples
 
 
+def test_pipelined_vec_wrapper_trains_in_the_background_and_corrects_with_the_committed_critic(client):
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(64, 64), round_size=500)
+    venv = VecRewardCorrection(cartpole_flip(), session, pipelined=True)
+    calls = []
+    real = session.correction
+    session.correction = lambda *a, **kw: calls.append(kw.get("train", a[4] if len(a) > 4 else True)) or real(*a, **kw)
+    rec = Record()
+    model = DQN("MlpPolicy", venv, **DQN_KW)
+    model.learn(total_timesteps=3000, callback=rec)
+    venv.flush()
+    # Every step was an inference call; training went as background calls of one round each.
+    st = session.stats()
+    assert st.rounds == 6 and st.samples_seen == 3000 and venv.trained == 3000
+    assert calls.count(False) == 3000 and calls.count(True) == 6, (calls.count(False), calls.count(True))
+    given, true, observed = (np.array(v[1500:]) for v in (rec.given, rec.true, rec.observed))  # the critic has trained
+    assert np.mean(given == true) > 0.95 and np.mean(observed == true) < 0.8, (np.mean(given == true), np.mean(observed == true))
+    stored = model.replay_buffer.rewards[: model.replay_buffer.pos, 0]
+    assert np.array_equal(stored, np.array(rec.given[: len(stored)], dtype=np.float32))
+    venv.close()
+
+
 def test_replay_relabelling_dqn_cartpole(client):
     session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(64, 64))
     cb = ReplayRelabelCallback(session, every=1000, window=4000)

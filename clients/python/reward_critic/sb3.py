@@ -184,16 +184,28 @@ class VecRewardCorrection(VecEnvWrapper):
     reward sends it as trusted (``Session.correct(..., trusted=)``): it comes back as
     given, and the session keeps it as an anchor.
 
+    Pipelined (``pipelined=True``, opt-in): each step is corrected at once by the critic the
+    server has committed (an inference call), and the steps go to the server for training
+    from a background thread, one round (``round_size`` steps) per call
+    (:mod:`reward_critic.pipeline`). A step that completes a round then no longer waits for
+    it; the price is that no step is corrected by a critic trained on itself. Call
+    :meth:`close` (or :meth:`flush`) to send the steps still queued.
+
     :param session: a session with ``round_size`` while ``training``.
+    :param pipelined: train in the background (see above); default False, each step a
+        training call that waits for the round it completes.
     """
 
-    def __init__(self, venv: VecEnv, session: Session, training: bool = True) -> None:
+    def __init__(self, venv: VecEnv, session: Session, training: bool = True, *, pipelined: bool = False) -> None:
         super().__init__(venv)
         check_dims(session.config, venv.observation_space, venv.action_space, "VecRewardCorrection")
         if training and session.round_size is None:
             raise ValueError("VecRewardCorrection trains per step: create the session with round_size=...")
         self.session = session
         self.training = training
+        self.pipelined = pipelined
+        self._rounds = BackgroundRounds(session, session.round_size) if pipelined else None
+        self._trained_in_step = 0  # samples sent by training calls from step_wait itself
         self._obs: VecEnvObs | None = None
         self._actions: np.ndarray | None = None
         self._original: npt.NDArray[np.float32] | None = None
@@ -219,14 +231,14 @@ class VecRewardCorrection(VecEnvWrapper):
         observed = np.asarray(rewards, dtype=np.float32)
         assert self._actions is not None, "step_async sets the actions before step_wait"
         trusted, given = trusted_rewards(infos, observed)
-        answer = self.session.correction(
-            flat_obs(self._obs, n),
-            action_features(self._actions, self.action_space),
-            given,
-            next_obs=nxt,
-            train=self.training,
-            trusted=trusted,
-        )
+        step_obs, step_actions = flat_obs(self._obs, n), action_features(self._actions, self.action_space)
+        background = self._rounds is not None and self.training
+        answer = self.session.correction(step_obs, step_actions, given, next_obs=nxt, train=self.training and not background, trusted=trusted)
+        if background:
+            assert self._rounds is not None
+            self._rounds.submit(obs=step_obs, actions=step_actions, rewards=given, next_obs=nxt, trusted=trusted)
+        elif self.training:
+            self._trained_in_step += n
         corrected = answer.rewards
         for i in range(n):
             infos[i]["observed_reward"] = float(observed[i])
@@ -238,6 +250,23 @@ class VecRewardCorrection(VecEnvWrapper):
         self._original = observed
         self._obs = new_obs
         return new_obs, corrected.astype(np.float32), dones, infos
+
+    @property
+    def trained(self) -> int:
+        """Steps' samples sent for training so far (pipelined: queued ones not yet counted)."""
+        return (self._rounds.sent if self._rounds is not None else 0) + self._trained_in_step
+
+    def flush(self) -> None:
+        """Pipelined: sends the steps still queued for training and waits for them."""
+        if self._rounds is not None:
+            self._rounds.flush()
+
+    def close(self) -> None:
+        try:
+            if self._rounds is not None:
+                self._rounds.close()
+        finally:
+            self.venv.close()
 
     def get_original_reward(self) -> npt.NDArray[np.float32]:
         """The observed rewards of the latest step."""
