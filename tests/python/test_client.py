@@ -319,3 +319,20 @@ def test_a_session_config_creates_a_session_with_the_same_settings(client, kw):
     assert again.id != first.id and again.config == first.config
     changed = client.create_session_from(dataclasses.replace(first.config, seed=first.config.seed + 5))
     assert changed.config == dataclasses.replace(first.config, seed=first.config.seed + 5)
+
+
+def test_create_session_settings_are_keyword_only_and_positional_ones_warn(client):
+    s = client.create_session(3, 1, method="drc", n_bins=4, reward_range=(0.0, 4.0), seed=5)
+    assert (s.config.method, s.config.n_bins, s.config.seed) == ("drc", 4, 5)
+    with pytest.warns(DeprecationWarning, match="by keyword"):
+        old = client.create_session(3, 1, "drc", ("obs", "action"), 4, (0.0, 4.0), seed=5)
+    assert (old.config.method, old.config.n_bins, old.config.reward_range, old.config.seed) == ("drc", 4, (0.0, 4.0), 5)
+    with pytest.raises(TypeError, match="both by position and by keyword"), pytest.warns(DeprecationWarning):
+        client.create_session(3, 1, "drc", method="re")
+    # A session's settings round-trip through create_session_from without a warning.
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = client.create_session_from(old.config)
+    assert again.config == old.config

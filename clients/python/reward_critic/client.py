@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import queue
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal, Protocol, TypeVar, cast, overload
@@ -598,6 +600,12 @@ class _Stub(Protocol):
     GetHistory: grpc.UnaryUnaryMultiCallable[pb.GetHistoryRequest, pb.GetHistoryResponse]
 
 
+#: ``create_session``'s settings that could once be passed by position, in that order.
+_LEGACY_POSITIONAL = (
+    "method", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "round_size", "replay", "seed",
+)
+
+
 class Client:
     """A connection to a reward-critic server.
 
@@ -669,6 +677,7 @@ class Client:
         self,
         obs_dim: int,
         act_dim: int,
+        *legacy: Any,
         method: Method = "gdrc",
         features: Sequence[Feature] = ("obs", "action"),
         n_bins: int | None = None,
@@ -681,7 +690,6 @@ class Client:
         round_size: int | None = None,
         replay: int | None = None,
         seed: int = 0,
-        *,
         loss: Loss | None = None,
         selector: Selector | None = None,
         vote_decay: float | None = None,
@@ -729,8 +737,14 @@ class Client:
         :param ttl: seconds: the server deletes the session once it had no call for this long
             (for jobs that may end without deleting it; whole seconds, at least 1). ``None``:
             the server's ``--session-ttl`` (off by default).
+        Every setting after ``act_dim`` is keyword-only. Passing ``method`` to ``seed``
+        positionally, in their old order, still works but warns (``DeprecationWarning``) and
+        goes in the next release.
+
         :raises InvalidArgument: naming the bad setting.
         """
+        if legacy:
+            return self._create_session_positional(obs_dim, act_dim, legacy, {k: v for k, v in locals().items() if k in _SETTINGS})
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
         if n_bins is not None:
             c.n_bins = int(n_bins)
@@ -776,6 +790,23 @@ class Client:
         msg = self._call(self._stub.CreateSession, pb.CreateSessionRequest(config=c, ttl_seconds=ttl_seconds))
         return self._session(msg)
 
+    def _create_session_positional(self, obs_dim: int, act_dim: int, legacy: tuple[Any, ...], given: dict[str, Any]) -> Session:
+        """``create_session`` called with settings by position (deprecated)."""
+        if len(legacy) > len(_LEGACY_POSITIONAL):
+            raise TypeError(f"create_session takes at most {2 + len(_LEGACY_POSITIONAL)} positional arguments, got {2 + len(legacy)}")
+        warnings.warn(
+            "create_session: pass the settings after obs_dim and act_dim by keyword; positional settings are "
+            "deprecated and go in the next release",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        defaults = _CREATE_DEFAULTS
+        named = dict(zip(_LEGACY_POSITIONAL, legacy))
+        twice = [k for k in named if _differs(given[k], defaults[k])]
+        if twice:
+            raise TypeError(f"create_session got {twice[0]!r} both by position and by keyword")
+        return self.create_session(obs_dim, act_dim, **{**given, **named})
+
     def create_session_from(self, config: SessionConfig, *, ttl: float | None = None) -> Session:
         """Creates a session with the settings of ``config``, as another session reports
         them (``session.config``) or as :func:`dataclasses.replace` changed them: a fresh
@@ -785,9 +816,10 @@ class Client:
         """
         c = config
         return self.create_session(
-            c.obs_dim, c.act_dim, cast(Method, c.method), cast(Sequence[Feature], c.features), c.n_bins, c.reward_range,
-            c.candidates or None, c.confusion_matrix, c.hidden or None, c.lr if c.lr is not None else 1e-3, c.train_steps,
-            c.round_size, c.replay, c.seed,
+            c.obs_dim, c.act_dim, method=cast(Method, c.method), features=cast(Sequence[Feature], c.features), n_bins=c.n_bins,
+            reward_range=c.reward_range, candidates=c.candidates or None, confusion_matrix=c.confusion_matrix,
+            hidden=c.hidden or None, lr=c.lr if c.lr is not None else 1e-3, train_steps=c.train_steps,
+            round_size=c.round_size, replay=c.replay, seed=c.seed,
             loss=cast(Loss, c.loss) if c.loss else None, selector=cast(Selector, c.selector) if c.selector else None,
             vote_decay=c.vote_decay, range_percentiles=c.range_percentiles,
             range_estimate=cast(RangeEstimate, c.range_estimate) if c.range_estimate else None,
@@ -826,3 +858,20 @@ class Client:
 
 
 __all__ = ["Client", "Correction", "CorrectStream", "RewardCriticError", "Session", "SessionStats"]
+
+
+#: ``create_session``'s keyword settings and their defaults (read from its signature).
+_CREATE_DEFAULTS: dict[str, Any] = {
+    name: p.default for name, p in inspect.signature(Client.create_session).parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY
+}
+_SETTINGS = frozenset(_CREATE_DEFAULTS)
+
+
+def _differs(value: Any, default: Any) -> bool:
+    """Whether a keyword setting was given (differs from its default; arrays count as given)."""
+    if value is default:
+        return False
+    try:
+        return bool(value != default)
+    except (TypeError, ValueError):
+        return True
