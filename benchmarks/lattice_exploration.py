@@ -6,7 +6,7 @@ rewards within 5% of a bin of the truth, as the agent got them (corrected by the
 committed before the round, as VecRewardCorrection does for all but a round's last step)
 and as observed.
 
-    python benchmarks/lattice_exploration.py --server ADDR [--seeds 0 1] [--steps 20000]
+    python benchmarks/lattice_exploration.py --server ADDR [--seeds 0 1] [--steps 20000] [--trusted 0.01]
 
 Prints one line per round and a summary per setting; ``--out FILE`` writes JSON lines.
 """
@@ -53,6 +53,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--out")
     ap.add_argument("--session", default="{}", help="extra create_session keywords, as JSON")
+    ap.add_argument("--trusted", type=float, default=0.0, help="share of steps sent as trusted (their true reward); scored on the others")
     args = ap.parse_args()
     tol = 0.05 * (RANGE[1] - RANGE[0]) / N_BINS
     extra = json.loads(args.session)
@@ -63,13 +64,17 @@ def main() -> None:
                 d = rollout(kind, omega, seed, args.steps)
                 s = client.create_session(obs_dim=3, act_dim=1, round_size=ROUND, replay=REPLAY, seed=seed, **extra)
                 got, seen, found = [], [], 0
+                checked = np.random.default_rng(10_000 + seed).random(args.steps) < args.trusted
+                sent = np.where(checked, d["true"], d["observed"])
                 for r0 in range(0, args.steps, ROUND):
                     sl = slice(r0, r0 + ROUND)
-                    given = s.correct(d["obs"][sl], d["actions"][sl], d["observed"][sl], train=False)
-                    s.correct(d["obs"][sl], d["actions"][sl], d["observed"][sl], train=True)
+                    mask = checked[sl] if args.trusted else None
+                    given = s.correct(d["obs"][sl], d["actions"][sl], sent[sl], train=False, trusted=mask)
+                    s.correct(d["obs"][sl], d["actions"][sl], sent[sl], train=True, trusted=mask)
                     st = s.stats()
-                    right = float(np.mean(np.abs(given - d["true"][sl]) < tol))
-                    observed = float(np.mean(np.abs(d["observed"][sl] - d["true"][sl]) < tol))
+                    scored = ~checked[sl]  # the trusted rows are right by construction
+                    right = float(np.mean(np.abs(given - d["true"][sl])[scored] < tol))
+                    observed = float(np.mean(np.abs(d["observed"][sl] - d["true"][sl])[scored] < tol))
                     found += st.regime in ("lattice", "held")
                     got.append(right)
                     seen.append(observed)
