@@ -75,7 +75,7 @@ def test_anchors_decode_a_row_whose_mode_is_wrong(client):
     assert right[0.03] > 0.8, right
 
 
-def test_trusted_flags_are_checked_and_kept_across_a_restart(tmp_path):
+def test_trusted_flags_are_checked_and_kept_across_a_kill(tmp_path):
     from conftest import Server
 
     server = Server(tmp_path, "--max-batch-samples", "50000")
@@ -92,7 +92,10 @@ def test_trusted_flags_are_checked_and_kept_across_a_restart(tmp_path):
                 out = stream.correct(obs, act, np.where(trusted, true, observed), trusted=trusted)
             np.testing.assert_array_equal(out[trusted], true[trusted])
             sid = s.id
-        server.restart()
+        # SIGKILL: nothing is saved on the way down, so the buffered flags come back from the sample log.
+        server.proc.kill()
+        server.proc.wait(timeout=30)
+        server.start()
         with rc.Client(server.address) as c:
             s = c.get_session(sid)
             assert s.stats().pending_samples == 600
