@@ -70,12 +70,9 @@ pub fn samples_from_pb(req: &pb::CorrectRequest, rows: usize, c: &CriticConfig) 
         obs: tensor("obs", req.obs.as_ref(), rows, Some(c.obs_dim))?,
         actions: tensor("actions", req.actions.as_ref(), rows, Some(c.act_dim))?,
         next_obs: req.next_obs.as_ref().map(|t| tensor("next_obs", Some(t), rows, Some(c.obs_dim))).transpose()?,
-        // Empty while no row is trusted (the length is checked with the samples).
-        trusted: if req.trusted.iter().any(|&t| t) { req.trusted.clone() } else { Vec::new() },
+        // Its length is the core's check of the samples (`Batch::check`), as the values' are.
+        trusted: req.trusted.clone(),
     };
-    if !req.trusted.is_empty() && req.trusted.len() != rows {
-        return Err(invalid("trusted", format!("{} flags for {rows} rewards (one per reward)", req.trusted.len())));
-    }
     for (field, v) in [("terminated", &req.terminated), ("truncated", &req.truncated)] {
         if !v.is_empty() && v.len() != rows {
             return Err(invalid(field, format!("{} flags for {rows} samples", v.len())));

@@ -744,7 +744,7 @@ class Client:
         :raises InvalidArgument: naming the bad setting.
         """
         if legacy:
-            return self._create_session_positional(obs_dim, act_dim, legacy, {k: v for k, v in locals().items() if k in _SETTINGS})
+            return self._create_session_positional(obs_dim, act_dim, legacy, {k: v for k, v in locals().items() if k in _CREATE_DEFAULTS})
         c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
         if n_bins is not None:
             c.n_bins = int(n_bins)
@@ -864,7 +864,6 @@ __all__ = ["Client", "Correction", "CorrectStream", "RewardCriticError", "Sessio
 _CREATE_DEFAULTS: dict[str, Any] = {
     name: p.default for name, p in inspect.signature(Client.create_session).parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY
 }
-_SETTINGS = frozenset(_CREATE_DEFAULTS)
 
 
 def _differs(value: Any, default: Any) -> bool:

@@ -251,8 +251,8 @@ impl Critic {
             // Only trusted rows: nothing to train on; the anchors still refine the rows.
             self.refresh_anchors();
             self.samples_seen += new_samples;
-            let trusted = batch.len() as u64;
-            return Some(Correction { rewards: batch.rewards.to_vec(), corrected: self.rounds > 0, held: 0, unsure: 0, trusted });
+            let (rewards, corrected, trusted) = (batch.rewards.to_vec(), self.rounds > 0, batch.trusted_count());
+            return Some(Correction { rewards, corrected, held: 0, unsure: 0, trusted });
         }
         let anchors = &self.anchors;
         let corrected = match &mut self.model {
@@ -270,8 +270,7 @@ impl Critic {
         let Corrected { rewards, held, unsure } = corrected?;
         self.samples_seen += new_samples;
         self.rounds += 1;
-        let (rewards, trusted) = Noisy::merge(batch, rewards);
-        Some(Correction { rewards, corrected: true, held, unsure, trusted })
+        Some(Correction { rewards: Noisy::merge(batch, rewards), corrected: true, held, unsure, trusted: batch.trusted_count() })
     }
 
     /// Re-estimates the anchors' confusion rows with the current critic (DRC/GDRC).
@@ -303,7 +302,7 @@ impl Critic {
     pub fn correct_checked(&self, checked: &Checked) -> Correction {
         assert!(checked.fits(&self.config), "a batch checked against another config");
         let batch = checked.batch();
-        let trusted = batch.trusted.map_or(0, |t| t.iter().filter(|&&b| b).count() as u64);
+        let trusted = batch.trusted_count();
         if self.rounds == 0 {
             return Correction { rewards: batch.rewards.to_vec(), corrected: false, held: 0, unsure: 0, trusted };
         }
@@ -323,8 +322,7 @@ impl Critic {
             Model::Classifier(c) => c.correct(x, rewards).expect("a round has run"),
             Model::Lattice(g) => g.correct(x, rewards),
         };
-        let (rewards, trusted) = Noisy::merge(batch, rewards);
-        Correction { rewards, corrected: true, held, unsure, trusted }
+        Correction { rewards: Noisy::merge(batch, rewards), corrected: true, held, unsure, trusted }
     }
 
     /// DRC with a known confusion matrix, diagnostics: the batch corrected as
@@ -476,16 +474,15 @@ impl Noisy {
     }
 
     /// The batch's rewards with the untrusted ones replaced by their corrections, in
-    /// order, and the count of trusted rows (returned as given).
-    fn merge(batch: &Batch, corrected: Vec<f32>) -> (Vec<f32>, u64) {
-        let Some(mask) = batch.trusted.filter(|_| batch.any_trusted()) else { return (corrected, 0) };
+    /// order (the trusted ones as given).
+    fn merge(batch: &Batch, corrected: Vec<f32>) -> Vec<f32> {
+        let Some(mask) = batch.trusted.filter(|_| batch.any_trusted()) else { return corrected };
         let mut corrected = corrected.into_iter();
-        let out = batch
+        batch
             .rewards
             .iter()
             .zip(mask)
             .map(|(&given, &trusted)| if trusted { given } else { corrected.next().expect("one correction per untrusted row") })
-            .collect();
-        (out, mask.iter().filter(|&&t| t).count() as u64)
+            .collect()
     }
 }

@@ -96,6 +96,11 @@ impl<'a> Batch<'a> {
         self.trusted.is_some_and(|t| t.iter().any(|&b| b))
     }
 
+    /// How many rows are trusted.
+    pub fn trusted_count(&self) -> u64 {
+        self.trusted.map_or(0, |t| t.iter().filter(|&&b| b).count() as u64)
+    }
+
     /// The critic input `[B, feature_dim]`: the config's features concatenated.
     pub fn features(&self, config: &CriticConfig) -> Vec<f32> {
         let rows = self.len();

@@ -19,7 +19,8 @@ pub struct Samples {
     /// Kept only when the session's features use it.
     pub next_obs: Option<Vec<f32>>,
     pub rewards: Vec<f32>,
-    /// Trusted rows ([`Batch::trusted`]): empty while none is, else one flag per reward.
+    /// Trusted rows ([`Batch::trusted`]): empty when no flags were given (the streaming
+    /// buffer: while none of its rows is trusted), else one flag per reward.
     pub trusted: Vec<bool>,
 }
 
@@ -53,7 +54,7 @@ impl Samples {
         if let (Some(mine), Some(theirs)) = (&mut self.next_obs, b.next_obs) {
             mine.extend_from_slice(theirs);
         }
-        match b.trusted.filter(|t| t.iter().any(|&x| x)) {
+        match b.trusted.filter(|_| b.any_trusted()) {
             Some(t) => {
                 // The first trusted rows: the rows before them were not.
                 self.trusted.resize(self.rewards.len(), false);
