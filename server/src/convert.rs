@@ -289,6 +289,8 @@ fn self_check_to_pb(c: &SelfCheck, bins: Option<u32>) -> pb::SelfCheck {
         floor_noise: c.floor_noise,
         confident_agreement: c.confident_agreement,
         temperature: c.temperature,
+        break_even: c.break_even(bins.unwrap_or(2) as usize),
+        pair_agreement: c.pair_agreement,
     }
 }
 
@@ -313,6 +315,7 @@ pub fn record_to_pb(r: &RoundRecord) -> pb::RoundRecord {
         lattice_confidence: r.lattice.map(|l| l.confidence),
         self_check: r.self_check.map(|c| self_check_to_pb(&c, r.chosen_bins)),
         anchors: r.anchors,
+        gated: r.gated,
     }
 }
 
@@ -337,6 +340,7 @@ pub fn stats_to_pb(s: &Stats, pending: usize, buffer_bytes: usize, memory_bound:
         anchors: s.anchors,
         anchors_per_bin: s.anchor_rows.as_ref().map_or_else(Vec::new, |r| r.counts.clone()),
         anchor_matrix: s.anchor_rows.as_ref().map_or_else(Vec::new, |r| r.matrix.iter().flatten().copied().collect()),
+        gated: s.gated,
     }
 }
 

@@ -151,7 +151,9 @@ class SelfCheck:
     #: Share of the most frequent observed bin among them.
     base_rate: float
     samples: int
-    #: False: a new critic's first round, checked on what it had just trained on.
+    #: True: checked on samples the critic had not trained on (a new critic's first round:
+    #: the fifth of its fresh samples it left out of training). False: a first round too
+    #: small to leave a fifth out, checked on what it trained on (the gate stays shut).
     held_out: bool
     #: The noise strength ``decoder="posterior"`` assumes: the smaller of
     #: ``1 - confident_agreement`` (exact for a right critic, too high for a weak one) and
@@ -164,6 +166,14 @@ class SelfCheck:
     #: ``(bins - 1)`` x the mean median probability the calibrated critic gives the bins
     #: other than its mode: the noise floor it predicts.
     floor_noise: float = 0.0
+    #: The agreement at which the critic's mode is right as often as the observations: the
+    #: larger of ``(1 - w)**2 + w**2 / (bins - 1)``, ``w = 1 - confident_agreement``, and
+    #: ``pair_agreement``. The default (mode) decoder corrects only above it
+    #: (``SessionStats.gated``).
+    break_even: float = 0.0
+    #: Share of the checked samples whose observed bin is their nearest neighbour's: how
+    #: often two observations of nearly one state agree.
+    pair_agreement: float = 0.0
 
     @property
     def guessing(self) -> bool:
@@ -173,7 +183,8 @@ class SelfCheck:
     @classmethod
     def from_pb(cls, c: pb.SelfCheck) -> SelfCheck:
         return cls(agreement=c.agreement, base_rate=c.base_rate, samples=c.samples, held_out=c.held_out, noise=c.noise,
-                   temperature=c.temperature, confident_agreement=c.confident_agreement, floor_noise=c.floor_noise)
+                   temperature=c.temperature, confident_agreement=c.confident_agreement, floor_noise=c.floor_noise,
+                   break_even=c.break_even, pair_agreement=c.pair_agreement)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,6 +219,10 @@ class SessionStats:
     #: matrix they give (``[n, n]``, rows: true bin); ``None`` without anchors.
     anchors_per_bin: tuple[int, ...] = ()
     anchor_matrix: npt.NDArray[np.float64] | None = None
+    #: drc, gdrc with the mode decoder: corrections pass the rewards through, because the
+    #: critic has not yet been checked on samples it had not trained on, or that check's
+    #: ``agreement`` is at or below ``break_even``.
+    gated: bool = False
 
     def __getitem__(self, key: str) -> Any:
         return getattr(self, key)
@@ -236,6 +251,7 @@ class SessionStats:
             anchor_matrix=(
                 np.array(s.anchor_matrix, dtype=np.float64).reshape(len(s.anchors_per_bin), -1) if s.anchors_per_bin else None
             ),
+            gated=s.gated,
         )
 
 
@@ -267,6 +283,8 @@ class RoundRecord:
     self_check: SelfCheck | None = None
     #: Trusted anchors the session kept after the round.
     anchors: int = 0
+    #: The round's corrections passed the rewards through (``SessionStats.gated``).
+    gated: bool = False
 
     @classmethod
     def from_pb(cls, r: pb.RoundRecord) -> RoundRecord:
@@ -290,6 +308,7 @@ class RoundRecord:
             lattice_confidence=r.lattice_confidence if r.HasField("lattice_confidence") else None,
             self_check=SelfCheck.from_pb(r.self_check) if r.HasField("self_check") else None,
             anchors=r.anchors,
+            gated=r.gated,
         )
 
 

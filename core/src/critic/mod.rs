@@ -86,6 +86,9 @@ pub struct Stats {
     /// DRC/GDRC with anchors: the confusion rows they give the critic's bins
     /// (anchors per true bin, and the estimated matrix); `None` otherwise.
     pub anchor_rows: Option<AnchorRows>,
+    /// DRC/GDRC with the mode decoder: corrections pass the rewards through, the
+    /// critic not being shown to beat the observations (`Classifier::gated`).
+    pub gated: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -390,6 +393,7 @@ impl Critic {
             self_check: None,
             anchors: self.anchors.len() as u64,
             anchor_rows: None,
+            gated: false,
         };
         match &self.model {
             Model::None => {}
@@ -418,6 +422,7 @@ impl Critic {
                 };
                 s.memory_bytes = 3 * 4 * c.ensemble.params().len() + window;
                 s.anchor_rows = c.anchor_rows.as_ref().map(|(rows, _)| rows.clone());
+                s.gated = c.range.is_some() && c.gated();
             }
             Model::Lattice(g) => {
                 s.lattice = g.lattice;
@@ -430,6 +435,7 @@ impl Critic {
                     s.cross_entropy = c.cross_entropy.clone();
                     s.self_check = c.check;
                     s.anchor_rows = c.anchor_rows.as_ref().map(|(rows, _)| rows.clone());
+                    s.gated = g.regime != Some(Regime::NoLattice) && c.gated();
                 }
             }
         }

@@ -81,7 +81,7 @@ class SessionConfig(_message.Message):
     def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ..., bins: _Optional[str] = ..., margin: _Optional[float] = ..., decoder: _Optional[str] = ..., lattice_hold: _Optional[int] = ...) -> None: ...
 
 class SelfCheck(_message.Message):
-    __slots__ = ("agreement", "base_rate", "samples", "held_out", "noise", "temperature", "confident_agreement", "floor_noise")
+    __slots__ = ("agreement", "base_rate", "samples", "held_out", "noise", "temperature", "confident_agreement", "floor_noise", "break_even", "pair_agreement")
     AGREEMENT_FIELD_NUMBER: _ClassVar[int]
     BASE_RATE_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
@@ -90,6 +90,8 @@ class SelfCheck(_message.Message):
     TEMPERATURE_FIELD_NUMBER: _ClassVar[int]
     CONFIDENT_AGREEMENT_FIELD_NUMBER: _ClassVar[int]
     FLOOR_NOISE_FIELD_NUMBER: _ClassVar[int]
+    BREAK_EVEN_FIELD_NUMBER: _ClassVar[int]
+    PAIR_AGREEMENT_FIELD_NUMBER: _ClassVar[int]
     agreement: float
     base_rate: float
     samples: int
@@ -98,10 +100,12 @@ class SelfCheck(_message.Message):
     temperature: float
     confident_agreement: float
     floor_noise: float
-    def __init__(self, agreement: _Optional[float] = ..., base_rate: _Optional[float] = ..., samples: _Optional[int] = ..., held_out: _Optional[bool] = ..., noise: _Optional[float] = ..., temperature: _Optional[float] = ..., confident_agreement: _Optional[float] = ..., floor_noise: _Optional[float] = ...) -> None: ...
+    break_even: float
+    pair_agreement: float
+    def __init__(self, agreement: _Optional[float] = ..., base_rate: _Optional[float] = ..., samples: _Optional[int] = ..., held_out: _Optional[bool] = ..., noise: _Optional[float] = ..., temperature: _Optional[float] = ..., confident_agreement: _Optional[float] = ..., floor_noise: _Optional[float] = ..., break_even: _Optional[float] = ..., pair_agreement: _Optional[float] = ...) -> None: ...
 
 class SessionStats(_message.Message):
-    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence", "self_check", "memory_bound_bytes", "anchors", "anchors_per_bin", "anchor_matrix")
+    __slots__ = ("samples_seen", "rounds", "reward_range", "candidates", "chosen_bins", "round_choice", "votes", "cross_entropy", "train_loss", "memory_bytes", "pending_samples", "regime", "lattice_spacing", "lattice_confidence", "self_check", "memory_bound_bytes", "anchors", "anchors_per_bin", "anchor_matrix", "gated")
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
     ROUNDS_FIELD_NUMBER: _ClassVar[int]
     REWARD_RANGE_FIELD_NUMBER: _ClassVar[int]
@@ -121,6 +125,7 @@ class SessionStats(_message.Message):
     ANCHORS_FIELD_NUMBER: _ClassVar[int]
     ANCHORS_PER_BIN_FIELD_NUMBER: _ClassVar[int]
     ANCHOR_MATRIX_FIELD_NUMBER: _ClassVar[int]
+    GATED_FIELD_NUMBER: _ClassVar[int]
     samples_seen: int
     rounds: int
     reward_range: Range
@@ -140,7 +145,8 @@ class SessionStats(_message.Message):
     anchors: int
     anchors_per_bin: _containers.RepeatedScalarFieldContainer[int]
     anchor_matrix: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., memory_bound_bytes: _Optional[int] = ..., anchors: _Optional[int] = ..., anchors_per_bin: _Optional[_Iterable[int]] = ..., anchor_matrix: _Optional[_Iterable[float]] = ...) -> None: ...
+    gated: bool
+    def __init__(self, samples_seen: _Optional[int] = ..., rounds: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., votes: _Optional[_Iterable[float]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., train_loss: _Optional[float] = ..., memory_bytes: _Optional[int] = ..., pending_samples: _Optional[int] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., memory_bound_bytes: _Optional[int] = ..., anchors: _Optional[int] = ..., anchors_per_bin: _Optional[_Iterable[int]] = ..., anchor_matrix: _Optional[_Iterable[float]] = ..., gated: _Optional[bool] = ...) -> None: ...
 
 class Session(_message.Message):
     __slots__ = ("id", "config", "stats", "created_unix", "ttl_seconds", "last_active_unix", "loaded")
@@ -181,7 +187,7 @@ class GetHistoryResponse(_message.Message):
     def __init__(self, records: _Optional[_Iterable[_Union[RoundRecord, _Mapping]]] = ..., more: _Optional[bool] = ..., next_after_round: _Optional[int] = ...) -> None: ...
 
 class RoundRecord(_message.Message):
-    __slots__ = ("round", "samples", "samples_seen", "seconds", "unix_time", "reward_range", "candidates", "cross_entropy", "votes", "chosen_bins", "round_choice", "changed", "mean_abs_change", "train_loss", "regime", "lattice_spacing", "lattice_confidence", "self_check", "anchors")
+    __slots__ = ("round", "samples", "samples_seen", "seconds", "unix_time", "reward_range", "candidates", "cross_entropy", "votes", "chosen_bins", "round_choice", "changed", "mean_abs_change", "train_loss", "regime", "lattice_spacing", "lattice_confidence", "self_check", "anchors", "gated")
     ROUND_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SAMPLES_SEEN_FIELD_NUMBER: _ClassVar[int]
@@ -201,6 +207,7 @@ class RoundRecord(_message.Message):
     LATTICE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     SELF_CHECK_FIELD_NUMBER: _ClassVar[int]
     ANCHORS_FIELD_NUMBER: _ClassVar[int]
+    GATED_FIELD_NUMBER: _ClassVar[int]
     round: int
     samples: int
     samples_seen: int
@@ -220,7 +227,8 @@ class RoundRecord(_message.Message):
     lattice_confidence: float
     self_check: SelfCheck
     anchors: int
-    def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., anchors: _Optional[int] = ...) -> None: ...
+    gated: bool
+    def __init__(self, round: _Optional[int] = ..., samples: _Optional[int] = ..., samples_seen: _Optional[int] = ..., seconds: _Optional[float] = ..., unix_time: _Optional[float] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., cross_entropy: _Optional[_Iterable[float]] = ..., votes: _Optional[_Iterable[float]] = ..., chosen_bins: _Optional[int] = ..., round_choice: _Optional[int] = ..., changed: _Optional[float] = ..., mean_abs_change: _Optional[float] = ..., train_loss: _Optional[float] = ..., regime: _Optional[str] = ..., lattice_spacing: _Optional[float] = ..., lattice_confidence: _Optional[float] = ..., self_check: _Optional[_Union[SelfCheck, _Mapping]] = ..., anchors: _Optional[int] = ..., gated: _Optional[bool] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("config", "ttl_seconds")

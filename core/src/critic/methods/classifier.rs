@@ -13,6 +13,7 @@
 
 use super::anchors::{AnchorRows, Anchors};
 use super::labels::Discretization;
+use super::lattice::{nearest_neighbours, standardised, NEIGHBOUR_ROWS};
 use super::posterior::{posterior_bin, SelfCheck};
 use super::range::RangeWindow;
 use super::select::{select, Votes};
@@ -341,6 +342,11 @@ impl Classifier {
         let rows = rewards.len();
         // The self-check: the committed critic predicts the fresh samples before it trains on them.
         let held_out = self.check_fresh(x, rewards, fresh.min(rows));
+        // A new critic has no committed self to check: its first round leaves the last
+        // fifth of the fresh samples out of training and checks itself on them.
+        let first = self.range.is_none();
+        let left_out = if first { fresh.min(rows) / FIRST_CHECK_SHARE } else { 0 };
+        let trained = rows - left_out;
         self.range = Some(match &mut self.range_source {
             RangeSource::Known(lo, hi) => (*lo, *hi),
             RangeSource::Estimated { window, percentiles, how } => {
@@ -354,12 +360,13 @@ impl Classifier {
         let ordinal = self.loss == Loss::Ordinal;
         let mut ws = Workspace::default();
         let mut grads = vec![0.0f32; self.ensemble.params().len()];
+        let width = x.len() / rows.max(1);
         for _ in 0..self.steps {
             if stop() {
                 return None;
             }
-            self.ensemble.forward_backward(x, rows, &mut ws, &mut grads, |k, block, out, d_out| {
-                cross_entropy_grad(out, &targets[k][block], rows, ordinal, d_out)
+            self.ensemble.forward_backward(&x[..trained * width], trained, &mut ws, &mut grads, |k, block, out, d_out| {
+                cross_entropy_grad(out, &targets[k][block], trained, ordinal, d_out)
             });
             self.adam.step(self.ensemble.params_mut(), &grads);
         }
@@ -370,18 +377,40 @@ impl Classifier {
         self.round_choice = Some(choice);
         self.votes.vote(choice);
         let leader = self.leader();
-        // A new critic has nothing held out yet: its first check is on what it just trained on.
-        self.check = held_out.or(self.check).or_else(|| SelfCheck::measure(ws.output(leader), &targets[leader], false));
+        let n = self.candidates[leader] as usize;
+        if first {
+            // On the left-out fifth; a first round too small to leave one out checks
+            // itself on what it trained on (held_out false: the gate stays shut).
+            let from = if left_out > 0 { trained } else { 0 };
+            let mut check = SelfCheck::measure(&ws.output(leader)[from * n..], &targets[leader][from..], left_out > 0);
+            if let Some(c) = check.as_mut() {
+                c.pair_agreement = neighbour_agreement(&x[from * width..], width, &targets[leader][from..]);
+            }
+            self.check = check;
+        } else {
+            self.check = held_out.or(self.check);
+        }
         self.refresh_anchors(anchors);
         Some(correct_rows(
             ws.output(leader),
             &discs[leader],
             self.decoder(),
             self.check,
+            self.gated(),
             self.margin,
             self.clip_outliers,
             rewards,
         ))
+    }
+
+    /// The mode decoder's corrections keep every reward: the critic has no check on
+    /// samples it had not trained on, or that check finds it no more often right than
+    /// the observations ([`SelfCheck::beats_observations`]). Decoders that weigh the
+    /// observation or a matrix (known, or the anchors') are not gated.
+    pub fn gated(&self) -> bool {
+        let n = self.candidates[self.leader()] as usize;
+        let beats = self.check.is_some_and(|c| c.held_out && c.beats_observations(n));
+        self.decoder() == &Decode::Mode && !beats
     }
 
     /// Estimates the leader's confusion rows from the critic's predictions at the
@@ -417,7 +446,9 @@ impl Classifier {
         let mut ws = Workspace::default();
         self.ensemble.forward(&x[old * width..], fresh, leader..leader + 1, &mut ws);
         let observed: Vec<u32> = rewards[old..].iter().map(|&r| disc.target(r)).collect();
-        SelfCheck::measure(ws.output(leader), &observed, true)
+        let mut check = SelfCheck::measure(ws.output(leader), &observed, true)?;
+        check.pair_agreement = neighbour_agreement(&x[old * width..], width, &observed);
+        Some(check)
     }
 
     /// Corrections by every candidate (diagnostics: which candidate would have
@@ -434,6 +465,7 @@ impl Classifier {
                         &self.discretization(k).unwrap(),
                         &self.decode,
                         self.check,
+                        false,
                         self.margin,
                         self.clip_outliers,
                         rewards,
@@ -449,13 +481,15 @@ impl Classifier {
         self.correct_with(x, rewards, self.decoder())
     }
 
-    /// [`Classifier::correct`] with another decoder (diagnostics).
+    /// [`Classifier::correct`] with another decoder (diagnostics; the gate applies to
+    /// the mode decoder alone).
     pub fn correct_with(&self, x: &[f32], rewards: &[f32], decode: &Decode) -> Option<Corrected> {
         let leader = self.leader();
         let disc = self.discretization(leader)?;
         let mut ws = Workspace::default();
         self.ensemble.forward(x, rewards.len(), leader..leader + 1, &mut ws);
-        Some(correct_rows(ws.output(leader), &disc, decode, self.check, self.margin, self.clip_outliers, rewards))
+        let gated = decode == &Decode::Mode && self.gated();
+        Some(correct_rows(ws.output(leader), &disc, decode, self.check, gated, self.margin, self.clip_outliers, rewards))
     }
 }
 
@@ -536,6 +570,22 @@ fn cross_entropy(out: &[f32], targets: &[u32], ordinal: bool) -> f64 {
     total / targets.len() as f64
 }
 
+/// A new critic's first round leaves `1 / FIRST_CHECK_SHARE` of its fresh samples out
+/// of training, to check itself on.
+const FIRST_CHECK_SHARE: usize = 5;
+
+/// Share of the (latest [`NEIGHBOUR_ROWS`]) rows whose observed bin is their nearest
+/// neighbour's, in standardised features.
+fn neighbour_agreement(x: &[f32], width: usize, observed: &[u32]) -> f64 {
+    let from = observed.len().saturating_sub(NEIGHBOUR_ROWS);
+    if observed.len() - from < 2 {
+        return 0.0;
+    }
+    let neighbours = nearest_neighbours(&standardised(&x[from * width..], width), width);
+    let same = neighbours.iter().enumerate().filter(|&(i, &j)| observed[from + i] == observed[from + j]).count();
+    same as f64 / neighbours.len() as f64
+}
+
 /// A moved reward is *unsure* when the critic finds its new bin less than twice as
 /// likely as the observed one (ln 2 nats): the share a user should watch, margin or not.
 pub const UNSURE_NATS: f32 = std::f32::consts::LN_2;
@@ -565,12 +615,15 @@ impl Corrected {
 /// and it always comes back inside (an estimated range: an outlier is suspect).
 /// The posterior decoder weighs the observed bin itself (noise and temperature from
 /// `check`; without one it decodes by the mode, and with a guessing critic it moves
-/// nothing); a reward it keeps where the mode differs is held.
+/// nothing); a reward it keeps where the mode differs is held. `gated` keeps every
+/// reward (those the decoder would move are held).
+#[allow(clippy::too_many_arguments)]
 fn correct_rows(
     out: &[f32],
     disc: &Discretization,
     decode: &Decode,
     check: Option<SelfCheck>,
+    gated: bool,
     margin: f32,
     clip: bool,
     rewards: &[f32],
@@ -601,6 +654,10 @@ fn correct_rows(
                 }
                 _ => decode.bin(logits, &mut probs),
             };
+            if gated {
+                held += u64::from(from != Some(to));
+                return r;
+            }
             // ln p(to) - ln p(from) is the logits' difference; an observed bin off the grid
             // has no probability, so its reward always moves.
             let lead = from.filter(|&f| f != to).map(|f| logits[to] - logits[f]);
@@ -775,12 +832,15 @@ mod tests {
         let disc = Discretization::new(0.0, 2.0, 2);
         let rows: Vec<f32> = [[0.45f32, 0.55], [0.1, 0.9], [0.9, 0.1], [0.55, 0.45]].iter().flat_map(|p| logits_of(p)).collect();
         let observed = [0.5f32, 0.5, 1.5, 0.5];
-        let mode = correct_rows(&rows, &disc, &Decode::Mode, None, 0.0, false, &observed);
+        let mode = correct_rows(&rows, &disc, &Decode::Mode, None, false, 0.0, false, &observed);
         assert_eq!((mode.rewards, mode.held), (vec![1.5, 1.5, 0.5, 0.5], 0));
         assert_eq!(mode.unsure, 1, "row 0 moved on a ln ratio of 0.2");
         // With ln 1.5: row 0 (0.55 against 0.45, ln ratio 0.2) stays; rows 1 and 2 (ln 9) move; row 3 agrees.
-        let gated = correct_rows(&rows, &disc, &Decode::Mode, None, 1.5f32.ln(), false, &observed);
-        assert_eq!((gated.rewards, gated.held, gated.unsure), (vec![0.5, 1.5, 0.5, 0.5], 1, 0));
+        let margined = correct_rows(&rows, &disc, &Decode::Mode, None, false, 1.5f32.ln(), false, &observed);
+        assert_eq!((margined.rewards, margined.held, margined.unsure), (vec![0.5, 1.5, 0.5, 0.5], 1, 0));
+        // The break-even gate keeps every reward; the three the mode would move are held.
+        let kept = correct_rows(&rows, &disc, &Decode::Mode, None, true, 0.0, false, &observed);
+        assert_eq!((kept.rewards, kept.held, kept.unsure), (observed.to_vec(), 3, 0));
     }
 
     #[test]
@@ -790,11 +850,11 @@ mod tests {
         let sure = |bin: usize| -> Vec<f32> { (0..6).map(|k| if k == bin { 0.0 } else { -9.0 }).collect() };
         let rows: Vec<f32> = [sure(5), sure(0), sure(1)].concat();
         let observed = [7.3f32, 0.2, 0.2];
-        let known = correct_rows(&rows, &disc, &Decode::Mode, None, 0.0, true, &observed);
+        let known = correct_rows(&rows, &disc, &Decode::Mode, None, false, 0.0, true, &observed);
         assert_eq!(known.rewards[..2], [7.3, 0.2], "the critic agrees with the clipped bins: nothing moves");
         assert!((known.rewards[2] - 1.2).abs() < 1e-6, "a real move still moves");
         // An estimated range: the unclipped bin is off the grid, so outliers come back inside.
-        let estimated = correct_rows(&rows, &disc, &Decode::Mode, None, 0.0, false, &observed);
+        let estimated = correct_rows(&rows, &disc, &Decode::Mode, None, false, 0.0, false, &observed);
         assert!(
             (estimated.rewards[0] - 6.3).abs() < 1e-5 && (estimated.rewards[1] - 1.2).abs() < 1e-5,
             "{:?}",

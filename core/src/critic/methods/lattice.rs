@@ -74,7 +74,7 @@ const SCORED: usize = 8000;
 /// Fewest jumping pairs a spacing needs before its score counts.
 const MIN_JUMPS: usize = 40;
 /// Rows whose neighbours are searched per round (the most recent).
-const NEIGHBOUR_ROWS: usize = 4096;
+pub(crate) const NEIGHBOUR_ROWS: usize = 4096;
 /// Points of the fine search around a coarse candidate ([`best_near`]): the coarse
 /// grid is geometric with ratio `r`, so its neighbours lie a factor `r` apart; 41
 /// points over `+-(r - 1)` put the fine step near 5% of that gap, well inside the
@@ -132,7 +132,7 @@ fn differences(source: PairSource, x: &[f32], width: usize, rewards: &[f32], fit
 }
 
 /// Columns scaled to zero mean and unit variance (constant columns to zero).
-fn standardised(x: &[f32], width: usize) -> Vec<f32> {
+pub(crate) fn standardised(x: &[f32], width: usize) -> Vec<f32> {
     let rows = x.len() / width.max(1);
     let mut z = x.to_vec();
     for c in 0..width {
@@ -152,7 +152,7 @@ fn standardised(x: &[f32], width: usize) -> Vec<f32> {
 /// over a column-major copy, so the sums run across rows in vector lanes (a
 /// row-by-row loop spent a sixth of a default GDRC round here) and add the same
 /// terms in the same order as that loop: the neighbours are the same.
-fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
+pub(crate) fn nearest_neighbours(z: &[f32], width: usize) -> Vec<usize> {
     if width == 0 {
         return Vec::new();
     }

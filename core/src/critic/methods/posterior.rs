@@ -24,6 +24,14 @@
 //! on new samples), and a critic whose agreement is no better than the base rate
 //! (always naming the most frequent bin) is guessing, and moves nothing.
 //!
+//! The same check gates the mode decoder (the default): a critic whose held-out
+//! agreement is at or below [`SelfCheck::break_even`] is no more often right than the
+//! observations it would replace, and its corrections keep every reward. A new critic
+//! (a session's first round, a GDRC grid laid afresh) leaves the last fifth of its first
+//! round's fresh samples out of training and checks itself on them. That is the harm of
+//! a fresh critic it stops (the first rounds, a new grid), measured in
+//! `benchmarks/README.md`.
+//!
 //! Where it is weak (measured in `benchmarks/README.md`): the symmetric model does
 //! not fit GCM's uneven rows. A strong critic's `p` is its true bin's row of `C`,
 //! whose heavy entries survive the uniform deconvolution and keep noisy
@@ -46,8 +54,9 @@ pub struct SelfCheck {
     /// Samples checked.
     pub samples: u64,
     /// True: the critic had not trained on them (the round's fresh samples, checked
-    /// before it trained). False: a new critic's first round, checked after training
-    /// on them, which flatters it.
+    /// before it trained; in a new critic's first round, the fifth of them it left out
+    /// of training). False: a first round too small to leave a fifth out, checked on
+    /// what it trained on, which flatters it (the gate stays shut).
     pub held_out: bool,
     /// The temperature that calibrates the critic's logits on the checked samples
     /// (minimum negative log-likelihood of their observed bins; 1 in-sample).
@@ -58,7 +67,16 @@ pub struct SelfCheck {
     /// `(n - 1)` times the mean over samples of the median probability the calibrated
     /// critic gives the bins other than its mode: the noise floor `b` it predicts.
     pub floor_noise: f64,
+    /// Share of the checked samples whose observed bin is that of their nearest
+    /// neighbour among them (standardised features): how often two observations of
+    /// (nearly) one state agree, the break-even point without a noise model. Below it
+    /// where neighbours' true bins differ. 0: not measured (older session files).
+    #[serde(default)]
+    pub pair_agreement: f64,
 }
+
+/// Standard errors by which the check's agreement must beat the break-even point.
+pub const GATE_Z: f64 = 2.0;
 
 /// The share of checked samples, the critic's surest, whose agreement sets the noise.
 pub const CONFIDENT_SHARE: f64 = 0.2;
@@ -96,12 +114,40 @@ impl SelfCheck {
             temperature,
             confident_agreement,
             floor_noise,
+            pair_agreement: 0.0,
         })
     }
 
     /// The critic does no better than naming the most frequent bin: trust it with nothing.
     pub fn guessing(&self) -> bool {
         self.agreement <= self.base_rate
+    }
+
+    /// The agreement at which the critic's mode is right as often as the observation:
+    /// under symmetric noise of strength `omega` over `n` bins a critic right with
+    /// probability `acc` agrees `(1 - omega) acc + b (1 - acc)` (`b = omega / (n - 1)`),
+    /// so at `acc = 1 - omega` it agrees `(1 - omega)^2 + omega b`, which is also how
+    /// often two observations of one true bin agree. `omega` is `1 - confident_agreement`
+    /// (too high for a weak critic, which lowers the bar), so the observed
+    /// [`SelfCheck::pair_agreement`] raises it where that is higher: any noise whose
+    /// off-diagonal mass is uneven (GCM's) makes two observations agree more than the
+    /// symmetric formula says.
+    pub fn break_even(&self, n: usize) -> f64 {
+        let omega = 1.0 - self.confident_agreement;
+        let symmetric = (1.0 - omega).powi(2) + omega * omega / (n.max(2) - 1) as f64;
+        symmetric.max(self.pair_agreement)
+    }
+
+    /// The critic's mode is right more often than the observations, by this check:
+    /// its agreement is above the break-even point by [`GATE_Z`] standard errors of an
+    /// agreement over this many samples (80 checked samples could pass by chance, 4000
+    /// need 1.5 points at an agreement of 0.5). The mode decoder corrects only then
+    /// (`critic::methods::classifier`). A critic that names the most frequent bin
+    /// everywhere (`guessing`) may pass: where the true reward is constant (CartPole's
+    /// +1, flipped) that is the right answer, and two observations agree less.
+    pub fn beats_observations(&self, n: usize) -> bool {
+        let se = (self.agreement * (1.0 - self.agreement) / self.samples.max(1) as f64).sqrt();
+        self.agreement > self.break_even(n) + GATE_Z * se
     }
 
     /// The noise strength this agreement implies over `n` bins, kept below the
@@ -271,5 +317,37 @@ mod tests {
         let none = SelfCheck { confident_agreement: 0.0, floor_noise: 1.0, ..check };
         assert!(none.noise(2) < 0.5, "below the uninformative 1/2");
         assert!(SelfCheck::measure(&[], &[], true).is_none());
+    }
+
+    #[test]
+    fn the_break_even_point_is_where_the_mode_is_as_often_right_as_the_observation() {
+        // Symmetric noise 0.1 over 10 bins: an observation is right 0.9 of the time, and a
+        // critic right with probability acc agrees 0.9 acc + (0.1 / 9)(1 - acc).
+        let check = |agreement: f64| SelfCheck {
+            agreement,
+            base_rate: 0.1,
+            samples: 1000,
+            held_out: true,
+            temperature: 1.0,
+            confident_agreement: 0.9,
+            floor_noise: 0.1,
+            pair_agreement: 0.0,
+        };
+        let agrees = |acc: f64| 0.9 * acc + 0.1 / 9.0 * (1.0 - acc);
+        assert!((check(0.5).break_even(10) - agrees(0.9)).abs() < 1e-12);
+        assert!(check(agrees(1.0)).beats_observations(10), "a right critic corrects");
+        // 0.03 above the bar: enough over 1000 samples (2 standard errors: 0.023), not over 100 (0.073).
+        let above = check(agrees(0.9) + 0.03);
+        assert!(above.beats_observations(10) && !SelfCheck { samples: 100, ..above }.beats_observations(10));
+        assert!(!check(agrees(0.85)).beats_observations(10), "right 85% against the observations' 90%");
+        assert!(!check(agrees(0.9)).beats_observations(10), "a tie keeps the observations");
+        // Neighbours' observations agree more than the formula says: the bar is theirs.
+        let paired = SelfCheck { pair_agreement: 0.95, ..check(0.93) };
+        assert_eq!(paired.break_even(10), 0.95);
+        assert!(check(0.93).beats_observations(10) && !paired.beats_observations(10));
+        // A constant reward flipped at 0.3: naming +1 everywhere agrees 0.7, as often as
+        // the most frequent bin, and beats two observations' 0.7^2 + 0.3^2.
+        let constant = SelfCheck { base_rate: 0.7, confident_agreement: 0.7, pair_agreement: 0.58, ..check(0.7) };
+        assert!(constant.guessing() && constant.beats_observations(2));
     }
 }

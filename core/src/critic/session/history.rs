@@ -51,6 +51,9 @@ pub struct RoundRecord {
     /// Trusted anchors the session kept after the round.
     #[serde(default)]
     pub anchors: u64,
+    /// The round's corrections passed the rewards through (`Stats::gated`).
+    #[serde(default)]
+    pub gated: bool,
 }
 
 /// A corrected reward further than this from the observed one counts as changed (the
@@ -84,6 +87,7 @@ impl RoundRecord {
             lattice: stats.lattice,
             self_check: stats.self_check,
             anchors: stats.anchors,
+            gated: stats.gated,
         }
     }
 }
@@ -157,6 +161,7 @@ mod tests {
             lattice: None,
             self_check: None,
             anchors: 0,
+            gated: false,
         }
     }
 
@@ -214,6 +219,7 @@ mod tests {
             self_check: None,
             anchors: 0,
             anchor_rows: None,
+            gated: false,
         };
         let r = RoundRecord::new(&stats, &[0.5, 1.5, 0.5, 1.5], &[0.5, 0.5, 0.5, 0.5], 0.25);
         assert_eq!((r.changed, r.mean_abs_change, r.samples, r.round), (0.5, 0.5, 4, 1));
