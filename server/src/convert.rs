@@ -187,14 +187,18 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
         ("likelihood", true, _) => out.decoder = MatrixDecoder::Likelihood,
         ("mode", _, true) => out.decoding = DecodingKind::Mode,
         ("posterior", _, true) => out.decoding = DecodingKind::Posterior,
+        ("gated", _, true) => out.decoding = DecodingKind::Gated,
         ("mixture" | "likelihood", false, _) => {
             return Err(invalid("decoder", format!("{:?} is for drc with a confusion_matrix", c.decoder)))
         }
-        ("mode" | "posterior", ..) => {
+        ("mode" | "posterior" | "gated", ..) => {
             return Err(invalid("decoder", format!("{:?} is for drc without a confusion_matrix and gdrc", c.decoder)))
         }
         (other, ..) => {
-            return Err(invalid("decoder", format!("unknown value {other:?}; expected likelihood, mixture, mode or posterior")))
+            return Err(invalid(
+                "decoder",
+                format!("unknown value {other:?}; expected likelihood, mixture, mode, posterior or gated"),
+            ))
         }
     }
     out.round_size = c.round_size.map(|v| v as usize);
@@ -263,6 +267,7 @@ pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
             (true, MatrixDecoder::Likelihood, _) => "likelihood",
             (true, MatrixDecoder::Mixture, _) => "mixture",
             (false, _, DecodingKind::Posterior) => "posterior",
+            (false, _, DecodingKind::Gated) => "gated",
             (false, _, DecodingKind::Mode) => "",
         }
         .into(),

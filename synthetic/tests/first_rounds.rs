@@ -2,10 +2,10 @@
 //! a correction must not be worse than the observations in any of them. A fresh critic
 //! trained on its first samples is weak; where the observations are mostly right its
 //! mode would replace right rewards with wrong ones. The break-even gate
-//! (`SelfCheck::break_even`) passes such rounds through, and still lets a critic that
-//! has learned correct where the noise is heavy.
+//! (`decoder = "gated"`, `SelfCheck::break_even`) passes such rounds through, and still
+//! lets a critic that has learned correct where the noise is heavy.
 
-use reward_critic::critic::{Batch, Critic, FlatConfig, Method};
+use reward_critic::critic::{Batch, Critic, DecodingKind, FlatConfig, Method};
 use reward_critic_synthetic::{share_within, KeyedGcmTask};
 
 const OBS: usize = 3;
@@ -15,6 +15,7 @@ const ROUNDS: usize = 6;
 
 fn critic(method: Method) -> Critic {
     let mut c = FlatConfig::new(method, OBS, ACT);
+    c.decoding = DecodingKind::Gated;
     if method == Method::Drc {
         c.n_bins = Some(N_R);
         c.reward_range = Some((0.0, 10.0));

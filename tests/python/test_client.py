@@ -352,3 +352,41 @@ def test_create_session_settings_are_keyword_only_and_positional_ones_warn(clien
         warnings.simplefilter("error")
         again = client.create_session_from(old.config)
     assert again.config == old.config
+
+
+def test_the_gated_decoder_passes_rewards_through_until_the_critic_beats_them(client):
+    # The reward is the sign of the first feature, flipped at omega 0.1: the observations
+    # are 90% right, and a critic must do better than that before it may move any.
+    rng = np.random.default_rng(4)
+
+    def draw(n):
+        obs, acts = rng.normal(size=(n, 3)), rng.normal(size=(n, 1))
+        clean = np.where(obs[:, 0] > 0, 1.0, -1.0)
+        return obs, acts, np.where(rng.random(n) < 0.1, -clean, clean).astype(np.float32)
+
+    common = dict(method="drc", n_bins=2, reward_range=(-2, 2), decoder="gated", hidden=(32,), seed=2)
+    untrained = client.create_session(3, 1, train_steps=1, **common)
+    assert untrained.config.decoder == "gated"
+    obs, acts, observed = draw(400)
+    np.testing.assert_array_equal(untrained.correct(obs, acts, observed), observed)
+    st = untrained.stats()
+    # One Adam step: checked on the fifth of the round it left out, it is no better than them.
+    assert st.gated and st.self_check.held_out and st.self_check.samples == 80, st
+    assert st.self_check.agreement <= st.self_check.break_even and 0 < st.self_check.pair_agreement <= 1
+    assert untrained.history()[-1].gated
+    # Trained, it corrects in the rounds whose check clears the bar (the bar itself is
+    # sampled: a round may tie it), and those rounds' rewards are right more often.
+    trained = client.create_session(3, 1, train_steps=150, lr=3e-3, **common)
+    gains = []
+    for _ in range(3):
+        obs, acts, observed = draw(2000)
+        fixed = trained.correct(obs, acts, observed)
+        truth = np.where(obs[:, 0] > 0, 1.0, -1.0)
+        gains.append((trained.stats().gated, np.mean(fixed == truth) - np.mean(observed == truth)))
+    assert any(not gated for gated, _ in gains), gains
+    assert all(gain > 0.05 for gated, gain in gains if not gated), gains
+    assert all(gain == 0 for gated, gain in gains if gated), gains
+    with pytest.raises(rc.InvalidArgument, match="gated"):
+        client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), confusion_matrix=[[0.9, 0.1], [0.1, 0.9]], decoder="gated")
+    for s in (untrained, trained):
+        s.delete()

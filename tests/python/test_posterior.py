@@ -51,8 +51,7 @@ def test_a_critic_that_reads_the_reward_corrects_at_least_as_the_mode(client):
     assert 0.15 < check.noise < 0.45 and 0.3 < check.temperature < 3
     assert answer.held > 0, "rewards the mode would have moved, kept by their observation"
     assert [r.self_check is not None for r in history] == [True] * 5
-    # A new critic checks itself on the fifth of its first round it left out of training.
-    assert all(r.self_check.held_out for r in history) and history[0].self_check.samples == 400
+    assert not history[0].self_check.held_out and all(r.self_check.held_out for r in history[1:])
 
 
 def test_a_critic_that_cannot_read_the_reward_leaves_it_as_observed(client):

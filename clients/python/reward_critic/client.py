@@ -53,7 +53,7 @@ Selector = Literal["paper", "knee"]
 Bins = Literal["lattice", "candidates"]
 RangeEstimate = Literal["percentile", "edge"]
 BinValue = Literal["center", "upper_edge"]
-Decoder = Literal["mode", "posterior", "likelihood", "mixture"]
+Decoder = Literal["mode", "posterior", "gated", "likelihood", "mixture"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,9 +151,8 @@ class SelfCheck:
     #: Share of the most frequent observed bin among them.
     base_rate: float
     samples: int
-    #: True: checked on samples the critic had not trained on (a new critic's first round:
-    #: the fifth of its fresh samples it left out of training). False: a first round too
-    #: small to leave a fifth out, checked on what it trained on (the gate stays shut).
+    #: False: a new critic's first round, checked on what it had just trained on (with
+    #: ``decoder="gated"``, the fifth of its fresh samples it left out of training: true).
     held_out: bool
     #: The noise strength ``decoder="posterior"`` assumes: the smaller of
     #: ``1 - confident_agreement`` (exact for a right critic, too high for a weak one) and
@@ -168,7 +167,7 @@ class SelfCheck:
     floor_noise: float = 0.0
     #: The agreement at which the critic's mode is right as often as the observations: the
     #: larger of ``(1 - w)**2 + w**2 / (bins - 1)``, ``w = 1 - confident_agreement``, and
-    #: ``pair_agreement``. The default (mode) decoder corrects only above it
+    #: ``pair_agreement``. ``decoder="gated"`` corrects only above it
     #: (``SessionStats.gated``).
     break_even: float = 0.0
     #: Share of the checked samples whose observed bin is their nearest neighbour's: how
@@ -219,7 +218,7 @@ class SessionStats:
     #: matrix they give (``[n, n]``, rows: true bin); ``None`` without anchors.
     anchors_per_bin: tuple[int, ...] = ()
     anchor_matrix: npt.NDArray[np.float64] | None = None
-    #: drc, gdrc with the mode decoder: corrections pass the rewards through, because the
+    #: drc, gdrc with ``decoder="gated"``: corrections pass the rewards through, because the
     #: critic has not yet been checked on samples it had not trained on, or that check's
     #: ``agreement`` is at or below ``break_even``.
     gated: bool = False
@@ -749,7 +748,9 @@ class Client:
             drc without one, and gdrc: ``"mode"`` (default, the paper) or ``"posterior"``
             (weigh the observed reward too: a reward moves only where the critic, as sure as
             its held-out self-check says it is, outweighs the observation; kept rewards are
-            counted in ``Correction.held``; not with a ``margin``). See docs/algorithms.md.
+            counted in ``Correction.held``; not with a ``margin``) or ``"gated"`` (the mode,
+            only while the critic's held-out check shows it more often right than the
+            observations: ``stats().gated``; not with a ``margin``). See docs/algorithms.md.
         :param lattice_hold: gdrc on the lattice: rounds in a row that may find no lattice
             while the critic of the last one found keeps training and correcting on its grid
             (``stats.regime == "held"``); 0 (default): rewards pass through from the first.

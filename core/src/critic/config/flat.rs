@@ -28,6 +28,7 @@ pub enum DecodingKind {
     #[default]
     Mode,
     Posterior,
+    Gated,
 }
 
 /// What a stored state without the setting decoded with.
@@ -344,6 +345,14 @@ impl FlatConfig {
                 return Err(invalid("margin", "the posterior decoder weighs the observed reward itself: no margin"));
             }
         }
+        if self.decoding == DecodingKind::Gated {
+            if !matches!(self.method, Method::Drc | Method::Gdrc) || self.confusion_matrix.is_some() {
+                return Err(invalid("decoder", "gated is for drc without a confusion_matrix and gdrc"));
+            }
+            if self.margin != 0.0 {
+                return Err(invalid("margin", "the gated decoder has no margin"));
+            }
+        }
         Ok(())
     }
 
@@ -359,6 +368,7 @@ impl FlatConfig {
         let decoding = match self.decoding {
             DecodingKind::Mode => Decoding::Mode { margin: self.margin },
             DecodingKind::Posterior => Decoding::Posterior,
+            DecodingKind::Gated => Decoding::Gated,
         };
         let method = match self.method {
             Method::None => MethodConfig::None,
@@ -431,6 +441,7 @@ impl From<&CriticConfig> for FlatConfig {
             match *d {
                 Decoding::Mode { margin } => flat.margin = margin,
                 Decoding::Posterior => flat.decoding = DecodingKind::Posterior,
+                Decoding::Gated => flat.decoding = DecodingKind::Gated,
             }
         }
         match &c.method {

@@ -158,6 +158,11 @@ pub enum Decoding {
     /// noise of the strength the held-out self-check estimates
     /// (`critic::posterior`): a critic too weak to trust leaves rewards as observed.
     Posterior,
+    /// The mode, behind the break-even gate (`SelfCheck::break_even`): the critic
+    /// corrects only while its check on samples it had not trained on shows it more
+    /// often right than the observations; a new critic leaves a fifth of its first
+    /// round out of training to check itself on. Opt-in.
+    Gated,
 }
 
 impl Default for Decoding {

@@ -63,6 +63,8 @@ pub struct Classifier {
     /// the likelihood decoder on them, which then replaces the mode
     /// (`critic::methods::anchors`); `None` without anchors or with another decoder.
     pub(crate) anchor_rows: Option<(AnchorRows, Decode)>,
+    /// `decoder = "gated"`: the break-even gate and the first round's left-out fifth.
+    pub(crate) gate: bool,
 }
 
 /// How a critic's predicted distribution over observed bins picks the true bin.
@@ -119,7 +121,7 @@ impl Decode {
     /// The matrix-free decoder the settings ask for.
     pub fn of(settings: &ClassifierSettings) -> Self {
         match settings.decoding {
-            Decoding::Mode { .. } => Decode::Mode,
+            Decoding::Mode { .. } | Decoding::Gated => Decode::Mode,
             Decoding::Posterior => Decode::Posterior,
         }
     }
@@ -285,11 +287,12 @@ impl Classifier {
             decode,
             margin: match settings.decoding {
                 Decoding::Mode { margin } => margin,
-                Decoding::Posterior => 0.0,
+                Decoding::Posterior | Decoding::Gated => 0.0,
             },
             clip_outliers: settings.clip_outliers,
             check: None,
             anchor_rows: None,
+            gate: settings.decoding == Decoding::Gated,
         }
     }
 
@@ -344,7 +347,7 @@ impl Classifier {
         let held_out = self.check_fresh(x, rewards, fresh.min(rows));
         // A new critic has no committed self to check: its first round leaves the last
         // fifth of the fresh samples out of training and checks itself on them.
-        let first = self.range.is_none();
+        let first = self.gate && self.range.is_none();
         let left_out = if first { fresh.min(rows) / FIRST_CHECK_SHARE } else { 0 };
         let trained = rows - left_out;
         self.range = Some(match &mut self.range_source {
@@ -388,7 +391,8 @@ impl Classifier {
             }
             self.check = check;
         } else {
-            self.check = held_out.or(self.check);
+            // Ungated, a new critic's first check is on what it just trained on.
+            self.check = held_out.or(self.check).or_else(|| SelfCheck::measure(ws.output(leader), &targets[leader], false));
         }
         self.refresh_anchors(anchors);
         Some(correct_rows(
@@ -410,7 +414,7 @@ impl Classifier {
     pub fn gated(&self) -> bool {
         let n = self.candidates[self.leader()] as usize;
         let beats = self.check.is_some_and(|c| c.held_out && c.beats_observations(n));
-        self.decoder() == &Decode::Mode && !beats
+        self.gate && self.decoder() == &Decode::Mode && !beats
     }
 
     /// Estimates the leader's confusion rows from the critic's predictions at the

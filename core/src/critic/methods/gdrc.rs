@@ -215,8 +215,13 @@ impl LatticeGdrc {
         match (carry, self.critic.as_mut()) {
             (Carry::Keep, Some(_)) => {}
             (Carry::Extend { below, above }, Some(critic)) => critic.extend_bins(below, above, self.settings.seed),
-            // A fresh critic checks itself on a fifth of its first round (`Classifier::fit_round`).
-            _ => self.critic = Some(self.critic_for(&grid)),
+            (_, old) => {
+                // The noise the self-check measured is the perturbation's, not the old grid's.
+                let check = old.and_then(|c| c.check);
+                let mut critic = self.critic_for(&grid);
+                critic.check = check;
+                self.critic = Some(critic);
+            }
         }
         self.grid = Some(grid);
         self.regime = Some(if held.is_some() { Regime::Held } else { Regime::Lattice });
@@ -297,9 +302,7 @@ mod tests {
     #[test]
     fn a_held_lattice_corrects_through_rounds_that_find_none() {
         // A lattice on repeated keys, then rounds of continuous rewards, in which no
-        // lattice shows: held for `hold` rounds, then rewards pass through. The held
-        // critic is gated in the first (it has trained one round, so it has not yet
-        // checked itself on unseen samples), and corrects in the second.
+        // lattice shows: held for `hold` rounds, then rewards pass through.
         let lattice = KeyedGcmTask::new(3, 1, 40, 4, 0.3, 0.0, 2.0, 9).round(600);
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(4);
         let continuous: Vec<(Vec<f32>, Vec<f32>)> = (0..4)
@@ -314,19 +317,17 @@ mod tests {
             let mut gdrc = lattice_gdrc();
             gdrc.hold = hold;
             gdrc.fit_round(&features(&lattice), &lattice.observed, 600, &Anchors::default(), &|| false).unwrap();
-            let mut seen = vec![(gdrc.regime, false, true)];
+            let mut seen = vec![(gdrc.regime, false)];
             for (x, r) in &continuous {
                 let out = gdrc.fit_round(x, r, r.len(), &Anchors::default(), &|| false).unwrap();
                 assert_eq!(gdrc.correct(x, r), out, "correct() answers as the round did");
-                let gated = gdrc.regime == Some(Regime::Held) && gdrc.critic.as_ref().unwrap().gated();
-                seen.push((gdrc.regime, out.rewards != *r, gated));
+                seen.push((gdrc.regime, out.rewards != *r));
             }
             seen
         };
         let (lat, none, held) = (Some(Regime::Lattice), Some(Regime::NoLattice), Some(Regime::Held));
-        let passed = (none, false, false);
-        assert_eq!(regimes(0), vec![(lat, false, true), passed, passed, passed, passed]);
-        assert_eq!(regimes(2), vec![(lat, false, true), (held, false, true), (held, true, false), passed, passed]);
+        assert_eq!(regimes(0), vec![(lat, false), (none, false), (none, false), (none, false), (none, false)]);
+        assert_eq!(regimes(2), vec![(lat, false), (held, true), (held, true), (none, false), (none, false)]);
     }
 
     #[test]

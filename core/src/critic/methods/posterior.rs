@@ -24,7 +24,7 @@
 //! on new samples), and a critic whose agreement is no better than the base rate
 //! (always naming the most frequent bin) is guessing, and moves nothing.
 //!
-//! The same check gates the mode decoder (the default): a critic whose held-out
+//! The same check gates the mode decoder with `decoder = "gated"`: a critic whose held-out
 //! agreement is at or below [`SelfCheck::break_even`] is no more often right than the
 //! observations it would replace, and its corrections keep every reward. A new critic
 //! (a session's first round, a GDRC grid laid afresh) leaves the last fifth of its first
