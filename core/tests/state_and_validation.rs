@@ -131,8 +131,7 @@ fn a_held_lattice_counts_its_missed_rounds_across_a_restart() {
         let s = continuous();
         let out = critic.train_round(&batch(&s)).unwrap();
         assert_eq!(critic.stats().regime, Some(Regime::Held));
-        // The held critic corrects unless its check on these unpredictable rewards gates it.
-        assert!(!critic.stats().gated || out.rewards == s.observed, "{:?}", critic.stats());
+        assert_ne!(out.rewards, s.observed, "the held critic corrects");
     }
     // Restored, the session knows it has missed two rounds: the third lets go.
     let mut restored = Critic::from_bytes(&critic.to_bytes()).unwrap();

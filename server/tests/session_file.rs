@@ -52,25 +52,14 @@ fn loaded(l: &Loaded) -> Meaning {
 
 const V2: &[u8] = include_bytes!("fixtures/session_v2.rcs");
 
-/// [`Meaning`] with the critic's tensor values and the losses they give left out (names
-/// and lengths kept): the file's weights are what training did when it was written, and
-/// a new critic's first round has trained on four fifths of its samples since (the
-/// break-even gate's check).
-fn shape(m: Meaning) -> Meaning {
-    let (meta, (mut doc, tensors), buffer, pending, received, rounds) = m;
-    doc.as_object_mut().expect("a document").remove("cross_entropy");
-    let tensors = tensors.into_iter().map(|(name, v)| (name, vec![0.0; v.len()])).collect();
-    (meta, (doc, tensors), buffer, pending, received, rounds)
-}
-
 #[test]
 fn a_version_2_file_loads_to_the_same_session_and_is_rewritten_as_version_3() {
     let (meta, rounds) = fixture_session();
     let old = Store::decode(V2).unwrap();
-    assert_eq!(shape(loaded(&old)), shape(meaning(&meta, &rounds)));
+    assert_eq!(loaded(&old), meaning(&meta, &rounds));
     assert_eq!(old.rounds.history().len(), 2);
     let again = Store::decode(&Store::encode(&old.meta, &old.rounds)).unwrap();
-    assert_eq!(loaded(&again), loaded(&old), "rewritten as version 3, values and all");
+    assert_eq!(loaded(&again), meaning(&meta, &rounds));
     assert_eq!(again.rounds.history(), old.rounds.history());
 }
 

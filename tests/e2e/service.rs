@@ -391,11 +391,8 @@ async fn the_client_reports_the_rewards_a_margin_held() {
     // A margin no critic can beat: every reward the mode would move is held as observed.
     let cautious = client.create_session(SessionConfig { margin: 1000.0, ..drc_config(1) }).await.unwrap();
     let eager = client.create_session(drc_config(1)).await.unwrap();
-    let mut task = Task::new(10, -2.0, 3.0, 1);
-    // Two rounds: a critic corrects once it has been checked on samples it had not trained on.
-    let (first, data) = (task.round(2000), task.round(2000));
+    let data = Task::new(10, -2.0, 3.0, 1).round(2000);
     for s in [&cautious, &eager] {
-        client.correct(&s.id, &batch(&first), true).await.unwrap();
         client.correct(&s.id, &batch(&data), true).await.unwrap();
     }
     let held = client.correct(&cautious.id, &batch(&data), false).await.unwrap();
@@ -627,16 +624,13 @@ async fn history_pages_through_the_rust_client_and_survives_a_restart() {
     let session = client.create_session(drc_config(4)).await.unwrap();
     let mut task = Task::new(10, -2.0, 3.0, 5);
     for _ in 0..3 {
-        client.correct(&session.id, &batch(&task.round(1000)), true).await.unwrap();
+        client.correct(&session.id, &batch(&task.round(400)), true).await.unwrap();
     }
     client.correct(&session.id, &batch(&task.round(50)), false).await.unwrap(); // inference: no record
     let history = client.history(&session.id).await.unwrap();
     assert_eq!(history.iter().map(|r| r.round).collect::<Vec<_>>(), vec![1, 2, 3]);
-    assert!(history.iter().all(|r| r.samples == 1000 && r.seconds > 0.0 && r.chosen_bins == Some(10)));
-    // A gated round passes the rewards through; checked on later rounds' samples, the critic corrects.
-    assert!(history.iter().all(|r| !r.gated || r.changed == 0.0), "{history:?}");
-    assert!(history[2].changed > 0.0 && !history[2].gated, "{history:?}");
-    assert_eq!(history[2].samples_seen, 3000);
+    assert!(history.iter().all(|r| r.samples == 400 && r.seconds > 0.0 && r.changed > 0.0 && r.chosen_bins == Some(10)));
+    assert_eq!(history[2].samples_seen, 1200);
 
     // One record per page: the cursor walks the same records.
     let mut paged = Vec::new();

@@ -230,9 +230,7 @@ def test_gdrc_default_corrects_a_flipped_discrete_reward_to_the_value_itself(cli
 
 def test_a_held_lattice_corrects_through_rounds_that_find_none(client):
     """``lattice_hold``: after a round with a lattice, rounds of continuous rewards (none
-    shows) keep the lattice and its critic for that many rounds, then pass through. The held
-    critic corrects unless the break-even gate, checking it on rewards it cannot predict,
-    stops it (``stats().gated``)."""
+    shows) keep correcting on it for that many rounds, then pass through."""
     rng = np.random.default_rng(5)
 
     def flips(rows):
@@ -249,11 +247,8 @@ def test_a_held_lattice_corrects_through_rounds_that_find_none(client):
     for _ in range(3):
         obs, act, rewards = continuous(20000)
         out = s.correct(obs, act, rewards)
-        st = s.stats()
-        seen.append((st.regime, not np.array_equal(out, rewards.astype(np.float32)), st.gated))
-    assert [regime for regime, _, _ in seen] == ["held", "held", "no_lattice"]
-    assert all(not (changed and gated) for _, changed, gated in seen), seen
-    assert seen[2][1:] == (False, False), "no lattice: passed through, and not by the gate"
+        seen.append((s.stats().regime, not np.array_equal(out, rewards.astype(np.float32))))
+    assert seen == [("held", True), ("held", True), ("no_lattice", False)]
     s.delete()
     assert client.create_session(obs_dim=4, act_dim=2).config.lattice_hold == 0, "the default, echoed"
     assert client.create_session(obs_dim=4, act_dim=2, bins="candidates").config.lattice_hold is None
@@ -261,35 +256,24 @@ def test_a_held_lattice_corrects_through_rounds_that_find_none(client):
 
 
 def test_a_margin_keeps_the_rewards_the_critic_is_unsure_of_and_counts_them(client):
-    # The reward is the sign of the first feature, flipped at omega 0.3: the critic learns
-    # it, sure far from the boundary and unsure near it.
+    # A flip at omega 0.45 with no state signal: the critic's two probabilities stay close.
     rng = np.random.default_rng(3)
-
-    def draw(n=400):
-        obs, acts = rng.normal(size=(n, 3)), rng.normal(size=(n, 1))
-        clean = np.where(obs[:, 0] > 0, 1.0, -1.0)
-        return obs, acts, np.where(rng.random(n) < 0.3, -clean, clean)
-
+    obs, acts = rng.normal(size=(400, 3)), rng.normal(size=(400, 1))
+    observed = np.where(rng.random(400) < 0.45, -1.0, 1.0)
     common = dict(method="drc", n_bins=2, reward_range=(-2, 2), hidden=(16,), train_steps=20, seed=5)
     plain = client.create_session(3, 1, **common)
     gated = client.create_session(3, 1, margin=3.0, **common)
     assert gated.config.margin == pytest.approx(3.0) and plain.config.margin == 0.0
-    # Two rounds each, same seed and data: the same critic. It corrects from the second
-    # round (the first passes through, the critic not yet checked on unseen samples).
-    for _ in range(2):
-        obs, acts, observed = draw()
-        trained_moved = int(np.count_nonzero(plain.correct(obs, acts, observed) != observed))
-        # The round's own answer is held by the margin too: what the plain session moved
-        # or (gated, in round 1) held.
-        np.testing.assert_array_equal(gated.correct(obs, acts, observed), observed)
-        assert gated.last.trained and gated.last.held == trained_moved + plain.last.held
-    assert trained_moved > 0 and plain.last.held == 0 and not plain.stats().gated, plain.stats()
-    obs, acts, observed = draw()
+    # One round each; same seed and data: the same critic. The round's own answer is gated too.
+    trained_moved = int(np.count_nonzero(plain.correct(obs, acts, observed) != observed))
+    np.testing.assert_array_equal(gated.correct(obs, acts, observed), observed)
+    assert gated.last.trained and gated.last.held == trained_moved
     moved = plain.correct(obs, acts, observed, train=False)
     assert plain.last.held == 0
     changed = int(np.count_nonzero(moved != observed))
     assert changed > 0, "the mode moves some rewards"
-    assert 0 < plain.last.unsure < changed, (plain.last.unsure, changed)
+    # Without a state signal the moves are near 50/50: reported as unsure (new bin < 2x likelier).
+    assert changed * 0.9 <= plain.last.unsure <= changed, (plain.last.unsure, changed)
     kept = gated.correct(obs, acts, observed, train=False)
     np.testing.assert_array_equal(kept, observed)  # none of them 20 times likelier (e^3)
     assert gated.last.held == changed and gated.last.unsure == 0
