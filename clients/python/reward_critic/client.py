@@ -171,7 +171,7 @@ class SelfCheck:
     #: (``SessionStats.gated``).
     break_even: float = 0.0
     #: Share of the checked samples whose observed bin is their nearest neighbour's: how
-    #: often two observations of nearly one state agree.
+    #: often two observations of nearly one state agree (``decoder="gated"`` only; 0 otherwise).
     pair_agreement: float = 0.0
 
     @property

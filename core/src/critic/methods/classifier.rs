@@ -451,7 +451,10 @@ impl Classifier {
         self.ensemble.forward(&x[old * width..], fresh, leader..leader + 1, &mut ws);
         let observed: Vec<u32> = rewards[old..].iter().map(|&r| disc.target(r)).collect();
         let mut check = SelfCheck::measure(ws.output(leader), &observed, true)?;
-        check.pair_agreement = neighbour_agreement(&x[old * width..], width, &observed);
+        // A nearest-neighbour search per round: only the gate reads it.
+        if self.gate {
+            check.pair_agreement = neighbour_agreement(&x[old * width..], width, &observed);
+        }
         Some(check)
     }
 

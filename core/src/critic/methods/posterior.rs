@@ -70,7 +70,8 @@ pub struct SelfCheck {
     /// Share of the checked samples whose observed bin is that of their nearest
     /// neighbour among them (standardised features): how often two observations of
     /// (nearly) one state agree, the break-even point without a noise model. Below it
-    /// where neighbours' true bins differ. 0: not measured (older session files).
+    /// where neighbours' true bins differ. 0: not measured (`decoder = "gated"` only
+    /// measures it; older session files).
     #[serde(default)]
     pub pair_agreement: f64,
 }
