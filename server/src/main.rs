@@ -126,6 +126,12 @@ struct Args {
     /// does better with fewer: a round on every core slows the trainer's own steps.
     #[arg(long, env = "REWARD_CRITIC_TRAIN_THREADS", value_parser = clap::value_parser!(u16).range(1..))]
     train_threads: Option<u16>,
+    /// How many nice levels the training threads run below the server's own (0-19;
+    /// the result at most 19). Above 0, rounds yield the cores to inference calls,
+    /// which run at the server's priority: 10 for a server that answers inference
+    /// beside training (docs/server.md).
+    #[arg(long, env = "REWARD_CRITIC_TRAIN_NICE", default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=19))]
+    train_nice: u8,
     /// Instead of serving: ask the server at --listen for its gRPC health and
     /// exit 0 when SERVING, 1 otherwise (for container health checks).
     #[arg(long)]
@@ -218,6 +224,29 @@ async fn health_check(args: &Args) -> ExitCode {
     }
 }
 
+/// Raises the calling thread's nice value by `by` (to at most 19; on Linux a nice
+/// value is per thread, and a new thread starts at the process's). A failure is
+/// logged and the thread keeps its priority: the server works the same, only
+/// inference beside training gets no precedence.
+fn lower_priority(by: i32) {
+    if by == 0 {
+        return;
+    }
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain syscalls on the calling thread's own id, and errno of this thread.
+    let ok = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        *libc::__errno_location() = 0;
+        let now = libc::getpriority(libc::PRIO_PROCESS, tid);
+        *libc::__errno_location() == 0 && libc::setpriority(libc::PRIO_PROCESS, tid, (now + by).min(19)) == 0
+    };
+    #[cfg(not(target_os = "linux"))]
+    let ok = false;
+    if !ok {
+        tracing::warn!(by, error = %std::io::Error::last_os_error(), "cannot lower a training thread's priority");
+    }
+}
+
 #[tokio::main]
 async fn main() -> ExitCode {
     let args = Args::parse();
@@ -225,7 +254,8 @@ async fn main() -> ExitCode {
         return health_check(&args).await;
     }
     init_logging(args.log_format);
-    if let Err(e) = reward_critic::nn::init_training_threads(args.train_threads.map(usize::from)) {
+    let nice = i32::from(args.train_nice);
+    if let Err(e) = reward_critic::nn::init_training_threads(args.train_threads.map(usize::from), move || lower_priority(nice)) {
         tracing::error!(error = %e, "cannot start the training threads");
         return ExitCode::FAILURE;
     }

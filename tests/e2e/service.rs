@@ -116,13 +116,27 @@ async fn drc_recovers_through_unary_and_gdrc_matches_the_core_through_a_stream()
     assert!(stats.reward_range.is_some());
 }
 
-/// The server's training threads (`rc-train-N`), from /proc.
-fn training_threads(server: &Server) -> usize {
-    let tasks = std::fs::read_dir(format!("/proc/{}/task", server.pid())).expect("the server's threads");
+/// Per thread of process `pid`: its name, nice value and CPU time so far (clock
+/// ticks), from /proc/PID/task/TID/stat; none when the process is gone.
+fn thread_stats(pid: u32) -> Vec<(String, i64, u64)> {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return Vec::new() };
     tasks
-        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("comm")).ok())
-        .filter(|name| name.starts_with("rc-train-"))
-        .count()
+        .filter_map(|t| {
+            let stat = std::fs::read_to_string(t.ok()?.path().join("stat")).ok()?;
+            // "tid (comm) state ...": the name may hold spaces, the fields after ')' do not.
+            let (head, rest) = stat.rsplit_once(')')?;
+            let name = head.split_once('(')?.1.to_string();
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            // After ')': state is field 3 of stat(5), so field k is f[k - 3].
+            let cpu = f[14 - 3].parse::<u64>().ok()? + f[15 - 3].parse::<u64>().ok()?;
+            Some((name, f[19 - 3].parse().ok()?, cpu))
+        })
+        .collect()
+}
+
+/// The server's training threads (`rc-train-N`).
+fn training_threads(server: &Server) -> usize {
+    thread_stats(server.pid()).iter().filter(|t| t.0.starts_with("rc-train-")).count()
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -183,6 +197,59 @@ async fn train_threads_sizes_the_round_pool_and_a_lone_critic_trains_to_the_same
     let mut stderr = String::new();
     refused.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
     assert!(!status.success() && stderr.contains("--train-threads"), "{status}: {stderr}");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn train_nice_lowers_the_training_threads_alone_and_rounds_compute_on_them() {
+    let dir = tmp();
+    let server = Server::start(dir.path(), &["--train-nice", "10", "--train-threads", "2"]);
+    let before = thread_stats(server.pid());
+    let training = |name: &str| name.starts_with("rc-train-");
+    // Relative to the server's own nice value (this test may itself run niced).
+    let own = before.iter().find(|t| !training(&t.0)).expect("the server's threads").1;
+    let lowered = (own + 10).min(19);
+    assert_eq!(before.iter().filter(|t| training(&t.0)).map(|t| t.1).collect::<Vec<_>>(), vec![lowered; 2], "{before:?}");
+    assert!(before.iter().filter(|t| !training(&t.0)).all(|t| t.1 == own), "only the training threads: {before:?}");
+
+    // A default GDRC session's rounds: the lattice search and the self-check run on the
+    // round's own thread (which has ended when the call answers), the training's matmuls
+    // on the pool; none of it on the runtime's threads, which only wait.
+    let mut client = server.client().await;
+    let session = client.create_session(config("gdrc", OBS as u32, ACT as u32)).await.unwrap();
+    let mut task = Task::new(10, -2.0, 3.0, 5);
+    // Each round runs on a thread of its own (`rc-round`), lowered as the pool's are:
+    // watch for it while the rounds train.
+    let watching = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let pid = server.pid();
+    let watcher = {
+        let watching = watching.clone();
+        std::thread::spawn(move || {
+            let mut seen = Vec::new();
+            while watching.load(std::sync::atomic::Ordering::Relaxed) {
+                seen.extend(thread_stats(pid).into_iter().filter(|t| t.0 == "rc-round").map(|t| t.1));
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            seen
+        })
+    };
+    for _ in 0..3 {
+        client.correct(&session.id, &batch(&task.round(4000)), true).await.unwrap();
+    }
+    watching.store(false, std::sync::atomic::Ordering::Relaxed);
+    let round_threads = watcher.join().unwrap();
+    assert!(
+        !round_threads.is_empty() && round_threads.iter().all(|&n| n == lowered),
+        "rc-round nice values seen: {round_threads:?}"
+    );
+    let after = thread_stats(server.pid());
+    let spent = |threads: &[(String, i64, u64)], pool: bool| -> u64 {
+        threads.iter().filter(|t| training(&t.0) == pool).map(|t| t.2).sum()
+    };
+    let on_pool = spent(&after, true) - spent(&before, true);
+    // Threads that ended meanwhile (the rounds' own, idle blocking threads) drop out of
+    // both sums.
+    let elsewhere = spent(&after, false).saturating_sub(spent(&before, false));
+    assert!(on_pool > 0 && elsewhere * 10 < on_pool, "CPU ticks on the pool {on_pool}, elsewhere {elsewhere}");
 }
 
 #[tokio::test(flavor = "multi_thread")]

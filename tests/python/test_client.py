@@ -137,6 +137,11 @@ def test_errors_carry_the_servers_message(client):
     with pytest.raises(rc.InvalidArgument, match="n_bins") as bad:
         client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=1, reward_range=(0, 1))
     assert bad.value.field == "n_bins", "the field comes as a google.rpc.BadRequest detail"
+    # Without n_bins: the message names the method as the API spells it, not a Rust enum.
+    with pytest.raises(rc.InvalidArgument) as bad:
+        client.create_session(obs_dim=3, act_dim=1, method="drc", reward_range=(0, 1))
+    assert bad.value.field == "n_bins" and 'required for method "drc"' in str(bad.value), str(bad.value)
+    assert "Drc" not in str(bad.value), str(bad.value)
     with pytest.raises(rc.InvalidArgument, match="reward_range") as bad:
         client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=4, reward_range=(1, 0))
     assert bad.value.field == "reward_range"

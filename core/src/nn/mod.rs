@@ -22,6 +22,7 @@ pub use kernels::tanh_inplace;
 pub use rayon::ThreadPoolBuildError;
 
 use std::cell::Cell;
+use std::sync::OnceLock;
 
 thread_local! {
     static CALLING_THREAD_ONLY: Cell<bool> = const { Cell::new(false) };
@@ -41,15 +42,58 @@ pub fn on_calling_thread<T>(f: impl FnOnce() -> T) -> T {
     f()
 }
 
+/// What every training thread runs when it starts (set by [`init_training_threads`]).
+static TRAINING_THREAD_START: OnceLock<Box<dyn Fn() + Send + Sync>> = OnceLock::new();
+
 /// Sizes the thread pool that training rounds run on (rayon's global pool):
 /// `threads` workers, or rayon's default where `None` (`RAYON_NUM_THREADS`, else
-/// one per core). The workers are named `rc-train-N`. Call it once, before the
-/// first round; a second call fails.
+/// one per core). The workers are named `rc-train-N`. Each runs `on_start` before any
+/// work, as does each round's own thread ([`on_training_thread`]); the server lowers
+/// their scheduling priority there. Call it once, before the first round; a second
+/// call fails.
 ///
 /// # Errors
 /// When the pool was already built.
-pub fn init_training_threads(threads: Option<usize>) -> Result<(), rayon::ThreadPoolBuildError> {
-    rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).thread_name(|i| format!("rc-train-{i}")).build_global()
+pub fn init_training_threads(
+    threads: Option<usize>,
+    on_start: impl Fn() + Send + Sync + 'static,
+) -> Result<(), rayon::ThreadPoolBuildError> {
+    // The pool's workers run the hook as they start, inside build_global: set it first.
+    let _ = TRAINING_THREAD_START.set(Box::new(on_start));
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .thread_name(|i| format!("rc-train-{i}"))
+        .start_handler(|_| training_thread_start())
+        .build_global()
+}
+
+fn training_thread_start() {
+    if let Some(start) = TRAINING_THREAD_START.get() {
+        start();
+    }
+}
+
+/// Runs `f` on a thread of its own (`rc-round`), started as the training pool's
+/// workers are, and waits for it: a round's own steps (the lattice search, the
+/// self-check) then run at the training threads' priority, and its matmuls and halves
+/// on the pool. A thread per round rather than a job on the pool: a worker waiting
+/// in one round's join could take up a whole other round, and the first would wait
+/// for it. A panic in `f` resumes on the caller.
+///
+/// # Panics
+/// When no thread can be started, or `f` panics.
+pub fn on_training_thread<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    std::thread::scope(|scope| {
+        let round = std::thread::Builder::new()
+            .name("rc-round".into())
+            .spawn_scoped(scope, || {
+                training_thread_start();
+                f()
+            })
+            // As std::thread::spawn: a process that cannot start a thread fails the round.
+            .expect("a thread for the training round");
+        round.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+    })
 }
 
 /// Whether this thread is inside [`on_calling_thread`].

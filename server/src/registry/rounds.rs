@@ -215,7 +215,9 @@ impl Registry {
         };
         let mut next = read(&session.state).clone();
         let started = Instant::now();
-        let outcome = next.submit_until(batch, true, &halt).ok_or_else(cancelled)?;
+        // On a training thread: the round computes at the training threads' priority
+        // (--train-nice), so inference calls, on this runtime's threads, come first.
+        let outcome = nn::on_training_thread(|| next.submit_until(batch, true, &halt)).ok_or_else(cancelled)?;
         metrics::counter!(metric::ROUNDS).increment(1);
         metrics::histogram!(metric::ROUND_SECONDS).record(started.elapsed().as_secs_f64());
         if halt() {
