@@ -68,7 +68,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run_specs(specs: list[RunSpec], args: argparse.Namespace, out_of: Callable[[RunSpec], str]) -> int:
     """Runs the specs not yet in their results file ``out_of(spec)``, appending each record as
-    it finishes (one file per process: lanes writing one file could interleave long lines)."""
+    it finishes (under a file lock: lanes may share a file). With ``--claims``, a run another
+    lane has claimed is left to it."""
     from . import results, runner
 
     keys: dict[str, RunSpec] = {}
@@ -86,6 +87,7 @@ def _run_specs(specs: list[RunSpec], args: argparse.Namespace, out_of: Callable[
             print(json.dumps(s.to_dict()))
         return 0
     failed = 0
+    claims = getattr(args, "claims", None)
     with _client(args) as client, tqdm(total=len(todo), desc="runs", unit="run", disable=args.no_progress) as bar:
         if todo:
             client.list_sessions()  # fail fast, once, when the server is not there
@@ -95,10 +97,15 @@ def _run_specs(specs: list[RunSpec], args: argparse.Namespace, out_of: Callable[
                 tqdm.write(f"{spec.env} {spec.algo} {spec.perturbation.label} {spec.method} seed {spec.seed}: already done")
                 bar.update(1)
                 continue
+            if claims and not results.claim(claims, key):  # another lane runs it
+                bar.update(1)
+                continue
             try:
                 record = runner.run(spec, client, progress=not args.no_progress)
             except Exception:  # one broken run must not take the rest of a long grid with it
                 failed += 1
+                if claims:
+                    results.release(claims, key)
                 tqdm.write(f"run failed: {json.dumps(spec.to_dict())}\n{traceback.format_exc()}", file=sys.stderr)
                 bar.update(1)
                 continue
@@ -114,7 +121,7 @@ def _run_specs(specs: list[RunSpec], args: argparse.Namespace, out_of: Callable[
 
 
 def _bench_out(args: argparse.Namespace, spec: RunSpec) -> str:
-    """``DIR/ARM-TASK.jsonl``: one results file per arm and task, so that lanes never share one."""
+    """``DIR/ARM-TASK.jsonl``: one results file per arm and task (lanes may share one)."""
     from . import benchmark
 
     grid = benchmark.load(args.grid)
@@ -132,11 +139,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     grid = benchmark.load(args.grid)
     if args.bench_command == "plan":
         for arm in grid.arms:
-            if arm == "trusted":
-                print(f"{arm:10} (needs the trusted-anchor capability)")
-                continue
             specs = benchmark.runs(grid, arm, args.tasks)
             print(f"{arm:10} {len(specs):4} runs")
+        print(f"(every listed task, the screened ones too: {', '.join(grid.screen_tasks)}; the report drops what the screen drops)")
         return 0
     if args.bench_command == "run":
         import torch
@@ -308,6 +313,7 @@ def main(argv: list[str] | None = None) -> int:
             p.add_argument("--torch-threads", type=int, default=1)
             p.add_argument("--no-progress", action="store_true")
             p.add_argument("--dry-run", action="store_true")
+            p.add_argument("--claims", help="a directory the lanes share: each run is taken by the first lane to claim it")
         if name == "baselines":
             p.add_argument("--out", required=True, help="results directory (baselines.jsonl)")
         if name == "screen":

@@ -202,11 +202,14 @@ def plot_profile(verdicts: Sequence[CellVerdict], methods: Sequence[str], path: 
 
 
 def competence(grid: Grid, task: Task, records: Sequence[dict[str, Any]], baselines: Sequence[dict[str, Any]]) -> str:
-    """The screen's verdict on ``task``: ``kept`` when the clean IQM's 95% interval lies wholly
-    above both baselines' intervals, else why not."""
-    clean = [c for c in collect(grid, records) if c.task.id == task.id][0].values("clean")
-    if len(clean) < 2:
-        return f"not screened: {len(clean)} clean run(s)"
+    """The screen's verdict on ``task``: ``kept`` when the clean IQM's 95% interval over the
+    registered seeds 0-4 lies wholly above both baselines' intervals, else why not. Clean runs
+    of later seeds never change it."""
+    cell = [c for c in collect(grid, records) if c.task.id == task.id][0]
+    by_seed = cell.returns.get("clean", {})
+    clean = np.array([by_seed[s] for s in SCREEN_SEEDS if s in by_seed])
+    if len(clean) < len(SCREEN_SEEDS):
+        return f"not screened: {len(clean)} of its {len(SCREEN_SEEDS)} clean runs"
     c = _interval(clean)
     parts = [f"clean {_est(c, len(clean))}"]
     above = True
@@ -221,6 +224,8 @@ def competence(grid: Grid, task: Task, records: Sequence[dict[str, Any]], baseli
 
 
 BASELINE_ORDER = ("zero", "random")
+#: The screen's clean seeds, as registered (grid.json's ``screen`` rule).
+SCREEN_SEEDS = (0, 1, 2, 3, 4)
 
 
 def _est(e: tuple[float, float, float] | None, n: int, digits: int = 1) -> str:

@@ -7,6 +7,8 @@ A torn last line (a crash mid-write) is ignored when reading.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import pathlib
@@ -36,16 +38,36 @@ def done_keys(path: str | os.PathLike[str]) -> set[str]:
     return {r["key"] for r in load(path)}
 
 
+def claim(claims: str | os.PathLike[str], key: str) -> bool:
+    """Takes run ``key`` for this process among the lanes that share the ``claims``
+    directory: True for the first to ask (a directory is made atomically), False after."""
+    try:
+        os.mkdir(os.path.join(claims, key))
+    except FileExistsError:
+        return False
+    except FileNotFoundError:
+        raise RuntimeError(f"the lanes' claims directory {claims} is gone: the grid was stopped") from None
+    return True
+
+
+def release(claims: str | os.PathLike[str], key: str) -> None:
+    """Gives a claimed run back (it failed: a lane that starts later may retry it)."""
+    with contextlib.suppress(FileNotFoundError):
+        os.rmdir(os.path.join(claims, key))
+
+
 def append(path: str | os.PathLike[str], record: dict[str, Any]) -> None:
     p = pathlib.Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     # A torn line left by a crash must not swallow this record: start on a fresh line.
     needs_newline = False
-    if p.exists() and p.stat().st_size > 0:
-        with p.open("rb") as f:
+    with p.open("a+b") as f:
+        # Lanes may share a file: one append at a time, so that long lines never interleave.
+        fcntl.flock(f, fcntl.LOCK_EX)
+        f.seek(0, os.SEEK_END)
+        if f.tell() > 0:
             f.seek(-1, os.SEEK_END)
             needs_newline = f.read(1) != b"\n"
-    with p.open("a") as f:
-        f.write(("\n" if needs_newline else "") + json.dumps(record) + "\n")
+        f.write((("\n" if needs_newline else "") + json.dumps(record) + "\n").encode())
         f.flush()
         os.fsync(f.fileno())

@@ -90,10 +90,47 @@ def test_the_report_lists_every_arm_and_the_competence_table(tmp_path: pathlib.P
     grid = benchmark.load(GRID)
     task = grid.tasks[0]
     baselines = [benchmark.baseline(task, p, s, 2) for p in benchmark.BASELINE_POLICIES for s in (0, 1)]
-    clean = [record(grid, task, grid.cells(task)[0], "clean", s, -150.0 - s) for s in (0, 1)]
+    clean = [record(grid, task, grid.cells(task)[0], "clean", s, -150.0 - s) for s in range(5)]
     path = benchmark_report.write(grid, clean, baselines, tmp_path)
     text = path.read_text()
     for arm in ("base", "headline"):
         assert f"| {arm} | {len(benchmark.runs(grid, arm))} |" in text
-    assert f"| {task.id} | -150" in text
-    assert benchmark_report.competence(grid, task, clean, baselines).startswith("kept")
+    assert f"| {task.id} | -15" in text
+    verdict = benchmark_report.competence(grid, task, clean, baselines)
+    assert verdict.startswith("kept")
+    # The screen is the registered seeds 0-4: a later clean seed never changes it, and
+    # fewer than five give no verdict.
+    later = record(grid, task, grid.cells(task)[0], "clean", 7, -5000.0)
+    assert benchmark_report.competence(grid, task, [*clean, later], baselines) == verdict
+    assert benchmark_report.competence(grid, task, clean[:4], baselines).startswith("not screened")
+
+
+def _lane(args: tuple[str, str, int]) -> list[int]:
+    """One lane: claims what it can of 40 runs and appends a large record for each."""
+    from reward_critic_experiments import results
+
+    path, claims, lane = args
+    taken = []
+    for i in range(40):
+        if results.claim(claims, f"run-{i}"):
+            results.append(path, {"key": f"run-{i}", "lane": lane, "episodes": list(range(20_000))})
+            taken.append(i)
+    return taken
+
+
+def test_lanes_sharing_a_results_file_take_each_run_once_and_never_tear_a_line(tmp_path: pathlib.Path):
+    import multiprocessing
+
+    from reward_critic_experiments import results
+
+    path, claims = tmp_path / "base-task.jsonl", tmp_path / "claims"
+    claims.mkdir()
+    with multiprocessing.get_context("spawn").Pool(3) as pool:
+        taken = pool.map(_lane, [(str(path), str(claims), lane) for lane in range(3)])
+    assert sorted(i for t in taken for i in t) == list(range(40)), "every run taken by exactly one lane"
+    records = list(results.load(path))  # every line parses
+    assert sorted(r["key"] for r in records) == sorted(f"run-{i}" for i in range(40))
+    assert all(len(r["episodes"]) == 20_000 for r in records)
+    # A failed run is given back, and the next lane to ask may take it.
+    results.release(claims, "run-3")
+    assert results.claim(claims, "run-3") and not results.claim(claims, "run-3")
