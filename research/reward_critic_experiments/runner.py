@@ -195,7 +195,7 @@ def _train_and_evaluate(spec: RunSpec, venv: Any, session: Session, off_policy: 
     relabel: ReplayRelabelCallback | None = None
     latest: Callable[[], Correction | None]
     if off_policy and spec.method in methods.RELABEL:
-        relabel = ReplayRelabelCallback(session, **methods.RELABEL_ROUNDS)
+        relabel = ReplayRelabelCallback(session, every=methods.RELABEL_ROUNDS["every"], window=methods.RELABEL_ROUNDS["window"])
         window = methods.RELABEL_ROUNDS["every"]
         latest = lambda: None  # noqa: E731  # the relabelling callback keeps no answer
     elif off_policy:

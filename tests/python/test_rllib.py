@@ -109,3 +109,41 @@ def test_n_step_batches_are_refused():
     piece = RewardCorrectionConnector(address="127.0.0.1:1", session_id="unused")
     with pytest.raises(ValueError, match="n-step"):
         piece(rl_module=None, batch={"n_step": np.array([3, 3])}, episodes=[], shared_data={})
+
+
+@pytest.mark.parametrize("pipelined", [False, True])
+def test_the_connector_corrects_episodes_and_pipelined_trains_them_in_the_background(client, pipelined):
+    """The piece on its own, on RLlib's episodes (no cluster): synchronous, each call is a
+    round that corrects its own batch; pipelined, each call is corrected by the rounds
+    before it, and its round trains on a background thread."""
+    from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2.0, 2.0), hidden=(64, 64))
+    piece = RewardCorrectionConnector(address=client.address, session_id=session.id, action_space=gym.spaces.Discrete(2), pipelined=pipelined)
+    rng = np.random.default_rng(0)
+
+    def episodes(n=4, steps=250):
+        out, truth = [], []
+        for _ in range(n):
+            obs = rng.normal(size=(steps + 1, 4)).astype(np.float32)
+            actions = rng.integers(0, 2, size=steps)
+            true = np.where(obs[:-1, 0] > 0, 1.0, -1.0).astype(np.float32)  # a reward the state decides
+            flipped = np.where(rng.random(steps) < 0.2, -true, true)
+            out.append(SingleAgentEpisode(observations=list(obs), actions=list(actions), rewards=list(flipped), len_lookback_buffer=0))
+            truth.append(true)
+        return out, np.concatenate(truth)
+
+    right = []
+    for _ in range(3):
+        eps, truth = episodes()
+        piece(rl_module=None, batch={}, episodes=eps, shared_data={})
+        corrected = np.concatenate([np.asarray(e.get_rewards()) for e in eps])
+        right.append(np.mean(corrected == truth))
+    piece.corrector.flush()
+    assert session.stats().rounds == 3 and piece.seen == piece.trained == 3000 and piece.training
+    assert piece.last_answer is not None and piece.last_answer.trained is not pipelined
+    if pipelined:
+        assert right[0] < 0.9, "the first batch meets an untrained critic"
+    else:
+        assert right[0] > 0.95, "a synchronous round corrects its own batch"
+    assert right[-1] > 0.95, right

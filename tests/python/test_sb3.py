@@ -1,5 +1,7 @@
 """Stable-Baselines3 integration on real envs (MuJoCo Hopper, CartPole) and the real server."""
 
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -200,3 +202,54 @@ def test_replay_relabelling_across_learn_calls_keeps_the_observed_rewards(client
     assert np.array_equal(observed, np.array(rec.given[:n], dtype=np.float32))
     assert np.mean(observed == -1.0) > 0.2, "the flips are still in the observed rewards"
     session.delete()
+
+
+def test_pipelined_replay_relabelling_trains_in_the_background_and_writes_every_round(client):
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(64, 64))
+    cb = ReplayRelabelCallback(session, every=1000, window=4000, pipelined=True)
+    training_threads = []
+    real = session.correction
+
+    def recording(*a, **kw):
+        if kw.get("train"):
+            training_threads.append(threading.current_thread().name)
+        return real(*a, **kw)
+
+    session.correction = recording
+    rec = Record()
+    model = DQN("MlpPolicy", cartpole_flip(), **DQN_KW)
+    model.learn(total_timesteps=3001, callback=[rec, cb])
+    rounds = session.stats().rounds
+    # A round due while the last runs waits for it: 3 are due (steps 1000, 2000, 3000).
+    assert 2 <= rounds <= 3 and cb.relabelled == rounds == len(training_threads)
+    assert all(name.startswith("reward-critic-relabel") for name in training_threads), training_threads
+    b = model.replay_buffer
+    n = b.pos
+    true = np.array(rec.true[:n], dtype=np.float32)
+    observed = cb.observed_rewards()[:, 0]
+    assert np.array_equal(observed, np.array(rec.given[:n], dtype=np.float32)), "the observed rewards are kept"
+    # The rows stored before the second round started were all relabelled by a trained critic.
+    stored = b.rewards[:1999, 0]
+    assert np.mean(stored == true[:1999]) > 0.97 and np.mean(observed[:1999] == true[:1999]) < 0.8
+    # Rows stored after the last round started keep what the env gave, until the next round.
+    assert np.array_equal(b.rewards[3000:n, 0], observed[3000:n])
+
+
+def test_the_vec_wrapper_tells_the_server_which_episodes_ended_and_how(client):
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2, 2), hidden=(32,), round_size=200)
+    flags = []
+    real = session.correction
+    session.correction = lambda *a, **kw: flags.append((kw["terminated"], kw["truncated"])) or real(*a, **kw)
+    # A 30-step time limit: episodes end by truncation as well as by the pole falling.
+    venv = VecRewardCorrection(make_vec_env("CartPole-v1", n_envs=2, seed=0, env_kwargs={"max_episode_steps": 30}), session)
+    venv.reset()
+    ended = []
+    for _ in range(300):
+        _, _, dones, infos = venv.step(np.random.default_rng(len(ended)).integers(0, 2, size=2))
+        ended.append([(bool(d) and not i.get("TimeLimit.truncated", False), bool(d) and i.get("TimeLimit.truncated", False)) for d, i in zip(dones, infos)])
+    sent = [(list(t), list(u)) for t, u in flags]
+    assert sent == [([e[0][0], e[1][0]], [e[0][1], e[1][1]]) for e in ended]
+    terminated = sum(t for s in sent for t in s[0])
+    truncated = sum(u for s in sent for u in s[1])
+    assert terminated > 0 and truncated > 0, (terminated, truncated)
+    venv.close()

@@ -133,7 +133,8 @@ def test_training_needs_rounds_and_evaluation_sends_nothing(client):
     with pytest.raises(ValueError, match="round_size") as refused:
         VectorRewardCorrection(make_env(AutoresetMode.NEXT_STEP), no_rounds)
     # The half-built wrapper's close (gymnasium's __del__ calls it) raises nothing.
-    refused.traceback[-1].frame.f_locals["self"].close()
+    frames = [entry.frame.f_locals.get("self") for entry in refused.traceback]
+    next(f for f in frames if isinstance(f, VectorRewardCorrection)).close()
     session = drc_session(client)
     wrapped = VectorRewardCorrection(env, session, training=False)
     with pytest.raises(RuntimeError, match="before reset"):

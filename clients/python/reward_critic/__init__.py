@@ -42,7 +42,7 @@ __version__ = "0.1.0"
 
 def __getattr__(name: str) -> Any:
     # Imported on first use: perturb needs gymnasium, sb3 torch, plot matplotlib.
-    if name in ("perturb", "sb3", "vector", "pipeline", "torchrl", "rllib", "plot"):
+    if name in ("perturb", "sb3", "vector", "pipeline", "steps", "torchrl", "rllib", "plot"):
         return importlib.import_module(f".{name}", __name__)
     raise AttributeError(name)
 

@@ -25,6 +25,7 @@ Traps handled:
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -32,14 +33,15 @@ import numpy.typing as npt
 from gymnasium import spaces
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 
-from .client import Client, Session
-from .features import action_features, changed
+from .client import Client
+from .features import action_features
+from .steps import StepCorrector, StepCounters
 
 #: Set by RLlib's AddOneTsToEpisodesAndTruncate once it appended the artificial step.
 _ADDED_ONE_TS = "_added_loss_mask_for_valid_episode_ts"
 
 
-class RewardCorrectionConnector(ConnectorV2):
+class RewardCorrectionConnector(StepCounters, ConnectorV2):
     """Corrects the rewards of a Learner's episodes through a reward-critic session.
 
     :param address: the server's ``host:port``.
@@ -47,7 +49,15 @@ class RewardCorrectionConnector(ConnectorV2):
     :param action_space: the env's action space (discrete actions become one-hot features).
         Required: RLlib hands a Learner connector no action space.
     :param token: the bearer token, when the server requires one.
-    :param train: each call is a training round (False: correct only).
+    :param training: each call is a training round (False: correct only). ``train=`` is
+        the old name, still accepted.
+    :param pipelined: correct each call with the critic the server has committed and
+        train its round in the background, so a Learner never waits for a round; the
+        price is that a batch is corrected by the rounds before it, never its own. The
+        last round still training when the process exits finishes on the server.
+
+    The counters (``seen``, ``changed``, ``held``, ``unsure``, ``trained``,
+    ``last_answer``) are this copy's: each Learner keeps its own.
     """
 
     def __init__(
@@ -59,22 +69,48 @@ class RewardCorrectionConnector(ConnectorV2):
         session_id: str,
         action_space: spaces.Space[Any] | None = None,
         token: str | None = None,
-        train: bool = True,
+        training: bool = True,
+        pipelined: bool = False,
+        train: bool | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(input_observation_space, input_action_space, **kwargs)
-        self.address, self.session_id, self.token, self.train = address, session_id, token, train
+        if train is not None:
+            warnings.warn("RewardCorrectionConnector(train=) is now training=, as in the other hooks", DeprecationWarning, stacklevel=2)
+            training = train
+        self.address, self.session_id, self.token = address, session_id, token
+        self._training, self.pipelined = training, pipelined
         self.critic_action_space = action_space if action_space is not None else input_action_space
         self._client: Client | None = None
-        self._session: Session | None = None
-        #: Transitions sent, and rewards the correction changed, by this copy.
-        self.seen = self.changed = 0
+        self._corrector: StepCorrector | None = None
 
-    def _attached(self) -> Session:
-        if self._session is None:  # first use, in this process (a remote Learner's, too)
+    @property
+    def training(self) -> bool:
+        return self._corrector.training if self._corrector is not None else self._training
+
+    @training.setter
+    def training(self, value: bool) -> None:
+        self._training = bool(value)
+        if self._corrector is not None:
+            self._corrector.training = self._training
+
+    @property
+    def train(self) -> bool:
+        """The old name of :attr:`training`."""
+        return self.training
+
+    # StepCounters declares `corrector` an attribute; here it is made on first use.
+    @property
+    def corrector(self) -> StepCorrector:  # type: ignore[override]
+        """The step corrector on the session; attaches on first use, in this process (a
+        remote Learner's, too): the piece is pickled to Learner actors without a channel."""
+        if self._corrector is None:
             self._client = Client(self.address, token=self.token)
-            self._session = self._client.get_session(self.session_id)
-        return self._session
+            session = self._client.get_session(self.session_id)
+            self._corrector = StepCorrector(
+                session, training=self._training, pipelined=self.pipelined, calls_are_rounds=True, hook="RewardCorrectionConnector"
+            )
+        return self._corrector
 
     def __call__(self, *, rl_module: Any, batch: dict[str, Any], episodes: list[Any], shared_data: dict[str, Any] | None = None, **kwargs: Any) -> Any:
         n_step = batch.get("n_step")
@@ -96,16 +132,12 @@ class RewardCorrectionConnector(ConnectorV2):
         if not parts:
             return batch
         observed = np.concatenate([p[4] for p in parts])
-        answer = self._attached().correction(
-            np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]), observed, None, self.train
-        )
+        answer = self.corrector.correct(np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]), observed)
         at = 0
         for episode, real, *_ in parts:
             new = answer.rewards[at : at + real].astype(np.float32)
             episode.set_rewards(new_data=new if episode.is_numpy else new.tolist(), at_indices=slice(0, real))
             at += real
-        self.seen += len(observed)
-        self.changed += int(np.count_nonzero(changed(answer.rewards, observed)))
         return batch
 
 

@@ -16,6 +16,8 @@ Discrete actions are one-hot encoded for the critic; Box actions are flattened.
 
 from __future__ import annotations
 
+import concurrent.futures
+import dataclasses
 from typing import Any, cast
 
 import numpy as np
@@ -32,6 +34,7 @@ from tqdm.auto import tqdm
 from .client import Correction, Session
 from .features import action_dim, action_features, changed, check_dims, flat_obs, trusted_rewards
 from .pipeline import BackgroundRounds
+from .steps import StepCorrector, StepModes
 
 
 def _uses_next_obs(session: Session) -> bool:
@@ -169,7 +172,7 @@ class RewardCorrectionCallback(BaseCallback):
         _record_stats(self.logger, self.session)
 
 
-class VecRewardCorrection(VecEnvWrapper):
+class VecRewardCorrection(StepModes, VecEnvWrapper):
     """Corrects rewards step by step, for any algorithm.
 
     Each step's ``(obs, action, reward[, next_obs])`` goes to the session: with
@@ -191,33 +194,42 @@ class VecRewardCorrection(VecEnvWrapper):
     it; the price is that no step is corrected by a critic trained on itself. Call
     :meth:`close` (or :meth:`flush`) to send the steps still queued.
 
-    :param session: a session with ``round_size`` while ``training``.
+    :param session: a session with ``round_size`` while ``training`` (pipelined: or ``chunk``).
     :param pipelined: train in the background (see above); default False, each step a
         training call that waits for the round it completes.
+    :param chunk: pipelined: samples per background training call; default ``round_size``.
+    :param merge_rounds: pipelined: never wait for a round; steps that come while one
+        trains go with the next call (:class:`~reward_critic.pipeline.BackgroundRounds`).
+
+    Each step also tells the server which envs' episodes ended (``terminated``) and which
+    were cut by a time limit (``truncated``, from ``infos[i]["TimeLimit.truncated"]``).
+    The step protocol is :class:`~reward_critic.steps.StepCorrector`'s (``self.corrector``).
     """
 
-    def __init__(self, venv: VecEnv, session: Session, training: bool = True, *, pipelined: bool = False) -> None:
+    def __init__(
+        self,
+        venv: VecEnv,
+        session: Session,
+        training: bool = True,
+        *,
+        pipelined: bool = False,
+        chunk: int | None = None,
+        merge_rounds: bool = False,
+    ) -> None:
         super().__init__(venv)
         check_dims(session.config, venv.observation_space, venv.action_space, "VecRewardCorrection")
-        if training and session.round_size is None:
+        if training and not pipelined and session.round_size is None:
             raise ValueError("VecRewardCorrection trains per step: create the session with round_size=...")
         self.session = session
-        self.training = training
-        self.pipelined = pipelined
-        self._rounds = BackgroundRounds(session, session.round_size) if pipelined else None
-        self._trained_in_step = 0  # samples sent by training calls from step_wait itself
-        self._obs: VecEnvObs | None = None
+        self.corrector = StepCorrector(
+            session, training=training, pipelined=pipelined, chunk=chunk, merge_rounds=merge_rounds, hook="VecRewardCorrection"
+        )
         self._actions: np.ndarray | None = None
         self._original: npt.NDArray[np.float32] | None = None
-        #: Rewards seen, changed by the correction, held by the session's margin, and changed
-        #: with low confidence (the new bin less than twice as likely as the observed one).
-        self.seen = self.changed = self.held = self.unsure = 0
-        #: The server's whole answer for the latest step.
-        self.last_answer: Correction | None = None
 
     def reset(self) -> VecEnvObs:
         obs = self.venv.reset()
-        self._obs = obs
+        self.corrector.reset(flat_obs(obs, self.num_envs))
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -227,44 +239,32 @@ class VecRewardCorrection(VecEnvWrapper):
     def step_wait(self) -> VecEnvStepReturn:
         new_obs, rewards, dones, infos = self.venv.step_wait()
         n = self.num_envs
-        nxt = flat_obs(_next_obs(new_obs, dones, infos), n) if _uses_next_obs(self.session) else None
         observed = np.asarray(rewards, dtype=np.float32)
         assert self._actions is not None, "step_async sets the actions before step_wait"
         trusted, given = trusted_rewards(infos, observed)
-        step_obs, step_actions = flat_obs(self._obs, n), action_features(self._actions, self.action_space)
-        background = self._rounds is not None and self.training
-        answer = self.session.correction(step_obs, step_actions, given, next_obs=nxt, train=self.training and not background, trusted=trusted)
-        if background:
-            assert self._rounds is not None
-            self._rounds.submit(obs=step_obs, actions=step_actions, rewards=given, next_obs=nxt, trusted=trusted)
-        elif self.training:
-            self._trained_in_step += n
-        corrected = answer.rewards
+        # SB3 VecEnvs reset ended envs in the same step; a time limit says so in infos.
+        truncated = np.array([bool(done) and bool(info.get("TimeLimit.truncated", False)) for done, info in zip(dones, infos)])
+        corrected = self.corrector.step(
+            action_features(self._actions, self.action_space),
+            flat_obs(new_obs, n),
+            given,
+            next_obs=flat_obs(_next_obs(new_obs, dones, infos), n) if _uses_next_obs(self.session) else None,
+            terminated=np.asarray(dones, dtype=bool) & ~truncated,
+            truncated=truncated,
+            trusted=trusted,
+        )
         for i in range(n):
             infos[i]["observed_reward"] = float(observed[i])
-        self.seen += n
-        self.changed += int(np.count_nonzero(changed(corrected, observed)))
-        self.held += answer.held
-        self.unsure += answer.unsure
-        self.last_answer = answer
         self._original = observed
-        self._obs = new_obs
         return new_obs, corrected.astype(np.float32), dones, infos
-
-    @property
-    def trained(self) -> int:
-        """Steps' samples sent for training so far (pipelined: queued ones not yet counted)."""
-        return (self._rounds.sent if self._rounds is not None else 0) + self._trained_in_step
 
     def flush(self) -> None:
         """Pipelined: sends the steps still queued for training and waits for them."""
-        if self._rounds is not None:
-            self._rounds.flush()
+        self.corrector.flush()
 
     def close(self) -> None:
         try:
-            if self._rounds is not None:
-                self._rounds.close()
+            self.corrector.close()
         finally:
             self.venv.close()
 
@@ -274,6 +274,16 @@ class VecRewardCorrection(VecEnvWrapper):
             raise RuntimeError("get_original_reward() before the first step")
         # cast: numpy's stubs type copy() with typing.Self, which a Python 3.10 target lacks
         return cast(npt.NDArray[np.float32], self._original.copy())
+
+
+@dataclasses.dataclass(frozen=True)
+class _Labels:
+    """One relabelling round: the training call's answer and the stored rows' new rewards."""
+
+    trained: Correction
+    rewards: npt.NDArray[np.float32]  # [stored, n_envs]
+    held: int
+    unsure: int
 
 
 class ReplayRelabelCallback(BaseCallback):
@@ -288,16 +298,26 @@ class ReplayRelabelCallback(BaseCallback):
     Use it on an algorithm whose env has no :class:`VecRewardCorrection`; with
     ``VecNormalize``, SB3 stores the unnormalised rewards, which is what is relabelled.
 
+    Pipelined (``pipelined=True``): the round and the relabelling run on a background
+    thread while the algorithm goes on stepping and learning; the new labels are written
+    into the buffer at the first step after they are ready (rows the buffer overwrote in
+    the meantime keep their observed rewards until the next round). A round that falls due
+    while the last still runs starts when the last is written, so the loop never waits for
+    the server. ``learn()`` returns after the last round's labels are written.
+
     :param session: a session without ``round_size`` (each call here is one round).
     :param every: environment steps between rounds.
     :param window: transitions per training round (most recent first).
     :param relabel_batch: transitions per inference call when relabelling.
-    :param verbose: 1 shows a progress bar while a large buffer is relabelled.
+    :param verbose: 1 shows a progress bar while a large buffer is relabelled (synchronous).
+    :param pipelined: train and relabel in the background (see above).
     """
 
     model: OffPolicyAlgorithm  # DQN, DDPG, SAC, TD3: the algorithms with a replay buffer
 
-    def __init__(self, session: Session, every: int = 1000, window: int = 20_000, relabel_batch: int = 50_000, verbose: int = 0) -> None:
+    def __init__(
+        self, session: Session, every: int = 1000, window: int = 20_000, relabel_batch: int = 50_000, verbose: int = 0, *, pipelined: bool = False
+    ) -> None:
         super().__init__(verbose)
         if session.round_size is not None:
             raise ValueError("ReplayRelabelCallback runs its own rounds: create the session without round_size")
@@ -305,10 +325,17 @@ class ReplayRelabelCallback(BaseCallback):
         self.every = int(every)
         self.window = int(window)
         self.relabel_batch = int(relabel_batch)
+        self.pipelined = pipelined
         self._observed: npt.NDArray[np.float32] | None = None
         self._pos = 0  # replay-buffer position up to which _observed is filled
         self._buffer: ReplayBuffer | None = None  # the replay buffer _observed mirrors
         self._last_round = 0
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="reward-critic-relabel") if pipelined else None
+        # The background round running: its labels, and the buffer position and step count
+        # it started at.
+        self._job: tuple[concurrent.futures.Future[_Labels], int, int] | None = None
+        #: Rounds whose labels were written into the buffer.
+        self.relabelled = 0
 
     def _replay_buffer(self) -> ReplayBuffer:
         b = self.model.replay_buffer
@@ -332,6 +359,10 @@ class ReplayRelabelCallback(BaseCallback):
             self._capture_new()
         # learn(reset_num_timesteps=True) restarts the step count: rounds follow it.
         self._last_round = min(self._last_round, self.model.num_timesteps)
+
+    def _on_training_end(self) -> None:
+        if self._job is not None:
+            self._write(*self._finish())  # the last round's labels are in the buffer when learn() returns
 
     def _capture_new(self) -> None:
         """Copies the observed rewards of rows stored since the last call. Called every
@@ -357,7 +388,9 @@ class ReplayRelabelCallback(BaseCallback):
     def _on_step(self) -> bool:
         # SB3 calls on_step before it stores the current step: the buffer holds the ones before.
         self._capture_new()
-        if self.model.num_timesteps - self._last_round < self.every:
+        if self._job is not None and self._job[0].done():
+            self._write(*self._finish())
+        if self.model.num_timesteps - self._last_round < self.every or self._job is not None:
             return True
         self._last_round = self.model.num_timesteps
         b = self._replay_buffer()
@@ -368,23 +401,58 @@ class ReplayRelabelCallback(BaseCallback):
         newest = (b.pos - 1) % b.buffer_size
         recent = np.arange(newest - min(self.window // b.n_envs, stored) + 1, newest + 1) % b.buffer_size
         obs, acts, nxt = self._rows(recent)
-        trained = self.session.correction(obs, acts, self._observed[recent].reshape(-1), next_obs=nxt, train=True)
-        all_rows = np.arange(stored)
+        window = (obs, acts, self._observed[recent].reshape(-1), nxt)  # copies: the loop goes on writing
+        if self._pool is None:
+            self._write(self._round(window, stored), b.pos, self.model.num_timesteps)
+        else:
+            self._job = (self._pool.submit(self._round, window, stored), b.pos, self.model.num_timesteps)
+        return True
+
+    def _round(self, window: tuple[Any, Any, Any, Any], stored: int) -> _Labels:
+        """Trains one round on ``window``, then corrects the first ``stored`` rows' observed
+        rewards (on the loop's thread, or pipelined on the background one)."""
+        b = self._replay_buffer()
+        assert self._observed is not None, "_on_training_start fills _observed"
+        obs, acts, observed, nxt = window
+        trained = self.session.correction(obs, acts, observed, next_obs=nxt, train=True)
+        labels = np.empty((stored, b.n_envs), dtype=np.float32)
         step = max(1, self.relabel_batch // b.n_envs)
         starts = range(0, stored, step)
         held = unsure = 0
         # Relabelling a large buffer takes a while: a progress bar with verbose > 0.
-        for start in tqdm(starts, desc="relabel replay buffer", unit="batch", disable=self.verbose == 0 or len(starts) < 2, leave=False):
-            rows = all_rows[start : start + step]
+        quiet = self.verbose == 0 or len(starts) < 2 or self._pool is not None
+        for start in tqdm(starts, desc="relabel replay buffer", unit="batch", disable=quiet, leave=False):
+            rows = np.arange(start, min(start + step, stored))
             obs, acts, nxt = self._rows(rows)
-            observed = self._observed[rows]
-            answer = self.session.correction(obs, acts, observed.reshape(-1), next_obs=nxt, train=False)
+            answer = self.session.correction(obs, acts, self._observed[rows].reshape(-1), next_obs=nxt, train=False)
             held += answer.held
             unsure += answer.unsure
-            b.rewards[rows] = answer.rewards.reshape(observed.shape)
-        _record(self.logger, trained, self._observed[:stored], b.rewards[:stored], held, unsure)
+            labels[rows] = answer.rewards.reshape(len(rows), b.n_envs)
+        return _Labels(trained, labels, held, unsure)
+
+    def _finish(self) -> tuple[_Labels, int, int]:
+        """The background round's labels (its error raised here, in the loop's thread)."""
+        assert self._job is not None
+        future, pos, steps = self._job
+        self._job = None
+        return future.result(), pos, steps
+
+    def _write(self, labels: _Labels, pos: int, steps: int) -> None:
+        """Writes a round's labels into the buffer, but not into rows stored since the round
+        started at buffer position ``pos`` and step count ``steps`` (pipelined: the buffer
+        may have overwritten them with new transitions)."""
+        b = self._replay_buffer()
+        assert self._observed is not None, "_on_training_start fills _observed"
+        if (self.model.num_timesteps - steps) // b.n_envs + 1 >= b.buffer_size:
+            return  # the buffer went round: every labelled row may hold a new transition
+        stored = len(labels.rewards)
+        keep = np.ones(stored, dtype=bool)
+        newer = np.arange(pos, pos + (b.pos - pos) % b.buffer_size) % b.buffer_size  # SB3 stored these since
+        keep[newer[newer < stored]] = False
+        b.rewards[:stored][keep] = labels.rewards[keep]
+        self.relabelled += 1
+        _record(self.logger, labels.trained, self._observed[:stored], b.rewards[:stored], labels.held, labels.unsure)
         _record_stats(self.logger, self.session)
-        return True
 
     def observed_rewards(self) -> npt.NDArray[np.float32]:
         """The observed rewards of the stored transitions (``[stored, n_envs]``)."""

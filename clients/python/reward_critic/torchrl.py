@@ -26,8 +26,14 @@ from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
 from .client import Session
-from .features import changed
-from .pipeline import BackgroundRounds
+from .steps import StepCorrector, StepCounters
+
+
+def _flags(td: TensorDictBase, key: str, batch_dims: int) -> npt.NDArray[np.bool_] | None:
+    """A step's ``terminated``/``truncated`` flags as ``[prod(batch)]`` bools (None if absent)."""
+    if key not in td.keys():
+        return None
+    return _rows(td.get(key), batch_dims).reshape(-1).astype(bool)
 
 
 def _rows(t: torch.Tensor, batch_dims: int) -> npt.NDArray[np.float32]:
@@ -37,7 +43,7 @@ def _rows(t: torch.Tensor, batch_dims: int) -> npt.NDArray[np.float32]:
     return a.reshape(n, -1)
 
 
-class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no types
+class RewardCorrection(StepCounters, Transform):  # type: ignore[misc]  # torchrl ships no types
     """Corrects ``("next", "reward")`` through ``session``.
 
     :param session: the session; for training in an env or on a replay buffer, give it a
@@ -62,18 +68,25 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         merge_rounds: bool = False,
     ) -> None:
         super().__init__(in_keys=[("next", "reward")], out_keys=[("next", "reward")])
-        chunk = chunk if chunk is not None else session.round_size
-        if training and chunk is None:
-            raise ValueError("RewardCorrection trains in rounds: create the session with round_size=... (or pass chunk=)")
         self.session = session
-        self.training_on = training
-        self.pipelined = pipelined
+        self.corrector = StepCorrector(
+            session, training=training, pipelined=pipelined, chunk=chunk, merge_rounds=merge_rounds, hook="RewardCorrection"
+        )
         self.observation_key = observation_key
         self._uses_next_obs = "next_obs" in list(session.config.features)
-        self._rounds = BackgroundRounds(session, chunk, merge=merge_rounds) if training else None
-        #: Transitions corrected, and rewards changed by the correction.
-        self.seen = self.changed = 0
-        self._trained_in_step = 0  # sent by synchronous env steps
+
+    @property
+    def training_on(self) -> bool:
+        """Send transitions for training (``training=``; torch's ``training`` is the module's mode)."""
+        return self.corrector.training
+
+    @training_on.setter
+    def training_on(self, value: bool) -> None:
+        self.corrector.training = bool(value)
+
+    @property
+    def pipelined(self) -> bool:
+        return self.corrector.pipelined
 
     # -- in an env ------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -83,15 +96,9 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         reward = next_tensordict.get("reward")
         observed = _rows(reward, dims).reshape(-1)
         nxt = _rows(next_tensordict.get(self.observation_key), dims) if self._uses_next_obs else None
-        train_now = self._rounds is not None and not self.pipelined
-        if train_now and self.session.round_size is None:
-            # chunk= sizes the background calls only: without round_size each step would be a round.
-            raise ValueError("pipelined=False sends every step for training: the session needs round_size=...")
-        answer = self.session.correction(obs, actions, observed, nxt, train_now)
-        self._trained_in_step += len(observed) if train_now else 0
-        if self._rounds is not None and self.pipelined:
-            self._rounds.submit(obs=obs, actions=actions, rewards=observed, next_obs=nxt)
-        self._count(observed, answer.rewards)
+        answer = self.corrector.correct(
+            obs, actions, observed, nxt, terminated=_flags(next_tensordict, "terminated", dims), truncated=_flags(next_tensordict, "truncated", dims)
+        )
         next_tensordict.set("reward", torch.as_tensor(answer.rewards, dtype=reward.dtype).reshape(reward.shape))
         return next_tensordict
 
@@ -99,9 +106,9 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         """``extend``: queue the new transitions for training; the data is left as it is.
         (In an env this runs on each step's input, which holds no reward yet: passed through.)"""
-        if self._rounds is not None and ("next", "reward") in tensordict.keys(True):
+        if self.corrector.training and ("next", "reward") in tensordict.keys(True):
             obs, actions, observed, nxt = self._transitions(tensordict, ("next", "reward"))
-            self._rounds.submit(obs=obs, actions=actions, rewards=observed, next_obs=nxt)
+            self.corrector.submit(obs=obs, actions=actions, rewards=observed, next_obs=nxt)
         return tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -110,7 +117,7 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         obs, actions, observed, nxt = self._transitions(tensordict, source)
         reward = tensordict.get(("next", "reward"))
         answer = self.session.correction(obs, actions, observed, nxt, False)
-        self._count(observed, answer.rewards)
+        self.corrector.count(observed, answer)
         tensordict.set(("next", "observed_reward"), torch.as_tensor(observed, dtype=reward.dtype).reshape(reward.shape))
         tensordict.set(("next", "reward"), torch.as_tensor(answer.rewards, dtype=reward.dtype).reshape(reward.shape))
         return tensordict
@@ -123,24 +130,12 @@ class RewardCorrection(Transform):  # type: ignore[misc]  # torchrl ships no typ
         nxt = _rows(td.get(("next", self.observation_key)), dims) if self._uses_next_obs else None
         return obs, actions, observed, nxt
 
-    def _count(self, observed: npt.NDArray[np.float32], corrected: npt.NDArray[np.float32]) -> None:
-        self.seen += len(observed)
-        self.changed += int(np.count_nonzero(changed(corrected, observed)))
-
-    @property
-    def trained(self) -> int:
-        """Transitions sent for training so far."""
-        return self._trained_in_step + (self._rounds.sent if self._rounds is not None else 0)
-
     def flush(self) -> None:
         """Sends the transitions still queued for training and waits for them."""
-        if self._rounds is not None:
-            self._rounds.flush()
+        self.corrector.flush()
 
     def close(self) -> None:
-        if self._rounds is not None:
-            self._rounds.close()
-            self._rounds = None
+        self.corrector.close()
 
 
 __all__ = ["RewardCorrection"]

@@ -33,11 +33,11 @@ import numpy.typing as npt
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from .client import Session
-from .features import action_features, changed, check_dims, flat_obs, trusted_rewards
-from .pipeline import BackgroundRounds
+from .features import action_features, check_dims, flat_obs, trusted_rewards
+from .steps import StepCorrector, StepModes
 
 
-class VectorRewardCorrection(VectorWrapper):
+class VectorRewardCorrection(StepModes, VectorWrapper):
     """Corrects the rewards of a gymnasium ``VectorEnv`` through a reward-critic session.
 
     :param env: the vector env (any autoreset mode).
@@ -69,88 +69,49 @@ class VectorRewardCorrection(VectorWrapper):
         super().__init__(env)
         check_dims(session.config, env.single_observation_space, env.single_action_space, "VectorRewardCorrection")
         self.session = session
-        self.training = training
-        self.pipelined = pipelined
+        self.corrector = StepCorrector(
+            session, training=training, pipelined=pipelined, chunk=chunk, merge_rounds=merge_rounds, hook="VectorRewardCorrection"
+        )
+        self.corrector.require_rounds()
         self.autoreset_mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
-        chunk = chunk if chunk is not None else session.round_size
-        if training and chunk is None:
-            raise ValueError("VectorRewardCorrection trains in rounds: create the session with round_size=... (or pass chunk=)")
-        if training and not pipelined and session.round_size is None:
-            raise ValueError("pipelined=False sends every step for training: the session needs round_size=...")
         self._uses_next_obs = "next_obs" in list(session.config.features)
-        self._rounds = BackgroundRounds(session, chunk, merge=merge_rounds) if training and pipelined else None
-        self._obs: npt.NDArray[np.float32] | None = None
         # NEXT_STEP: sub-envs whose next step is the reset step (not a transition).
         self._resets_next = np.zeros(self.num_envs, dtype=bool)
         self._original: npt.NDArray[np.float32] | None = None
-        #: Transitions corrected; rewards changed; held by the session's margin; changed with
-        #: low confidence (the new bin less than twice as likely as the observed one).
-        self.seen = self.changed = self.held = self.unsure = 0
-
-    @property
-    def trained(self) -> int:
-        """Transitions sent for training so far (pipelined: queued ones not yet counted)."""
-        return self._rounds.sent if self._rounds is not None else (self.seen if self.training else 0)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         # gymnasium 1.2 types seed as int | list[int], later versions as int only
         obs, info = self.env.reset(seed=seed, options=options)  # type: ignore[arg-type, unused-ignore]
         mask = (options or {}).get("reset_mask")
-        fresh = flat_obs(obs, self.num_envs)
-        if mask is None or self._obs is None:
-            self._obs = fresh
+        self.corrector.reset(flat_obs(obs, self.num_envs), None if mask is None else np.asarray(mask, dtype=bool))
+        if mask is None:
             self._resets_next[:] = False
         else:
-            self._obs[mask] = fresh[mask]
             self._resets_next[mask] = False
         return obs, info
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
-        if self._obs is None:
-            raise RuntimeError("step() before reset()")
+        self.corrector.check_reset()
         obs, rewards, terminations, truncations, infos = self.env.step(actions)
         n = self.num_envs
         new_obs = flat_obs(obs, n)
         observed = np.asarray(rewards, dtype=np.float32).reshape(n)
         real = ~self._resets_next  # rows that are transitions
-        corrected = observed.copy()
         trusted, given = trusted_rewards(infos, observed)
-        if real.any():
-            nxt = self._next_obs(new_obs, terminations, truncations, infos) if self._uses_next_obs else None
-            rows = np.flatnonzero(real)
-            step_obs, step_actions = self._obs[rows], action_features(np.asarray(actions), self.single_action_space)[rows]
-            step_next = nxt[rows] if nxt is not None else None
-            terminated, truncated = np.asarray(terminations, dtype=bool)[rows], np.asarray(truncations, dtype=bool)[rows]
-            step_trusted = trusted[rows] if trusted is not None else None
-            answer = self.session.correction(
-                step_obs,
-                step_actions,
-                given[rows],
-                step_next,
-                self.training and not self.pipelined,
-                terminated=terminated,
-                truncated=truncated,
-                trusted=step_trusted,
-            )
-            if self._rounds is not None:
-                self._rounds.submit(
-                    obs=step_obs,
-                    actions=step_actions,
-                    rewards=given[rows],
-                    next_obs=step_next,
-                    terminated=terminated,
-                    truncated=truncated,
-                    trusted=step_trusted,
-                )
-            corrected[rows] = answer.rewards
-            self.seen += len(rows)
-            self.changed += int(np.count_nonzero(changed(answer.rewards, observed[rows])))
-            self.held += answer.held
-            self.unsure += answer.unsure
+        corrected = self.corrector.step(
+            action_features(np.asarray(actions), self.single_action_space),
+            new_obs,
+            given,
+            real=real,
+            next_obs=self._next_obs(new_obs, terminations, truncations, infos) if self._uses_next_obs else None,
+            terminated=terminations,
+            truncated=truncations,
+            trusted=trusted,
+        )
+        corrected[~real] = observed[~real]  # not a transition: its reward as it came
         ended = np.asarray(terminations, dtype=bool) | np.asarray(truncations, dtype=bool)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._resets_next = ended & real
-        self._obs = new_obs
         self._original = observed
         infos = dict(infos)
         infos["observed_reward"], infos["_observed_reward"] = observed.copy(), real.copy()
@@ -174,15 +135,14 @@ class VectorRewardCorrection(VectorWrapper):
 
     def flush(self) -> None:
         """Sends the transitions still queued for training and waits for them (pipelined)."""
-        if self._rounds is not None:
-            self._rounds.flush()
+        self.corrector.flush()
 
     def close(self, **kwargs: Any) -> None:
         try:
             # getattr: gymnasium's __del__ calls close() also when __init__ raised early.
-            rounds = getattr(self, "_rounds", None)
-            if rounds is not None:
-                rounds.close()
+            corrector = getattr(self, "corrector", None)
+            if corrector is not None:
+                corrector.close()
         finally:
             super().close(**kwargs)
 
