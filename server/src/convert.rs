@@ -107,10 +107,65 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
     flat_config_from_pb(c)?.try_into()
 }
 
+/// A closed set's value, from its string (`field`) or the enum beside it
+/// (`{field}_enum`, whose proto value names are `prefix` plus the string in capitals):
+/// either may be unset, and set together they must agree. `name` is the proto name of
+/// the enum's wire value `value` (None: no value of the enum).
+fn closed_set(
+    field: &str,
+    string: &str,
+    value: i32,
+    prefix: &str,
+    name: Option<&'static str>,
+) -> Result<String, InvalidArgument> {
+    let Some(name) = name else {
+        return Err(invalid(&format!("{field}_enum"), format!("unknown value {value}")));
+    };
+    let from_enum = name.strip_prefix(prefix).unwrap_or(name).to_ascii_lowercase();
+    match (string, from_enum.as_str()) {
+        (string, "unspecified") => Ok(string.to_owned()),
+        ("", from_enum) => Ok(from_enum.to_owned()),
+        (string, from_enum) if string == from_enum => Ok(string.to_owned()),
+        (string, _) => Err(invalid(field, format!("{string:?} disagrees with {field}_enum {name}"))),
+    }
+}
+
+/// The enum value a closed set's string stands for (see [`closed_set`]); 0, the
+/// enum's UNSPECIFIED, for an empty string (a setting that does not apply).
+fn enum_value(prefix: &str, string: &str, from_name: impl Fn(&str) -> Option<i32>) -> i32 {
+    if string.is_empty() {
+        return 0;
+    }
+    from_name(&format!("{prefix}{}", string.to_ascii_uppercase())).unwrap_or(0)
+}
+
 /// The wire config's fields in the core's flat form (each field parsed, not yet
 /// checked against the others).
 fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgument> {
-    let method: Method = c.method.parse()?;
+    let method = closed_set(
+        "method",
+        &c.method,
+        c.method_enum,
+        "METHOD_",
+        pb::Method::try_from(c.method_enum).ok().map(|e| e.as_str_name()),
+    )?;
+    let loss = closed_set("loss", &c.loss, c.loss_enum, "LOSS_", pb::Loss::try_from(c.loss_enum).ok().map(|e| e.as_str_name()))?;
+    let selector = closed_set(
+        "selector",
+        &c.selector,
+        c.selector_enum,
+        "SELECTOR_",
+        pb::Selector::try_from(c.selector_enum).ok().map(|e| e.as_str_name()),
+    )?;
+    let bins = closed_set("bins", &c.bins, c.bins_enum, "BINS_", pb::Bins::try_from(c.bins_enum).ok().map(|e| e.as_str_name()))?;
+    let decoder = closed_set(
+        "decoder",
+        &c.decoder,
+        c.decoder_enum,
+        "DECODER_",
+        pb::Decoder::try_from(c.decoder_enum).ok().map(|e| e.as_str_name()),
+    )?;
+    let method: Method = method.parse()?;
     let mut out = FlatConfig::new(method, c.obs_dim as usize, c.act_dim as usize);
     if !c.features.is_empty() {
         out.features = c.features.iter().map(|f| parse_feature(f)).collect::<Result<_, _>>()?;
@@ -140,17 +195,17 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
         out.lr = lr;
     }
     out.train_steps = c.train_steps;
-    out.loss = match c.loss.as_str() {
+    out.loss = match loss.as_str() {
         "" | "plain" => Loss::Plain,
         "ordinal" => Loss::Ordinal,
         other => return Err(invalid("loss", format!("unknown loss {other:?}; expected plain or ordinal"))),
     };
-    out.selector = match c.selector.as_str() {
+    out.selector = match selector.as_str() {
         "" | "paper" => Selector::Paper,
         "knee" => Selector::Knee,
         other => return Err(invalid("selector", format!("unknown selector {other:?}; expected paper or knee"))),
     };
-    out.bins = match c.bins.as_str() {
+    out.bins = match bins.as_str() {
         "" | "lattice" => BinsKind::Lattice,
         "candidates" => BinsKind::Candidates,
         other => return Err(invalid("bins", format!("unknown bins {other:?}; expected lattice or candidates"))),
@@ -181,7 +236,7 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
     };
     out.margin = c.margin;
     let matrix_free = matches!(out.method, Method::Drc | Method::Gdrc) && out.confusion_matrix.is_none();
-    match (c.decoder.as_str(), out.uses_decoder(), matrix_free) {
+    match (decoder.as_str(), out.uses_decoder(), matrix_free) {
         ("", ..) => {}
         ("mixture", true, _) => out.decoder = MatrixDecoder::Mixture,
         ("likelihood", true, _) => out.decoder = MatrixDecoder::Likelihood,
@@ -189,10 +244,10 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
         ("posterior", _, true) => out.decoding = DecodingKind::Posterior,
         ("gated", _, true) => out.decoding = DecodingKind::Gated,
         ("mixture" | "likelihood", false, _) => {
-            return Err(invalid("decoder", format!("{:?} is for drc with a confusion_matrix", c.decoder)))
+            return Err(invalid("decoder", format!("{decoder:?} is for drc with a confusion_matrix")))
         }
         ("mode" | "posterior" | "gated", ..) => {
-            return Err(invalid("decoder", format!("{:?} is for drc without a confusion_matrix and gdrc", c.decoder)))
+            return Err(invalid("decoder", format!("{decoder:?} is for drc without a confusion_matrix and gdrc")))
         }
         (other, ..) => {
             return Err(invalid(
@@ -207,10 +262,10 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
     Ok(out)
 }
 
-/// The settings in effect, defaults filled in.
+/// The settings in effect, defaults filled in; each closed set as its string and its enum.
 pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
     let c = &FlatConfig::from(config);
-    pb::SessionConfig {
+    let mut out = pb::SessionConfig {
         method: c.method.name().into(),
         obs_dim: c.obs_dim as u32,
         act_dim: c.act_dim as u32,
@@ -271,7 +326,14 @@ pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
             (false, _, DecodingKind::Mode) => "",
         }
         .into(),
-    }
+        ..Default::default()
+    };
+    out.method_enum = enum_value("METHOD_", &out.method, |n| pb::Method::from_str_name(n).map(|e| e as i32));
+    out.loss_enum = enum_value("LOSS_", &out.loss, |n| pb::Loss::from_str_name(n).map(|e| e as i32));
+    out.selector_enum = enum_value("SELECTOR_", &out.selector, |n| pb::Selector::from_str_name(n).map(|e| e as i32));
+    out.bins_enum = enum_value("BINS_", &out.bins, |n| pb::Bins::from_str_name(n).map(|e| e as i32));
+    out.decoder_enum = enum_value("DECODER_", &out.decoder, |n| pb::Decoder::from_str_name(n).map(|e| e as i32));
+    out
 }
 
 fn regime_name(r: Option<Regime>) -> String {
@@ -391,6 +453,56 @@ mod tests {
             "features"
         );
         assert_eq!(config_from_pb(&pb::SessionConfig { loss: "l2".into(), ..base }).unwrap_err().field, "loss");
+    }
+
+    #[test]
+    fn closed_sets_come_as_strings_or_enums_and_must_agree() {
+        let strings = pb::SessionConfig {
+            method: "gdrc".into(),
+            obs_dim: 3,
+            act_dim: 2,
+            loss: "ordinal".into(),
+            selector: "knee".into(),
+            bins: "candidates".into(),
+            decoder: "gated".into(),
+            ..Default::default()
+        };
+        let enums = pb::SessionConfig {
+            method_enum: pb::Method::Gdrc as i32,
+            obs_dim: 3,
+            act_dim: 2,
+            loss_enum: pb::Loss::Ordinal as i32,
+            selector_enum: pb::Selector::Knee as i32,
+            bins_enum: pb::Bins::Candidates as i32,
+            decoder_enum: pb::Decoder::Gated as i32,
+            ..Default::default()
+        };
+        let from_strings = config_from_pb(&strings).unwrap();
+        assert_eq!(config_from_pb(&enums).unwrap(), from_strings);
+        // Both set and agreeing is fine; the echo carries both, and reads back the same.
+        let echoed = config_to_pb(&from_strings);
+        assert_eq!((echoed.method.as_str(), echoed.method_enum), ("gdrc", pb::Method::Gdrc as i32));
+        assert_eq!((echoed.decoder.as_str(), echoed.decoder_enum), ("gated", pb::Decoder::Gated as i32));
+        let enums_of = |c: &pb::SessionConfig| (c.bins_enum, c.loss_enum, c.selector_enum);
+        assert_eq!(enums_of(&echoed), (pb::Bins::Candidates as i32, pb::Loss::Ordinal as i32, pb::Selector::Knee as i32));
+        assert_eq!(config_from_pb(&echoed).unwrap(), config_from_pb(&config_to_pb(&config_from_pb(&enums).unwrap())).unwrap());
+        // A setting that does not apply is empty and UNSPECIFIED (drc has no bins search).
+        let drc = pb::SessionConfig {
+            method: "drc".into(),
+            obs_dim: 3,
+            act_dim: 2,
+            n_bins: Some(4),
+            reward_range: Some(pb::Range { lo: 0.0, hi: 1.0 }),
+            ..Default::default()
+        };
+        let drc = config_to_pb(&config_from_pb(&drc).unwrap());
+        assert_eq!((drc.method_enum, drc.bins.as_str(), drc.bins_enum), (pb::Method::Drc as i32, "", 0));
+        // A disagreement names the string's field; a value the enum does not have names the enum's.
+        let e = config_from_pb(&pb::SessionConfig { method_enum: pb::Method::Drc as i32, ..strings.clone() }).unwrap_err();
+        assert_eq!(e.field, "method");
+        assert!(e.reason.contains("METHOD_DRC"), "{}", e.reason);
+        let e = config_from_pb(&pb::SessionConfig { loss_enum: 99, ..strings }).unwrap_err();
+        assert_eq!(e.field, "loss_enum");
     }
 
     #[test]

@@ -116,6 +116,56 @@ async fn drc_recovers_through_unary_and_gdrc_matches_the_core_through_a_stream()
     assert!(stats.reward_range.is_some());
 }
 
+/// A client built before the proto's enums (strings only) and one that sets only the
+/// enums create the same session: the same config echoed, with both forms filled in,
+/// and bit-identical corrections from the same seed.
+#[tokio::test(flavor = "multi_thread")]
+async fn closed_sets_as_strings_and_as_enums_make_the_same_session() {
+    let dir = tmp();
+    let server = Server::start(dir.path(), &[]);
+    let mut client = server.client().await;
+    let common =
+        SessionConfig { hidden: vec![32], candidates: vec![2, 4, 6, 8, 10], seed: 7, ..config("", OBS as u32, ACT as u32) };
+    let strings = SessionConfig {
+        method: "gdrc".into(),
+        bins: "candidates".into(),
+        decoder: "posterior".into(),
+        loss: "ordinal".into(),
+        selector: "knee".into(),
+        ..common.clone()
+    };
+    let enums = SessionConfig {
+        method_enum: pb::Method::Gdrc as i32,
+        bins_enum: pb::Bins::Candidates as i32,
+        decoder_enum: pb::Decoder::Posterior as i32,
+        loss_enum: pb::Loss::Ordinal as i32,
+        selector_enum: pb::Selector::Knee as i32,
+        ..common
+    };
+    let (old, new) = (client.create_session(strings).await.unwrap(), client.create_session(enums).await.unwrap());
+    let (old_config, new_config) = (old.config.clone().unwrap(), new.config.clone().unwrap());
+    assert_eq!(old_config, new_config);
+    assert_eq!((old_config.method.as_str(), old_config.method_enum), ("gdrc", pb::Method::Gdrc as i32));
+    assert_eq!((old_config.decoder.as_str(), old_config.decoder_enum), ("posterior", pb::Decoder::Posterior as i32));
+    let mut task = Task::new(10, -2.0, 3.0, 13);
+    for _ in 0..3 {
+        let s = task.round(1000);
+        let (a, b) =
+            (client.correct(&old.id, &batch(&s), true).await.unwrap(), client.correct(&new.id, &batch(&s), true).await.unwrap());
+        assert!(a.trained && b.trained);
+        assert_eq!(bits(&a.rewards), bits(&b.rewards));
+    }
+    // Both forms set and at odds: refused, naming the string's field.
+    let odd = SessionConfig { method_enum: pb::Method::Drc as i32, ..old_config };
+    match client.create_session(odd).await {
+        Err(Error::InvalidArgument(m)) => {
+            assert_eq!(m.field.as_deref(), Some("method"), "{m:?}");
+            assert!(m.contains("METHOD_DRC"), "{m:?}");
+        }
+        other => panic!("expected InvalidArgument, got {other:?}"),
+    }
+}
+
 /// Per thread of process `pid`: its name, nice value and CPU time so far (clock
 /// ticks), from /proc/PID/task/TID/stat; none when the process is gone.
 fn thread_stats(pid: u32) -> Vec<(String, i64, u64)> {

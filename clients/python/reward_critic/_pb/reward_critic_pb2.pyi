@@ -1,10 +1,70 @@
 from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
 from collections.abc import Iterable as _Iterable, Mapping as _Mapping
 from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
+
+class Method(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    METHOD_UNSPECIFIED: _ClassVar[Method]
+    METHOD_NONE: _ClassVar[Method]
+    METHOD_RE: _ClassVar[Method]
+    METHOD_SR_W: _ClassVar[Method]
+    METHOD_SR: _ClassVar[Method]
+    METHOD_DRC: _ClassVar[Method]
+    METHOD_GDRC: _ClassVar[Method]
+
+class Bins(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    BINS_UNSPECIFIED: _ClassVar[Bins]
+    BINS_LATTICE: _ClassVar[Bins]
+    BINS_CANDIDATES: _ClassVar[Bins]
+
+class Decoder(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    DECODER_UNSPECIFIED: _ClassVar[Decoder]
+    DECODER_MODE: _ClassVar[Decoder]
+    DECODER_POSTERIOR: _ClassVar[Decoder]
+    DECODER_GATED: _ClassVar[Decoder]
+    DECODER_LIKELIHOOD: _ClassVar[Decoder]
+    DECODER_MIXTURE: _ClassVar[Decoder]
+
+class Loss(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    LOSS_UNSPECIFIED: _ClassVar[Loss]
+    LOSS_PLAIN: _ClassVar[Loss]
+    LOSS_ORDINAL: _ClassVar[Loss]
+
+class Selector(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SELECTOR_UNSPECIFIED: _ClassVar[Selector]
+    SELECTOR_PAPER: _ClassVar[Selector]
+    SELECTOR_KNEE: _ClassVar[Selector]
+METHOD_UNSPECIFIED: Method
+METHOD_NONE: Method
+METHOD_RE: Method
+METHOD_SR_W: Method
+METHOD_SR: Method
+METHOD_DRC: Method
+METHOD_GDRC: Method
+BINS_UNSPECIFIED: Bins
+BINS_LATTICE: Bins
+BINS_CANDIDATES: Bins
+DECODER_UNSPECIFIED: Decoder
+DECODER_MODE: Decoder
+DECODER_POSTERIOR: Decoder
+DECODER_GATED: Decoder
+DECODER_LIKELIHOOD: Decoder
+DECODER_MIXTURE: Decoder
+LOSS_UNSPECIFIED: Loss
+LOSS_PLAIN: Loss
+LOSS_ORDINAL: Loss
+SELECTOR_UNSPECIFIED: Selector
+SELECTOR_PAPER: Selector
+SELECTOR_KNEE: Selector
 
 class Tensor(_message.Message):
     __slots__ = ("shape", "data")
@@ -23,7 +83,7 @@ class Range(_message.Message):
     def __init__(self, lo: _Optional[float] = ..., hi: _Optional[float] = ...) -> None: ...
 
 class SessionConfig(_message.Message):
-    __slots__ = ("method", "obs_dim", "act_dim", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "loss", "selector", "vote_decay", "range_percentile_low", "range_percentile_high", "range_window", "sr_key_step", "sr_bin_value", "round_size", "replay", "seed", "range_estimate", "bins", "margin", "decoder", "lattice_hold")
+    __slots__ = ("method", "obs_dim", "act_dim", "features", "n_bins", "reward_range", "candidates", "confusion_matrix", "hidden", "lr", "train_steps", "loss", "selector", "vote_decay", "range_percentile_low", "range_percentile_high", "range_window", "sr_key_step", "sr_bin_value", "round_size", "replay", "seed", "range_estimate", "bins", "margin", "decoder", "lattice_hold", "method_enum", "bins_enum", "decoder_enum", "loss_enum", "selector_enum")
     METHOD_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
     ACT_DIM_FIELD_NUMBER: _ClassVar[int]
@@ -51,6 +111,11 @@ class SessionConfig(_message.Message):
     MARGIN_FIELD_NUMBER: _ClassVar[int]
     DECODER_FIELD_NUMBER: _ClassVar[int]
     LATTICE_HOLD_FIELD_NUMBER: _ClassVar[int]
+    METHOD_ENUM_FIELD_NUMBER: _ClassVar[int]
+    BINS_ENUM_FIELD_NUMBER: _ClassVar[int]
+    DECODER_ENUM_FIELD_NUMBER: _ClassVar[int]
+    LOSS_ENUM_FIELD_NUMBER: _ClassVar[int]
+    SELECTOR_ENUM_FIELD_NUMBER: _ClassVar[int]
     method: str
     obs_dim: int
     act_dim: int
@@ -78,7 +143,12 @@ class SessionConfig(_message.Message):
     margin: float
     decoder: str
     lattice_hold: int
-    def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ..., bins: _Optional[str] = ..., margin: _Optional[float] = ..., decoder: _Optional[str] = ..., lattice_hold: _Optional[int] = ...) -> None: ...
+    method_enum: Method
+    bins_enum: Bins
+    decoder_enum: Decoder
+    loss_enum: Loss
+    selector_enum: Selector
+    def __init__(self, method: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., features: _Optional[_Iterable[str]] = ..., n_bins: _Optional[int] = ..., reward_range: _Optional[_Union[Range, _Mapping]] = ..., candidates: _Optional[_Iterable[int]] = ..., confusion_matrix: _Optional[_Iterable[float]] = ..., hidden: _Optional[_Iterable[int]] = ..., lr: _Optional[float] = ..., train_steps: _Optional[int] = ..., loss: _Optional[str] = ..., selector: _Optional[str] = ..., vote_decay: _Optional[float] = ..., range_percentile_low: _Optional[float] = ..., range_percentile_high: _Optional[float] = ..., range_window: _Optional[int] = ..., sr_key_step: _Optional[float] = ..., sr_bin_value: _Optional[str] = ..., round_size: _Optional[int] = ..., replay: _Optional[int] = ..., seed: _Optional[int] = ..., range_estimate: _Optional[str] = ..., bins: _Optional[str] = ..., margin: _Optional[float] = ..., decoder: _Optional[str] = ..., lattice_hold: _Optional[int] = ..., method_enum: _Optional[_Union[Method, str]] = ..., bins_enum: _Optional[_Union[Bins, str]] = ..., decoder_enum: _Optional[_Union[Decoder, str]] = ..., loss_enum: _Optional[_Union[Loss, str]] = ..., selector_enum: _Optional[_Union[Selector, str]] = ...) -> None: ...
 
 class SelfCheck(_message.Message):
     __slots__ = ("agreement", "base_rate", "samples", "held_out", "noise", "temperature", "confident_agreement", "floor_noise", "break_even", "pair_agreement")
