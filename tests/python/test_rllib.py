@@ -147,3 +147,18 @@ def test_the_connector_corrects_episodes_and_pipelined_trains_them_in_the_backgr
     else:
         assert right[0] > 0.95, "a synchronous round corrects its own batch"
     assert right[-1] > 0.95, right
+
+
+def test_a_correcting_only_connector_works_on_a_session_that_trains_in_rounds(client):
+    """A Learner that only corrects may share a session another hook trains in rounds."""
+    from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+
+    session = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2.0, 2.0), round_size=500)
+    piece = RewardCorrectionConnector(address=client.address, session_id=session.id, action_space=gym.spaces.Discrete(2), training=False)
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(101, 4)).astype(np.float32)
+    episode = SingleAgentEpisode(observations=list(obs), actions=list(rng.integers(0, 2, size=100)), rewards=[1.0] * 100, len_lookback_buffer=0)
+    piece(rl_module=None, batch={}, episodes=[episode], shared_data={})
+    assert piece.seen == 100 and piece.trained == 0 and session.stats().samples_seen == 0
+    piece.train = True  # the old name still switches it
+    assert piece.training and piece.corrector.training

@@ -88,8 +88,9 @@ def test_on_a_replay_buffer_extend_trains_and_sample_corrects(client):
 
 def test_training_needs_rounds(client):
     no_rounds = client.create_session(obs_dim=4, act_dim=2, method="drc", n_bins=2, reward_range=(-2.0, 2.0))
-    with pytest.raises(ValueError, match="round_size"):
-        RewardCorrection(no_rounds)
+    for pipelined in (True, False):  # refused at construction either way, not at the first step
+        with pytest.raises(ValueError, match="round_size"):
+            RewardCorrection(no_rounds, pipelined=pipelined)
     RewardCorrection(no_rounds, training=False)  # correcting only needs no rounds
     # chunk= sizes background calls; stepping synchronously would make every step a round.
     env = TransformedEnv(flip_env(), RewardCorrection(no_rounds, pipelined=False, chunk=500))

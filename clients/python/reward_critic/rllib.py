@@ -52,9 +52,11 @@ class RewardCorrectionConnector(StepCounters, ConnectorV2):
     :param training: each call is a training round (False: correct only). ``train=`` is
         the old name, still accepted.
     :param pipelined: correct each call with the critic the server has committed and
-        train its round in the background, so a Learner never waits for a round; the
-        price is that a batch is corrected by the rounds before it, never its own. The
-        last round still training when the process exits finishes on the server.
+        train its round in the background: a Learner waits for a round only when its next
+        batch comes before the last round has finished. The price is that a batch is
+        corrected by the rounds before it, never its own. The last round still training
+        when the process exits finishes on the server (``corrector.flush()`` waits for it
+        and raises its error).
 
     The counters (``seen``, ``changed``, ``held``, ``unsure``, ``trained``,
     ``last_answer``) are this copy's: each Learner keeps its own.
@@ -98,6 +100,10 @@ class RewardCorrectionConnector(StepCounters, ConnectorV2):
     def train(self) -> bool:
         """The old name of :attr:`training`."""
         return self.training
+
+    @train.setter
+    def train(self, value: bool) -> None:
+        self.training = value
 
     # StepCounters declares `corrector` an attribute; here it is made on first use.
     @property

@@ -347,6 +347,11 @@ class ReplayRelabelCallback(BaseCallback):
         return b.buffer_size if b.full else b.pos
 
     def _on_training_start(self) -> None:
+        if self._job is not None:
+            # A round of a learn() that ended in an exception: its labels belong to that
+            # buffer and step count, so drop them (its error too, which that learn() beat).
+            self._job[0].exception()
+            self._job = None
         b = self._replay_buffer()
         if self._observed is None or self._observed.shape != b.rewards.shape or self._buffer is not b:
             # A new buffer: rows already stored count as observed.
@@ -443,7 +448,7 @@ class ReplayRelabelCallback(BaseCallback):
         may have overwritten them with new transitions)."""
         b = self._replay_buffer()
         assert self._observed is not None, "_on_training_start fills _observed"
-        if (self.model.num_timesteps - steps) // b.n_envs + 1 >= b.buffer_size:
+        if self._pool is not None and (self.model.num_timesteps - steps) // b.n_envs + 1 >= b.buffer_size:
             return  # the buffer went round: every labelled row may hold a new transition
         stored = len(labels.rewards)
         keep = np.ones(stored, dtype=bool)

@@ -70,7 +70,7 @@ class StepCorrector:
         self.merge_rounds = merge_rounds
         self.hook = hook
         self.calls_are_rounds = calls_are_rounds
-        if calls_are_rounds and self.chunk is not None:
+        if calls_are_rounds and training and self.chunk is not None:
             raise ValueError(f"{hook}: each call is one round: create the session without round_size (and pass no chunk)")
         if training and pipelined and self.chunk is None and not calls_are_rounds:
             raise ValueError(f"{hook} trains in rounds: create the session with round_size=... (or pass chunk=)")

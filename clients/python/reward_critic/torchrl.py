@@ -38,7 +38,8 @@ def _flags(td: TensorDictBase, key: str, batch_dims: int) -> npt.NDArray[np.bool
 
 def _rows(t: torch.Tensor, batch_dims: int) -> npt.NDArray[np.float32]:
     """``[*batch, ...]`` as float32 ``[prod(batch), -1]``."""
-    a = t.detach().to(torch.float32).cpu().numpy()
+    # A copy: pipelined rounds queue these rows, and collectors reuse their tensors in place.
+    a = np.array(t.detach().to(torch.float32).cpu().numpy(), copy=True)
     n = int(np.prod(a.shape[:batch_dims])) if batch_dims else 1
     return a.reshape(n, -1)
 
@@ -72,6 +73,8 @@ class RewardCorrection(StepCounters, Transform):  # type: ignore[misc]  # torchr
         self.corrector = StepCorrector(
             session, training=training, pipelined=pipelined, chunk=chunk, merge_rounds=merge_rounds, hook="RewardCorrection"
         )
+        if training and self.corrector.chunk is None:
+            raise ValueError("RewardCorrection trains in rounds: create the session with round_size=... (or pass chunk=)")
         self.observation_key = observation_key
         self._uses_next_obs = "next_obs" in list(session.config.features)
 
