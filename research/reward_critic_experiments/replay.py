@@ -36,10 +36,12 @@ from .spec import Perturbation
 #: A method is ``drc`` or ``gdrc`` with options: ``_next`` (features obs + action +
 #: next_obs), ``_candidates`` (gdrc: the paper's ensemble), ``_post`` (the posterior
 #: decoder, which weighs the observed reward), ``_hold`` (gdrc: a lattice found holds through
-#: up to ``methods.HOLD_ROUNDS`` rounds that find none).
+#: up to ``methods.HOLD_ROUNDS`` rounds that find none). Cheaper critics, for the cost of a
+#: round: ``_h128`` (hidden 128x128), ``_h64`` (64x64), ``_s20`` / ``_s10`` (train_steps),
+#: ``_lr2`` (twice the default learning rate).
 METHODS = (
     "none", "drc", "gdrc", "gdrc_next", "gdrc_candidates", "drc_post", "gdrc_post", "drc_next", "drc_next_post", "gdrc_next_post",
-    "gdrc_hold",
+    "gdrc_hold", "gdrc_h128", "gdrc_h64", "gdrc_s20", "gdrc_h128_lr2", "gdrc_s20_lr2", "gdrc_s10_lr2", "drc_h128",
 )
 #: Envs outside the paper's four: high-dimensional observations (Ant 105 dims, most of them
 #: contact forces; Humanoid 348) and rewards that depend on the next state (forward
@@ -102,6 +104,14 @@ def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_di
         kwargs["bins"] = "candidates"
     if "hold" in options:
         kwargs["lattice_hold"] = HOLD_ROUNDS
+    for width in ("128", "64"):
+        if f"h{width}" in options:
+            kwargs["hidden"] = (int(width), int(width))
+    for steps in ("20", "10"):
+        if f"s{steps}" in options:
+            kwargs["train_steps"] = int(steps)
+    if "lr2" in options:
+        kwargs["lr"] = 2e-3
     if base == "drc":
         kwargs.update(n_bins=p.n_bins, reward_range=p.range_for(setting.env_id))
     return client.create_session(obs_dim, act_dim, method=cast(Method, base), **kwargs)

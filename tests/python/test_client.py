@@ -121,8 +121,13 @@ def test_errors_are_the_builtins_a_python_caller_catches(client, server):
     with pytest.raises(LookupError):
         client.get_session("no-such-session")
     s = client.create_session(obs_dim=3, act_dim=1, method="gdrc")
-    with rc.Client(server.address, timeout=0.3) as hurried, pytest.raises(TimeoutError) as late:
-        hurried.get_session(s.id).correct(np.zeros((4000, 3)), np.zeros((4000, 1)), np.arange(4000) % 3)  # a round: ~1 s
+    with rc.Client(server.address, timeout=5) as hurried:
+        session = hurried.get_session(s.id)
+        # A deadline no training round can meet (a round of 4000 samples takes ~1 s; on a quiet
+        # machine 0.3 s was once enough), so the call fails on the deadline, never on the clock.
+        hurried.timeout = 0.001
+        with pytest.raises(TimeoutError) as late:
+            session.correct(np.zeros((4000, 3)), np.zeros((4000, 1)), np.arange(4000) % 3)
     assert isinstance(late.value, rc.DeadlineExceeded)
     with socket.socket() as free:
         free.bind(("127.0.0.1", 0))
@@ -379,3 +384,13 @@ def test_the_gated_decoder_passes_rewards_through_until_the_critic_beats_them(cl
         client.create_session(3, 1, method="drc", n_bins=2, reward_range=(-2, 2), confusion_matrix=[[0.9, 0.1], [0.1, 0.9]], decoder="gated")
     for s in (untrained, trained):
         s.delete()
+
+
+def test_a_config_holds_the_closed_sets_names_and_refuses_a_name_it_does_not_know(client):
+    config = client.create_session(obs_dim=3, act_dim=1, method="drc", n_bins=4, reward_range=(0, 1)).config
+    assert (config.method, config.features, config.loss, config.bins) == ("drc", ("obs", "action"), "plain", "")
+    from reward_critic._pb import reward_critic_pb2 as pb
+
+    newer = pb.SessionConfig(method="gdrc", obs_dim=3, act_dim=1, features=["obs", "velocity"])
+    with pytest.raises(ValueError, match="feature 'velocity' is not one this client knows"):
+        rc.SessionConfig.from_pb(newer)

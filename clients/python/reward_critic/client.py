@@ -10,7 +10,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Literal, Protocol, TypeVar, cast, overload
+from typing import Any, Literal, Protocol, TypeVar, cast, get_args, overload
 
 import grpc
 import numpy as np
@@ -54,6 +54,30 @@ Bins = Literal["lattice", "candidates"]
 RangeEstimate = Literal["percentile", "edge"]
 BinValue = Literal["center", "upper_edge"]
 Decoder = Literal["mode", "posterior", "gated", "likelihood", "mixture"]
+#: ``""``: a setting the session's method does not use, as the server echoes it.
+Unused = Literal[""]
+
+_Closed = TypeVar("_Closed", bound=str)
+
+
+def _member(field: str, value: str, allowed: tuple[_Closed, ...]) -> _Closed:
+    """``value`` as the member of a closed set it equals. A value outside the set comes
+    from a server newer than this client: say so rather than hand on an unknown name."""
+    for member in allowed:
+        if member == value:
+            return member
+    raise ValueError(f"the server's {field} {value!r} is not one this client knows ({', '.join(map(repr, allowed))}): upgrade reward-critic")
+
+
+# typing.get_args gives each Literal's members, so the sets are written once.
+_METHODS: tuple[Method, ...] = get_args(Method)
+_FEATURES: tuple[Feature, ...] = get_args(Feature)
+_LOSSES: tuple[Loss | Unused, ...] = (*get_args(Loss), "")
+_SELECTORS: tuple[Selector | Unused, ...] = (*get_args(Selector), "")
+_BINS: tuple[Bins | Unused, ...] = (*get_args(Bins), "")
+_RANGE_ESTIMATES: tuple[RangeEstimate | Unused, ...] = (*get_args(RangeEstimate), "")
+_BIN_VALUES: tuple[BinValue | Unused, ...] = (*get_args(BinValue), "")
+_DECODERS: tuple[Decoder | Unused, ...] = (*get_args(Decoder), "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,10 +88,10 @@ class SessionConfig:
     the values in use; ``None`` means unset (no ``n_bins`` for gdrc, no streaming rounds).
     """
 
-    method: str
+    method: Method
     obs_dim: int
     act_dim: int
-    features: tuple[str, ...]
+    features: tuple[Feature, ...]
     n_bins: int | None
     reward_range: tuple[float, float] | None
     candidates: tuple[int, ...]
@@ -76,21 +100,22 @@ class SessionConfig:
     hidden: tuple[int, ...]
     lr: float | None
     train_steps: int | None
-    loss: str
-    selector: str
+    loss: Loss | Unused
+    selector: Selector | Unused
     vote_decay: float | None
     range_percentiles: tuple[float, float] | None
     range_window: int | None
     sr_key_step: float | None
-    sr_bin_value: str
+    sr_bin_value: BinValue | Unused
     round_size: int | None
     replay: int | None
     seed: int
-    range_estimate: str
-    bins: str
+    range_estimate: RangeEstimate | Unused
+    bins: Bins | Unused
     margin: float
-    #: drc with a ``confusion_matrix``: ``"mixture"`` or ``"likelihood"``; ``""`` otherwise.
-    decoder: str
+    #: The decoder in effect (drc with a ``confusion_matrix``: ``"mixture"`` or
+    #: ``"likelihood"``); ``""`` where the method has none.
+    decoder: Decoder | Unused
     #: gdrc on the lattice: rounds without a lattice that keep the last one; ``None`` elsewhere.
     lattice_hold: int | None = None
 
@@ -103,10 +128,10 @@ class SessionConfig:
         matrix = tuple(tuple(c.confusion_matrix[i * n : (i + 1) * n]) for i in range(n)) if n else None
         has_percentiles = c.HasField("range_percentile_low") and c.HasField("range_percentile_high")
         return cls(
-            method=c.method,
+            method=_member("method", c.method, _METHODS),
             obs_dim=c.obs_dim,
             act_dim=c.act_dim,
-            features=tuple(c.features),
+            features=tuple(_member("feature", f, _FEATURES) for f in c.features),
             n_bins=c.n_bins if c.HasField("n_bins") else None,
             reward_range=(c.reward_range.lo, c.reward_range.hi) if c.HasField("reward_range") else None,
             candidates=tuple(c.candidates),
@@ -114,20 +139,20 @@ class SessionConfig:
             hidden=tuple(c.hidden),
             lr=c.lr if c.HasField("lr") else None,
             train_steps=c.train_steps if c.HasField("train_steps") else None,
-            loss=c.loss,
-            selector=c.selector,
+            loss=_member("loss", c.loss, _LOSSES),
+            selector=_member("selector", c.selector, _SELECTORS),
             vote_decay=c.vote_decay if c.HasField("vote_decay") else None,
             range_percentiles=(c.range_percentile_low, c.range_percentile_high) if has_percentiles else None,
             range_window=c.range_window if c.HasField("range_window") else None,
             sr_key_step=c.sr_key_step if c.HasField("sr_key_step") else None,
-            sr_bin_value=c.sr_bin_value,
+            sr_bin_value=_member("sr_bin_value", c.sr_bin_value, _BIN_VALUES),
             round_size=c.round_size if c.HasField("round_size") else None,
             replay=c.replay if c.HasField("replay") else None,
             seed=c.seed,
-            range_estimate=c.range_estimate,
-            bins=c.bins,
+            range_estimate=_member("range_estimate", c.range_estimate, _RANGE_ESTIMATES),
+            bins=_member("bins", c.bins, _BINS),
             margin=c.margin,
-            decoder=c.decoder,
+            decoder=_member("decoder", c.decoder, _DECODERS),
             lattice_hold=c.lattice_hold if c.HasField("lattice_hold") else None,
         )
 
@@ -836,17 +861,17 @@ class Client:
         """
         c = config
         return self.create_session(
-            c.obs_dim, c.act_dim, method=cast(Method, c.method), features=cast(Sequence[Feature], c.features), n_bins=c.n_bins,
+            c.obs_dim, c.act_dim, method=c.method, features=c.features, n_bins=c.n_bins,
             reward_range=c.reward_range, candidates=c.candidates or None, confusion_matrix=c.confusion_matrix,
             hidden=c.hidden or None, lr=c.lr if c.lr is not None else 1e-3, train_steps=c.train_steps,
             round_size=c.round_size, replay=c.replay, seed=c.seed,
-            loss=cast(Loss, c.loss) if c.loss else None, selector=cast(Selector, c.selector) if c.selector else None,
+            loss=c.loss or None, selector=c.selector or None,
             vote_decay=c.vote_decay, range_percentiles=c.range_percentiles,
-            range_estimate=cast(RangeEstimate, c.range_estimate) if c.range_estimate else None,
+            range_estimate=c.range_estimate or None,
             range_window=c.range_window, sr_key_step=c.sr_key_step,
-            sr_bin_value=cast(BinValue, c.sr_bin_value) if c.sr_bin_value else None,
-            bins=cast(Bins, c.bins) if c.bins else None, margin=c.margin,
-            decoder=cast(Decoder, c.decoder) if c.decoder else None, lattice_hold=c.lattice_hold, ttl=ttl,
+            sr_bin_value=c.sr_bin_value or None,
+            bins=c.bins or None, margin=c.margin,
+            decoder=c.decoder or None, lattice_hold=c.lattice_hold, ttl=ttl,
         )
 
     def _session(self, msg: pb.Session) -> Session:

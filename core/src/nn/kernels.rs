@@ -118,16 +118,16 @@ fn tanh_approx(x: f32) -> f32 {
 /// Generates plain, AVX2+FMA and AVX-512 copies of a slice kernel and picks
 /// one at run time, so a portable binary still uses the wide units where they exist.
 macro_rules! dispatch {
-    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
-        $(#[$m])* $vis fn $name($($arg: $ty),*) {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? $body:block) => {
+        $(#[$m])* $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
-            fn generic($($arg: $ty),*) $body
+            fn generic($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx2,fma")]
-                unsafe fn avx512($($arg: $ty),*) { generic($($arg),*) }
+                unsafe fn avx512($($arg: $ty),*) $(-> $ret)? { generic($($arg),*) }
                 #[target_feature(enable = "avx2,fma")]
-                unsafe fn avx2($($arg: $ty),*) { generic($($arg),*) }
+                unsafe fn avx2($($arg: $ty),*) $(-> $ret)? { generic($($arg),*) }
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     // SAFETY: the CPU supports the features this copy was compiled for.
                     return unsafe { avx512($($arg),*) };
@@ -169,6 +169,68 @@ dispatch! {
             let diff = a - c;
             *d += diff * diff;
         }
+    }
+}
+
+/// `cos(2 pi t)` to within 4e-15: `t` reduced to `h` in `[0, 1/2]` (whole turns
+/// dropped, and the sign), then to `[0, 1/4]` by `cos(2 pi (1/2 - h)) = -cos(2 pi h)`,
+/// where the Taylor series to `x^18` is that close. Branch-free, so it runs in
+/// vector lanes; `mul_add` keeps it the same on CPUs with and without FMA.
+#[inline(always)]
+fn cos_turns(t: f64) -> f64 {
+    let h = (t - (t + 0.5).floor()).abs();
+    let flip = h > 0.25;
+    let x = std::f64::consts::TAU * if flip { 0.5 - h } else { h };
+    let x2 = x * x;
+    // (-1)^k / (2k)! for k = 9 down to 1.
+    const C: [f64; 9] = [
+        -1.0 / 6_402_373_705_728_000.0,
+        1.0 / 20_922_789_888_000.0,
+        -1.0 / 87_178_291_200.0,
+        1.0 / 479_001_600.0,
+        -1.0 / 3_628_800.0,
+        1.0 / 40_320.0,
+        -1.0 / 720.0,
+        1.0 / 24.0,
+        -0.5,
+    ];
+    let mut p = C[0];
+    for &c in &C[1..] {
+        p = p.mul_add(x2, c);
+    }
+    let c = p.mul_add(x2, 1.0);
+    if flip {
+        -c
+    } else {
+        c
+    }
+}
+
+dispatch! {
+    /// The sum of `cos(2 pi d * inv_l)` over the `d` in `diffs` with `|d| >= min`,
+    /// and how many there are: the lattice score of spacing `1 / inv_l`. Eight
+    /// partial sums, added in a fixed order, so every copy gives the same result.
+    pub(crate) fn cos_turns_sum(diffs: &[f32], inv_l: f64, min: f64) -> (f64, usize) {
+        const LANES: usize = 8;
+        let (mut sums, mut counts) = ([0.0f64; LANES], [0.0f64; LANES]);
+        let mut add = |lane: usize, d: f32| {
+            let d = d as f64;
+            let keep = d.abs() >= min;
+            let c = cos_turns(d * inv_l);
+            sums[lane] += if keep { c } else { 0.0 };
+            counts[lane] += if keep { 1.0 } else { 0.0 };
+        };
+        let chunks = diffs.chunks_exact(LANES);
+        let tail = chunks.remainder();
+        for chunk in chunks {
+            for (lane, &d) in chunk.iter().enumerate() {
+                add(lane, d);
+            }
+        }
+        for (lane, &d) in tail.iter().enumerate() {
+            add(lane, d);
+        }
+        (sums.iter().sum(), counts.iter().sum::<f64>() as usize)
     }
 }
 
@@ -241,6 +303,33 @@ mod tests {
             worst = worst.max((*y as f64 - (*x as f64).tanh()).abs());
         }
         assert!(worst < 1e-6, "max abs error {worst}");
+    }
+
+    #[test]
+    fn cos_turns_sum_matches_libm_masks_and_counts_the_tail() {
+        // Differences across many turns of several spacings, both signs, and a
+        // length that leaves a tail of 5 after the 8-lane chunks.
+        let diffs: Vec<f32> = (0..100_005).map(|i| ((i as f32) * 0.7371).sin() * 40.0 + (i % 13) as f32 * 0.01).collect();
+        for (l, steps) in [(0.37, 0.5), (1.0, 0.5), (2.5, 1.5), (13.0, 0.5), (1e-3, 0.5)] {
+            let (mut sum, mut n) = (0.0f64, 0usize);
+            for &d in &diffs {
+                let d = d as f64;
+                if d.abs() >= steps * l {
+                    sum += (std::f64::consts::TAU * d / l).cos();
+                    n += 1;
+                }
+            }
+            let (fast, count) = cos_turns_sum(&diffs, 1.0 / l, steps * l);
+            assert_eq!(count, n, "spacing {l}");
+            assert!((fast - sum).abs() <= 1e-9 * n as f64, "spacing {l}: {fast} against {sum}");
+        }
+        let mut worst = 0.0f64;
+        for i in -400_000..=400_000 {
+            let t = i as f64 * 1.37e-5;
+            worst = worst.max((cos_turns(t) - (std::f64::consts::TAU * t).cos()).abs());
+        }
+        assert!(worst < 1e-13, "max abs error {worst}");
+        assert_eq!(cos_turns_sum(&[], 1.0, 0.5), (0.0, 0));
     }
 
     #[test]

@@ -17,8 +17,8 @@ mod kernels;
 
 pub use adam::Adam;
 pub use ensemble::{Ensemble, EnsembleSpec, ParamCountMismatch, Workspace};
-pub(crate) use kernels::add_squared_differences;
 pub use kernels::tanh_inplace;
+pub(crate) use kernels::{add_squared_differences, cos_turns_sum};
 pub use rayon::ThreadPoolBuildError;
 
 use std::cell::Cell;

@@ -16,12 +16,11 @@
 //! pairs' lattice steps. The score at the refined spacing is the confidence.
 
 use std::collections::VecDeque;
-use std::f64::consts::TAU;
 
 use serde::{Deserialize, Serialize};
 
 use super::linalg::solve_in_place;
-use crate::nn::add_squared_differences;
+use crate::nn::{add_squared_differences, cos_turns_sum};
 
 /// A spacing found in the data, with how sure the estimate is.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -289,14 +288,8 @@ fn score(diffs: &[f32], l: f64) -> (f64, usize) {
 
 /// Mean `cos(2 pi d / l)` over the pairs with `|d| >= steps * l`, and their count.
 fn score_beyond(diffs: &[f32], l: f64, steps: f64) -> (f64, usize) {
-    let (mut sum, mut n) = (0.0, 0);
-    for &d in diffs {
-        let d = d as f64;
-        if d.abs() >= steps * l {
-            sum += (TAU * d / l).cos();
-            n += 1;
-        }
-    }
+    // The search scores ~16M pairs a round: in vector lanes, not libm's scalar cos.
+    let (sum, n) = cos_turns_sum(diffs, 1.0 / l, steps * l);
     (if n > 0 { sum / n as f64 } else { f64::NAN }, n)
 }
 
