@@ -257,7 +257,7 @@ fn bad_configs_name_their_field() {
     assert_eq!(field_of(with(&|c| c.features = vec![Feature::Obs, Feature::Obs])), "features");
     assert_eq!(field_of(with(&|c| c.hidden = Some(vec![]))), "hidden");
     assert_eq!(field_of(with(&|c| c.hidden = Some(vec![16, 0]))), "hidden");
-    assert_eq!(field_of(with(&|c| c.lr = -1.0)), "lr");
+    assert_eq!(field_of(with(&|c| c.lr = Some(-1.0))), "lr");
     assert_eq!(field_of(with(&|c| c.train_steps = Some(0))), "train_steps");
     assert_eq!(field_of(with(&|c| c.replay = Some(10))), "replay");
     assert_eq!(field_of(with(&|c| c.round_size = Some(0))), "round_size");
@@ -326,6 +326,8 @@ fn bad_configs_name_their_field() {
     legacy.decoder = MatrixDecoder::Likelihood;
     // One without `lattice_hold` passed rewards through at the first round without a lattice.
     legacy.lattice_hold = 0;
+    // One without `lr` trained at the one default there was.
+    legacy.lr = Some(1e-3);
     assert_eq!(parsed, legacy);
     assert_eq!(parsed.candidates, vec![2, 4, 6, 8, 10, 12, 14, 16, 18]);
 }
@@ -372,7 +374,7 @@ fn a_config_keeps_only_what_its_method_uses() {
     );
     // A typed config built in code is checked as a flat one is.
     let mut typed = CriticConfig::new(MethodConfig::gdrc(), 3, 1);
-    typed.lr = f32::NAN;
+    typed.lr = Some(f32::NAN);
     assert_eq!(Critic::new(typed).unwrap_err().field, "lr");
 }
 
@@ -416,16 +418,28 @@ fn bad_batches_are_rejected_and_change_nothing() {
 fn a_session_stores_its_resolved_network_settings_not_unset() {
     // Issue 15, defect 6: "unset" was stored and filled from the code's defaults at load, so
     // changing a default would have silently changed restored sessions.
-    for method in [Method::Re, Method::Drc, Method::Gdrc] {
+    for (method, bins) in [
+        (Method::Re, None),
+        (Method::Drc, None),
+        (Method::Gdrc, Some(BinsKind::Lattice)),
+        (Method::Gdrc, Some(BinsKind::Candidates)),
+    ] {
         let mut c = config(method);
         c.hidden = None;
+        c.lr = None;
         c.train_steps = None;
+        c.bins = bins.unwrap_or(c.bins);
         let critic = critic(c).unwrap();
-        let want = if method == Method::Re { (vec![64, 64], 80) } else { (vec![256, 256], 40) };
+        // GDRC on the lattice has a critic of its own: narrower, at twice the rate.
+        let want = match (method, bins) {
+            (Method::Re, _) => (vec![64, 64], 1e-3, 80),
+            (_, Some(BinsKind::Lattice)) => (vec![128, 128], 2e-3, 40),
+            _ => (vec![256, 256], 1e-3, 40),
+        };
         assert_eq!(
-            (critic.config().hidden.clone(), critic.config().train_steps),
-            (Some(want.0.clone()), Some(want.1)),
-            "{method:?}"
+            (critic.config().hidden.clone(), critic.config().lr, critic.config().train_steps),
+            (Some(want.0.clone()), Some(want.1), Some(want.2)),
+            "{method:?} {bins:?}"
         );
         let restored = Critic::from_bytes(&critic.to_bytes()).unwrap();
         assert_eq!(restored.config(), critic.config(), "{method:?}: stored resolved");

@@ -191,9 +191,7 @@ fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgum
     if !c.hidden.is_empty() {
         out.hidden = Some(c.hidden.iter().map(|&h| h as usize).collect());
     }
-    if let Some(lr) = c.lr {
-        out.lr = lr;
-    }
+    out.lr = c.lr;
     out.train_steps = c.train_steps;
     out.loss = match loss.as_str() {
         "" | "plain" => Loss::Plain,
@@ -275,7 +273,7 @@ pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
         candidates: if c.method == Method::Gdrc { c.candidates.clone() } else { Vec::new() },
         confusion_matrix: c.confusion_matrix.iter().flatten().flatten().copied().collect(),
         hidden: config.hidden_widths().iter().map(|&h| h as u32).collect(),
-        lr: Some(c.lr),
+        lr: Some(config.learning_rate()),
         train_steps: Some(config.steps_per_round()),
         loss: match c.loss {
             Loss::Plain => "plain",

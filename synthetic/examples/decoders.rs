@@ -54,7 +54,7 @@ fn run(s: &Setting) -> String {
     let drc = DrcConfig { discretization: Discretization::new(lo, hi, gcm.disc.n), loss: Loss::default(), decoding };
     let mut config = CriticConfig::new(MethodConfig::Drc(drc), OBS, ACT);
     config.hidden = Some(vec![64, 64]);
-    config.lr = 3e-3;
+    config.lr = Some(3e-3);
     let mut critic = Critic::new(config).unwrap();
     let mut round = |rows: usize| -> Samples {
         let g = gcm.clone();

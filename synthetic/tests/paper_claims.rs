@@ -21,7 +21,7 @@ fn critic(c: FlatConfig) -> Result<Critic, InvalidArgument> {
 fn small(method: Method) -> FlatConfig {
     let mut c = FlatConfig::new(method, OBS, ACT);
     c.hidden = Some(vec![64, 64]);
-    c.lr = 3e-3;
+    c.lr = Some(3e-3);
     c
 }
 

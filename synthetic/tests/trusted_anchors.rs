@@ -35,7 +35,7 @@ fn task(seed: u64) -> KeyedGcmTask {
 fn critic(method: Method) -> Critic {
     let mut c = FlatConfig::new(method, OBS, ACT);
     c.hidden = Some(vec![64, 64]);
-    c.lr = 3e-3;
+    c.lr = Some(3e-3);
     if method == Method::Drc {
         c.n_bins = Some(N as u32);
         c.reward_range = Some((0.0, 6.0));

@@ -728,7 +728,7 @@ class Client:
         candidates: Sequence[int] | None = None,
         confusion_matrix: ArrayLike | None = None,
         hidden: Sequence[int] | None = None,
-        lr: float = 1e-3,
+        lr: float | None = None,
         train_steps: int | None = None,
         round_size: int | None = None,
         replay: int | None = None,
@@ -748,7 +748,8 @@ class Client:
         ttl: float | None = None,
     ) -> Session:
         """Creates a session. Arguments left ``None`` take the method's defaults
-        (``hidden`` 256x256 and ``train_steps`` 40 for drc/gdrc, 64x64 and 80 for re;
+        (``hidden`` 128x128 and ``lr`` 2e-3 for gdrc on the lattice, 256x256 and 1e-3 for drc
+        and gdrc's candidates, 64x64 for re; ``train_steps`` 40 for drc/gdrc, 80 for re;
         see docs/algorithms.md for the rest).
 
         :param method: none | re | sr_w | sr | drc | gdrc.
@@ -790,7 +791,9 @@ class Client:
         """
         if legacy:
             return self._create_session_positional(obs_dim, act_dim, legacy, {k: v for k, v in locals().items() if k in _CREATE_DEFAULTS})
-        c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), lr=float(lr), seed=int(seed))
+        c = pb.SessionConfig(method=method, obs_dim=int(obs_dim), act_dim=int(act_dim), features=list(features), seed=int(seed))
+        if lr is not None:
+            c.lr = float(lr)
         if n_bins is not None:
             c.n_bins = int(n_bins)
         if reward_range is not None:
@@ -863,7 +866,7 @@ class Client:
         return self.create_session(
             c.obs_dim, c.act_dim, method=c.method, features=c.features, n_bins=c.n_bins,
             reward_range=c.reward_range, candidates=c.candidates or None, confusion_matrix=c.confusion_matrix,
-            hidden=c.hidden or None, lr=c.lr if c.lr is not None else 1e-3, train_steps=c.train_steps,
+            hidden=c.hidden or None, lr=c.lr, train_steps=c.train_steps,
             round_size=c.round_size, replay=c.replay, seed=c.seed,
             loss=c.loss or None, selector=c.selector or None,
             vote_decay=c.vote_decay, range_percentiles=c.range_percentiles,

@@ -122,12 +122,13 @@ impl Critic {
         // must not change a restored session.
         if matches!(config.method(), Method::Re | Method::Drc | Method::Gdrc) {
             config.hidden = Some(config.hidden_widths());
+            config.lr = Some(config.learning_rate());
             config.train_steps = Some(config.steps_per_round());
         }
         let input = config.feature_dim();
         let settings =
             |loss: Loss, decoding: Decoding, candidates: Option<&CandidateBins>, known_range: bool| ClassifierSettings {
-                lr: config.lr,
+                lr: config.learning_rate(),
                 steps: config.steps_per_round(),
                 loss,
                 selector: candidates.map_or(Selector::default(), |c| c.selector),
@@ -140,9 +141,13 @@ impl Critic {
             };
         let model = match &config.method {
             MethodConfig::None => Model::None,
-            MethodConfig::Re => {
-                Model::Re(Regressor::new(input, config.hidden_widths(), config.lr, config.steps_per_round(), config.seed))
-            }
+            MethodConfig::Re => Model::Re(Regressor::new(
+                input,
+                config.hidden_widths(),
+                config.learning_rate(),
+                config.steps_per_round(),
+                config.seed,
+            )),
             MethodConfig::SrW { discretization, confusion_matrix, bin_value } => {
                 Model::Confusion(ConfusionCorrector::known(*discretization, confusion_matrix.clone(), *bin_value))
             }

@@ -68,11 +68,14 @@ pub struct FlatConfig {
     /// that distribution's mode: right even where rows peak off the diagonal.
     #[serde(default)]
     pub confusion_matrix: Option<Vec<Vec<f64>>>,
-    /// Hidden widths. Default 256x256 (DRC/GDRC), 64x64 (RE).
+    /// Hidden widths. Default 128x128 (GDRC on the lattice), 256x256 (DRC, GDRC's
+    /// candidates), 64x64 (RE).
     #[serde(default)]
     pub hidden: Option<Vec<usize>>,
-    #[serde(default = "default_lr")]
-    pub lr: f32,
+    /// Adam's learning rate. Default 2e-3 (GDRC on the lattice), 1e-3 otherwise. A
+    /// state stored before it had a default of its own trained at 1e-3, and loads so.
+    #[serde(default = "stored_lr")]
+    pub lr: Option<f32>,
     /// Full-batch Adam steps per round. Default 40 (DRC/GDRC), 80 (RE).
     #[serde(default)]
     pub train_steps: Option<u32>,
@@ -138,8 +141,8 @@ fn stored_bins() -> BinsKind {
 pub(super) fn default_candidates() -> Vec<u32> {
     (2..=18).step_by(2).collect()
 }
-pub(super) fn default_lr() -> f32 {
-    1e-3
+fn stored_lr() -> Option<f32> {
+    Some(1e-3)
 }
 pub(super) fn default_vote_decay() -> f64 {
     0.9
@@ -178,7 +181,7 @@ impl FlatConfig {
             candidates: default_candidates(),
             confusion_matrix: None,
             hidden: None,
-            lr: default_lr(),
+            lr: None,
             train_steps: None,
             loss: Loss::default(),
             selector: Selector::default(),
@@ -200,7 +203,17 @@ impl FlatConfig {
 
     /// Hidden widths in effect.
     pub fn hidden_widths(&self) -> Vec<usize> {
-        super::hidden_in_effect(self.method, self.hidden.as_deref())
+        super::hidden_in_effect(self.method, self.on_lattice(), self.hidden.as_deref())
+    }
+
+    /// Adam's learning rate in effect.
+    pub fn learning_rate(&self) -> f32 {
+        super::lr_in_effect(self.on_lattice(), self.lr)
+    }
+
+    /// GDRC on the lattice (its critic's defaults are its own).
+    fn on_lattice(&self) -> bool {
+        self.method == Method::Gdrc && self.bins == BinsKind::Lattice
     }
 
     /// Adam steps per round in effect.
@@ -244,7 +257,7 @@ impl FlatConfig {
         if hidden.is_empty() || hidden.iter().any(|&h| h == 0 || h > MAX_WIDTH) {
             return Err(invalid("hidden", format!("need at least one layer, widths 1..={MAX_WIDTH}")));
         }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
+        if !(self.learning_rate().is_finite() && self.learning_rate() > 0.0) {
             return Err(invalid("lr", "must be a positive finite number"));
         }
         if self.steps_per_round() == 0 {

@@ -314,9 +314,11 @@ pub struct CriticConfig {
     /// Width of the action vector (discrete actions arrive one-hot encoded).
     pub act_dim: usize,
     pub features: Vec<Feature>,
-    /// Hidden widths. Default 256x256 (DRC/GDRC), 64x64 (RE).
+    /// Hidden widths. Default 128x128 (GDRC on the lattice), 256x256 (DRC, GDRC's
+    /// candidates), 64x64 (RE).
     pub hidden: Option<Vec<usize>>,
-    pub lr: f32,
+    /// Adam's learning rate. Default 2e-3 (GDRC on the lattice), 1e-3 otherwise.
+    pub lr: Option<f32>,
     /// Full-batch Adam steps per round. Default 40 (DRC/GDRC), 80 (RE).
     pub train_steps: Option<u32>,
     /// Streaming: run a round once this many new training samples arrived.
@@ -346,7 +348,7 @@ impl CriticConfig {
             act_dim,
             features: flat::default_features(),
             hidden: None,
-            lr: flat::default_lr(),
+            lr: None,
             train_steps: None,
             round_size: None,
             replay: None,
@@ -369,7 +371,17 @@ impl CriticConfig {
 
     /// Hidden widths in effect.
     pub fn hidden_widths(&self) -> Vec<usize> {
-        hidden_in_effect(self.method(), self.hidden.as_deref())
+        hidden_in_effect(self.method(), self.on_lattice(), self.hidden.as_deref())
+    }
+
+    /// Adam's learning rate in effect.
+    pub fn learning_rate(&self) -> f32 {
+        lr_in_effect(self.on_lattice(), self.lr)
+    }
+
+    /// GDRC on the lattice (its critic's defaults are its own).
+    fn on_lattice(&self) -> bool {
+        matches!(self.method, MethodConfig::Gdrc(GdrcConfig { bins: Bins::Lattice { .. }, .. }))
     }
 
     /// Adam steps per round in effect.
@@ -458,8 +470,24 @@ impl CriticConfig {
 }
 
 /// Hidden widths in effect for `method` (both config shapes resolve them here).
-fn hidden_in_effect(method: Method, hidden: Option<&[usize]>) -> Vec<usize> {
-    hidden.map_or_else(|| if method == Method::Re { vec![64, 64] } else { vec![256, 256] }, <[usize]>::to_vec)
+/// Hidden widths in effect for `method` (`lattice`: GDRC on the lattice).
+///
+/// The lattice critic's defaults, 128x128 at a learning rate of 2e-3, train a round in
+/// under a third of 256x256's multiply-adds and recover at least as many rewards on
+/// the replay suite: 256x256 at 1e-3 had not converged in 40 steps a round
+/// (`benchmarks/README.md`, "A round at a third of the compute").
+fn hidden_in_effect(method: Method, lattice: bool, hidden: Option<&[usize]>) -> Vec<usize> {
+    let default = match method {
+        Method::Re => vec![64, 64],
+        _ if lattice => vec![128, 128],
+        _ => vec![256, 256],
+    };
+    hidden.map_or(default, <[usize]>::to_vec)
+}
+
+/// Adam's learning rate in effect (`lattice`: GDRC on the lattice; see [`hidden_in_effect`]).
+fn lr_in_effect(lattice: bool, lr: Option<f32>) -> f32 {
+    lr.unwrap_or(if lattice { 2e-3 } else { 1e-3 })
 }
 
 /// Adam steps per round in effect for `method`.
