@@ -37,11 +37,13 @@ from .spec import Perturbation
 #: next_obs), ``_candidates`` (gdrc: the paper's ensemble), ``_post`` (the posterior
 #: decoder, which weighs the observed reward), ``_hold`` (gdrc: a lattice found holds through
 #: up to ``methods.HOLD_ROUNDS`` rounds that find none). Cheaper critics, for the cost of a
-#: round: ``_h128`` (hidden 128x128), ``_h64`` (64x64), ``_s20`` / ``_s10`` (train_steps),
+#: round: ``_h128`` (hidden 128x128), ``_h64`` (64x64), ``_s20`` / ``_s10`` (train_steps; and
+#: dearer, ``_s80``, ``_s120``, ``_s200``),
 #: ``_lr2`` (twice the default learning rate).
 METHODS = (
     "none", "drc", "gdrc", "gdrc_next", "gdrc_candidates", "drc_post", "gdrc_post", "drc_next", "drc_next_post", "gdrc_next_post",
     "gdrc_hold", "gdrc_h128", "gdrc_h64", "gdrc_s20", "gdrc_h128_lr2", "gdrc_s20_lr2", "gdrc_s10_lr2", "drc_h128",
+    "gdrc_s80", "gdrc_s120", "gdrc_s200",
 )
 #: Envs outside the paper's four: high-dimensional observations (Ant 105 dims, most of them
 #: contact forces; Humanoid 348) and rewards that depend on the next state (forward
@@ -107,7 +109,7 @@ def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_di
     for width in ("128", "64"):
         if f"h{width}" in options:
             kwargs["hidden"] = (int(width), int(width))
-    for steps in ("20", "10"):
+    for steps in ("200", "120", "80", "20", "10"):
         if f"s{steps}" in options:
             kwargs["train_steps"] = int(steps)
     if "lr2" in options:
