@@ -123,8 +123,9 @@ def test_errors_are_the_builtins_a_python_caller_catches(client, server):
     s = client.create_session(obs_dim=3, act_dim=1, method="gdrc")
     with rc.Client(server.address, timeout=5) as hurried:
         session = hurried.get_session(s.id)
-        # A deadline no training round can meet (a round of 4000 samples takes ~1 s; on a quiet
-        # machine 0.3 s was once enough), so the call fails on the deadline, never on the clock.
+        # A deadline no training round can meet (a round of 4000 samples takes a tenth of a
+        # second or more; 0.3 s was once enough), so the call fails on the deadline, whatever
+        # the machine's speed.
         hurried.timeout = 0.001
         with pytest.raises(TimeoutError) as late:
             session.correct(np.zeros((4000, 3)), np.zeros((4000, 1)), np.arange(4000) % 3)
