@@ -419,12 +419,21 @@ mod tests {
         let core = config_from_pb(&wire).unwrap();
         assert_eq!(core, CriticConfig::new(reward_critic::critic::MethodConfig::gdrc(), 3, 2));
         let echoed = config_to_pb(&core);
-        assert_eq!(echoed.hidden, vec![256, 256]);
+        // The lattice critic's own defaults (DRC and the paper's candidates: 256x256 at 1e-3).
+        assert_eq!((echoed.hidden.clone(), echoed.lr), (vec![128, 128], Some(2e-3)));
         assert_eq!(echoed.candidates, (2..=18).step_by(2).collect::<Vec<u32>>());
         assert_eq!(
             config_from_pb(&echoed).unwrap(),
-            CriticConfig { hidden: Some(vec![256, 256]), train_steps: Some(40), ..core }
+            CriticConfig { hidden: Some(vec![128, 128]), lr: Some(2e-3), train_steps: Some(40), ..core }
         );
+        let drc = pb::SessionConfig {
+            method: "drc".into(),
+            n_bins: Some(4),
+            reward_range: Some(pb::Range { lo: 0.0, hi: 1.0 }),
+            ..wire
+        };
+        let echoed = config_to_pb(&config_from_pb(&drc).unwrap());
+        assert_eq!((echoed.hidden, echoed.lr), (vec![256, 256], Some(1e-3)));
     }
 
     #[test]

@@ -14,6 +14,9 @@ use safetensors::{Dtype, SafeTensors};
 fn fixture_session() -> (SessionMeta, Rounds) {
     let mut c = CriticConfig::new(MethodConfig::gdrc(), 3, 1);
     c.hidden = Some(vec![8]);
+    // The one default rate there was when the file was written (GDRC on the lattice has
+    // its own now).
+    c.lr = Some(1e-3);
     c.train_steps = Some(2);
     c.round_size = Some(50);
     c.replay = Some(80);

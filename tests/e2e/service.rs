@@ -184,6 +184,21 @@ fn thread_stats(pid: u32) -> Vec<(String, i64, u64)> {
         .collect()
 }
 
+/// `(thread id, nice)` of the server's round threads (`rc-round`) running now.
+fn round_thread_nices(pid: u32) -> Vec<(u32, i64)> {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return Vec::new() };
+    tasks
+        .filter_map(|t| {
+            let t = t.ok()?;
+            let tid = t.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(t.path().join("stat")).ok()?;
+            let (head, rest) = stat.rsplit_once(')')?;
+            let nice = rest.split_whitespace().nth(19 - 3)?.parse().ok()?;
+            (head.split_once('(')?.1 == "rc-round").then_some((tid, nice))
+        })
+        .collect()
+}
+
 /// The server's training threads (`rc-train-N`).
 fn training_threads(server: &Server) -> usize {
     thread_stats(server.pid()).iter().filter(|t| t.0.starts_with("rc-train-")).count()
@@ -271,15 +286,17 @@ async fn train_nice_lowers_the_training_threads_alone_and_rounds_compute_on_them
     // watch for it while the rounds train.
     let watching = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
     let pid = server.pid();
+    // A round thread lowers itself as it starts, so a sample may catch one just before:
+    // what counts is the value each thread (by its id) was last seen with.
     let watcher = {
         let watching = watching.clone();
         std::thread::spawn(move || {
-            let mut seen = Vec::new();
+            let mut last_seen = std::collections::BTreeMap::new();
             while watching.load(std::sync::atomic::Ordering::Relaxed) {
-                seen.extend(thread_stats(pid).into_iter().filter(|t| t.0 == "rc-round").map(|t| t.1));
+                last_seen.extend(round_thread_nices(pid));
                 std::thread::sleep(Duration::from_millis(5));
             }
-            seen
+            last_seen
         })
     };
     for _ in 0..3 {
@@ -288,8 +305,8 @@ async fn train_nice_lowers_the_training_threads_alone_and_rounds_compute_on_them
     watching.store(false, std::sync::atomic::Ordering::Relaxed);
     let round_threads = watcher.join().unwrap();
     assert!(
-        !round_threads.is_empty() && round_threads.iter().all(|&n| n == lowered),
-        "rc-round nice values seen: {round_threads:?}"
+        !round_threads.is_empty() && round_threads.values().all(|&n| n == lowered),
+        "rc-round threads, each one's nice value when last seen: {round_threads:?}"
     );
     let after = thread_stats(server.pid());
     let spent = |threads: &[(String, i64, u64)], pool: bool| -> u64 {
