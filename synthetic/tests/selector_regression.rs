@@ -1,13 +1,14 @@
 //! A slice of the selector suite (`examples/selector_suite.rs`, recorded in
-//! `benchmarks/README.md`): fails if the default GDRC settings lose ground
-//! against the paper's (rule and 1/99 percentiles), or fall far from DRC with
-//! the true discretization.
+//! `benchmarks/README.md`): fails if the candidate ensemble's default settings
+//! (`bins = "candidates"`: its selector and range estimate) lose ground against the
+//! paper's (rule and 1/99 percentiles), or fall far from DRC with the true
+//! discretization. It does not run the default GDRC, which works on the lattice.
 
 use reward_critic::critic::{CandidateBins, RangeEstimate, Selector};
 use reward_critic_synthetic::suite::{run, settings, Estimate, Setting, Size};
 
 #[test]
-fn default_gdrc_stays_near_the_drc_ceiling_and_ahead_of_the_papers_settings() {
+fn the_candidate_ensembles_defaults_stay_near_the_drc_ceiling_and_ahead_of_the_papers_settings() {
     let defaults = CandidateBins::default();
     let default_estimate: Estimate = ("default", defaults.range_estimate, defaults.range_percentiles);
     let paper_estimate: Estimate = ("paper", RangeEstimate::Percentile, (1.0, 99.0));
