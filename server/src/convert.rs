@@ -107,21 +107,39 @@ pub fn config_from_pb(c: &pb::SessionConfig) -> Result<CriticConfig, InvalidArgu
     flat_config_from_pb(c)?.try_into()
 }
 
-/// A closed set's value, from its string (`field`) or the enum beside it
-/// (`{field}_enum`, whose proto value names are `prefix` plus the string in capitals):
-/// either may be unset, and set together they must agree. `name` is the proto name of
-/// the enum's wire value `value` (None: no value of the enum).
-fn closed_set(
-    field: &str,
-    string: &str,
-    value: i32,
-    prefix: &str,
-    name: Option<&'static str>,
-) -> Result<String, InvalidArgument> {
-    let Some(name) = name else {
+/// A closed set's proto enum: its value names are `PREFIX` plus the string in capitals.
+trait ClosedSet {
+    const PREFIX: &'static str;
+    /// The proto name of wire value `value` (`None`: no value of the enum).
+    fn name_of(value: i32) -> Option<&'static str>;
+    /// The wire value of proto name `name`.
+    fn value_of(name: &str) -> Option<i32>;
+}
+
+macro_rules! closed_sets {
+    ($($set:ident: $prefix:literal),* $(,)?) => {$(
+        impl ClosedSet for pb::$set {
+            const PREFIX: &'static str = $prefix;
+            fn name_of(value: i32) -> Option<&'static str> {
+                pb::$set::try_from(value).ok().map(|e| e.as_str_name())
+            }
+            fn value_of(name: &str) -> Option<i32> {
+                pb::$set::from_str_name(name).map(|e| e as i32)
+            }
+        }
+    )*};
+}
+
+closed_sets!(Method: "METHOD_", Loss: "LOSS_", Selector: "SELECTOR_", Bins: "BINS_", Decoder: "DECODER_");
+
+/// A closed set's value, from its string (`field`) or the enum `E` beside it
+/// (`{field}_enum`, wire value `value`): either may be unset, and set together they
+/// must agree.
+fn closed_set<E: ClosedSet>(field: &str, string: &str, value: i32) -> Result<String, InvalidArgument> {
+    let Some(name) = E::name_of(value) else {
         return Err(invalid(&format!("{field}_enum"), format!("unknown value {value}")));
     };
-    let from_enum = name.strip_prefix(prefix).unwrap_or(name).to_ascii_lowercase();
+    let from_enum = name.strip_prefix(E::PREFIX).unwrap_or(name).to_ascii_lowercase();
     match (string, from_enum.as_str()) {
         (string, "unspecified") => Ok(string.to_owned()),
         ("", from_enum) => Ok(from_enum.to_owned()),
@@ -132,39 +150,21 @@ fn closed_set(
 
 /// The enum value a closed set's string stands for (see [`closed_set`]); 0, the
 /// enum's UNSPECIFIED, for an empty string (a setting that does not apply).
-fn enum_value(prefix: &str, string: &str, from_name: impl Fn(&str) -> Option<i32>) -> i32 {
+fn enum_value<E: ClosedSet>(string: &str) -> i32 {
     if string.is_empty() {
         return 0;
     }
-    from_name(&format!("{prefix}{}", string.to_ascii_uppercase())).unwrap_or(0)
+    E::value_of(&format!("{}{}", E::PREFIX, string.to_ascii_uppercase())).unwrap_or(0)
 }
 
 /// The wire config's fields in the core's flat form (each field parsed, not yet
 /// checked against the others).
 fn flat_config_from_pb(c: &pb::SessionConfig) -> Result<FlatConfig, InvalidArgument> {
-    let method = closed_set(
-        "method",
-        &c.method,
-        c.method_enum,
-        "METHOD_",
-        pb::Method::try_from(c.method_enum).ok().map(|e| e.as_str_name()),
-    )?;
-    let loss = closed_set("loss", &c.loss, c.loss_enum, "LOSS_", pb::Loss::try_from(c.loss_enum).ok().map(|e| e.as_str_name()))?;
-    let selector = closed_set(
-        "selector",
-        &c.selector,
-        c.selector_enum,
-        "SELECTOR_",
-        pb::Selector::try_from(c.selector_enum).ok().map(|e| e.as_str_name()),
-    )?;
-    let bins = closed_set("bins", &c.bins, c.bins_enum, "BINS_", pb::Bins::try_from(c.bins_enum).ok().map(|e| e.as_str_name()))?;
-    let decoder = closed_set(
-        "decoder",
-        &c.decoder,
-        c.decoder_enum,
-        "DECODER_",
-        pb::Decoder::try_from(c.decoder_enum).ok().map(|e| e.as_str_name()),
-    )?;
+    let method = closed_set::<pb::Method>("method", &c.method, c.method_enum)?;
+    let loss = closed_set::<pb::Loss>("loss", &c.loss, c.loss_enum)?;
+    let selector = closed_set::<pb::Selector>("selector", &c.selector, c.selector_enum)?;
+    let bins = closed_set::<pb::Bins>("bins", &c.bins, c.bins_enum)?;
+    let decoder = closed_set::<pb::Decoder>("decoder", &c.decoder, c.decoder_enum)?;
     let method: Method = method.parse()?;
     let mut out = FlatConfig::new(method, c.obs_dim as usize, c.act_dim as usize);
     if !c.features.is_empty() {
@@ -326,11 +326,11 @@ pub fn config_to_pb(config: &CriticConfig) -> pb::SessionConfig {
         .into(),
         ..Default::default()
     };
-    out.method_enum = enum_value("METHOD_", &out.method, |n| pb::Method::from_str_name(n).map(|e| e as i32));
-    out.loss_enum = enum_value("LOSS_", &out.loss, |n| pb::Loss::from_str_name(n).map(|e| e as i32));
-    out.selector_enum = enum_value("SELECTOR_", &out.selector, |n| pb::Selector::from_str_name(n).map(|e| e as i32));
-    out.bins_enum = enum_value("BINS_", &out.bins, |n| pb::Bins::from_str_name(n).map(|e| e as i32));
-    out.decoder_enum = enum_value("DECODER_", &out.decoder, |n| pb::Decoder::from_str_name(n).map(|e| e as i32));
+    out.method_enum = enum_value::<pb::Method>(&out.method);
+    out.loss_enum = enum_value::<pb::Loss>(&out.loss);
+    out.selector_enum = enum_value::<pb::Selector>(&out.selector);
+    out.bins_enum = enum_value::<pb::Bins>(&out.bins);
+    out.decoder_enum = enum_value::<pb::Decoder>(&out.decoder);
     out
 }
 
