@@ -19,6 +19,7 @@ import itertools
 import json
 import os
 import pathlib
+import re
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -36,10 +37,10 @@ from .spec import Perturbation
 #: A method is ``drc`` or ``gdrc`` with options: ``_next`` (features obs + action +
 #: next_obs), ``_candidates`` (gdrc: the paper's ensemble), ``_post`` (the posterior
 #: decoder, which weighs the observed reward), ``_hold`` (gdrc: a lattice found holds through
-#: up to ``methods.HOLD_ROUNDS`` rounds that find none). Cheaper critics, for the cost of a
-#: round: ``_h128`` (hidden 128x128), ``_h64`` (64x64), ``_s20`` / ``_s10`` (train_steps; and
-#: dearer, ``_s80``, ``_s120``, ``_s200``),
-#: ``_lr2`` (twice the default learning rate).
+#: up to ``methods.HOLD_ROUNDS`` rounds that find none). For a round's cost: ``_hN`` (hidden
+#: NxN), ``_sN`` (train_steps N), ``_lr2`` (lr 2e-3). Each sets only what it names; the rest
+#: take the server's defaults, which for gdrc on the lattice are 128x128 at 2e-3 since
+#: 2026-12-25 (``gdrc_h128_lr2`` is the default there; on an older server it was not).
 METHODS = (
     "none", "drc", "gdrc", "gdrc_next", "gdrc_candidates", "drc_post", "gdrc_post", "drc_next", "drc_next_post", "gdrc_next_post",
     "gdrc_hold", "gdrc_h128", "gdrc_h64", "gdrc_s20", "gdrc_h128_lr2", "gdrc_s20_lr2", "gdrc_s10_lr2", "drc_h128",
@@ -106,12 +107,11 @@ def _session(client: Client, method: str, setting: Setting, obs_dim: int, act_di
         kwargs["bins"] = "candidates"
     if "hold" in options:
         kwargs["lattice_hold"] = HOLD_ROUNDS
-    for width in ("128", "64"):
-        if f"h{width}" in options:
-            kwargs["hidden"] = (int(width), int(width))
-    for steps in ("200", "120", "80", "20", "10"):
-        if f"s{steps}" in options:
-            kwargs["train_steps"] = int(steps)
+    for option in options:
+        if re.fullmatch(r"h\d+", option):
+            kwargs["hidden"] = (int(option[1:]),) * 2
+        elif re.fullmatch(r"s\d+", option):
+            kwargs["train_steps"] = int(option[1:])
     if "lr2" in options:
         kwargs["lr"] = 2e-3
     if base == "drc":

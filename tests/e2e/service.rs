@@ -166,37 +166,32 @@ async fn closed_sets_as_strings_and_as_enums_make_the_same_session() {
     }
 }
 
-/// Per thread of process `pid`: its name, nice value and CPU time so far (clock
+/// Per thread of process `pid`: its id, name, nice value and CPU time so far (clock
 /// ticks), from /proc/PID/task/TID/stat; none when the process is gone.
-fn thread_stats(pid: u32) -> Vec<(String, i64, u64)> {
+fn task_stats(pid: u32) -> Vec<(u32, String, i64, u64)> {
     let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return Vec::new() };
     tasks
         .filter_map(|t| {
             let stat = std::fs::read_to_string(t.ok()?.path().join("stat")).ok()?;
             // "tid (comm) state ...": the name may hold spaces, the fields after ')' do not.
             let (head, rest) = stat.rsplit_once(')')?;
-            let name = head.split_once('(')?.1.to_string();
+            let (tid, name) = head.split_once('(')?;
             let f: Vec<&str> = rest.split_whitespace().collect();
             // After ')': state is field 3 of stat(5), so field k is f[k - 3].
             let cpu = f[14 - 3].parse::<u64>().ok()? + f[15 - 3].parse::<u64>().ok()?;
-            Some((name, f[19 - 3].parse().ok()?, cpu))
+            Some((tid.trim().parse().ok()?, name.to_string(), f[19 - 3].parse().ok()?, cpu))
         })
         .collect()
 }
 
+/// [`task_stats`] without the ids: name, nice value and CPU ticks.
+fn thread_stats(pid: u32) -> Vec<(String, i64, u64)> {
+    task_stats(pid).into_iter().map(|(_, name, nice, cpu)| (name, nice, cpu)).collect()
+}
+
 /// `(thread id, nice)` of the server's round threads (`rc-round`) running now.
 fn round_thread_nices(pid: u32) -> Vec<(u32, i64)> {
-    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return Vec::new() };
-    tasks
-        .filter_map(|t| {
-            let t = t.ok()?;
-            let tid = t.file_name().to_str()?.parse().ok()?;
-            let stat = std::fs::read_to_string(t.path().join("stat")).ok()?;
-            let (head, rest) = stat.rsplit_once(')')?;
-            let nice = rest.split_whitespace().nth(19 - 3)?.parse().ok()?;
-            (head.split_once('(')?.1 == "rc-round").then_some((tid, nice))
-        })
-        .collect()
+    task_stats(pid).into_iter().filter(|t| t.1 == "rc-round").map(|(tid, _, nice, _)| (tid, nice)).collect()
 }
 
 /// The server's training threads (`rc-train-N`).

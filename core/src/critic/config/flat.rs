@@ -257,7 +257,8 @@ impl FlatConfig {
         if hidden.is_empty() || hidden.iter().any(|&h| h == 0 || h > MAX_WIDTH) {
             return Err(invalid("hidden", format!("need at least one layer, widths 1..={MAX_WIDTH}")));
         }
-        if !(self.learning_rate().is_finite() && self.learning_rate() > 0.0) {
+        let lr = self.learning_rate();
+        if !(lr.is_finite() && lr > 0.0) {
             return Err(invalid("lr", "must be a positive finite number"));
         }
         if self.steps_per_round() == 0 {

@@ -469,8 +469,8 @@ impl CriticConfig {
     }
 }
 
-/// Hidden widths in effect for `method` (both config shapes resolve them here).
-/// Hidden widths in effect for `method` (`lattice`: GDRC on the lattice).
+/// Hidden widths in effect for `method` (`lattice`: GDRC on the lattice); both config
+/// shapes resolve them here.
 ///
 /// The lattice critic's defaults, 128x128 at a learning rate of 2e-3, train a round in
 /// under a third of 256x256's multiply-adds and recover at least as many rewards on
